@@ -1,0 +1,4 @@
+# @package _global_
+# Max perturbation epsilon 0.01 (Figure 7 axis); 0 = no perturbation layer.
+perturbation:
+  epsilon: 0.01

@@ -1,0 +1,58 @@
+"""The `plas` command: a Hydra app whose config root is conf/config.yaml; one job = one PLAS run."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+OURS = ("summary.json", "eval.csv", "train_log.jsonl", "checkpoints")
+
+
+class UserError(Exception):
+    """Bad settings or data: reported as one line, before any training."""
+
+
+def _discard_if_fresh(run_dir: Path) -> None:
+    """Hydra creates the run directory before the job starts; if the job is refused before writing anything
+    of its own, remove what Hydra put there so a bad command leaves nothing behind."""
+    if run_dir.is_dir() and not any((run_dir / name).exists() for name in OURS):
+        shutil.rmtree(run_dir, ignore_errors=True)
+
+
+def task(cfg: DictConfig) -> dict:
+    from plas.data import DatasetError
+    from plas.runner import run
+    from plas.settings import SettingError
+
+    hc = HydraConfig.get()
+    run_dir = Path(hc.runtime.output_dir)
+    try:
+        summary = run(cfg, run_dir)
+    except (SettingError, DatasetError, ValueError) as e:
+        if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
+            raise
+        _discard_if_fresh(run_dir)
+        if hc.mode == RunMode.MULTIRUN:
+            raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
+        print(f"plas: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    score = summary.get("final_normalized_score")
+    print(f"[plas] {summary['status']}: dataset {summary['dataset']}, final return {summary['final_return']}, "
+          f"normalized score {score if score is None else round(score, 2)}; results in {run_dir}", flush=True)
+    return summary
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
+def main(cfg: DictConfig):
+    return task(cfg)
+
+
+if __name__ == "__main__":
+    main()

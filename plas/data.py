@@ -1,0 +1,202 @@
+"""Offline data: read and validate D4RL-layout HDF5 files, turn them into transitions, keep them on the device.
+
+Two transition semantics are offered (`dataset.transitions`):
+- `qlearning` (default, what the original PLAS code trained on): D4RL's `qlearning_dataset` exactly.
+  next_obs = observations[i + 1], final (time-out) steps are dropped, terminals kept with done = 1.
+- `next_observations`: the file's stored `next_observations`, every transition kept; a time-out is
+  not a terminal, so it bootstraps (not_done = 1).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from plas.algorithm import Batch
+
+REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
+
+
+class DatasetError(ValueError):
+    """A dataset problem found before training; the message is one line naming the file and the key."""
+
+
+@dataclass
+class Transitions:
+    observations: np.ndarray  # (N, obs_dim) float32
+    actions: np.ndarray  # (N, act_dim) float32
+    rewards: np.ndarray  # (N,) float32
+    next_observations: np.ndarray  # (N, obs_dim) float32
+    terminals: np.ndarray  # (N,) float32, 1.0 where the episode really ended (not a time-out)
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.observations.shape[1]
+
+    @property
+    def action_dim(self) -> int:
+        return self.actions.shape[1]
+
+    @staticmethod
+    def concatenate(parts: list[Transitions]) -> Transitions:
+        return Transitions(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                             ("observations", "actions", "rewards", "next_observations", "terminals")))
+
+
+def d4rl_dirs() -> list[Path]:
+    root = Path(os.environ.get("D4RL_DATASET_DIR", Path.home() / ".d4rl" / "datasets")).expanduser()
+    return [root, root / "gym_mujoco_v2"]
+
+
+def d4rl_file_name(name: str) -> str:
+    """D4RL v2 file name of a locomotion dataset: 'hopper-medium-replay' -> 'hopper_medium_replay-v2.hdf5'."""
+    return f"{name.replace('-', '_')}-v2.hdf5"
+
+
+def locate(path: str | None, file_name: str | None, dataset_name: str) -> Path:
+    """The file to read: an explicit path, else D4RL's cache folders under D4RL's file name."""
+    if path:
+        p = Path(path).expanduser()
+        if p.is_file():
+            return p
+        raise DatasetError(f"dataset '{dataset_name}': file not found: {p} (set dataset.path to an existing "
+                           "D4RL-layout HDF5 file)")
+    file_name = file_name or d4rl_file_name(dataset_name)
+    tried = [d / file_name for d in d4rl_dirs()]
+    for p in tried:
+        if p.is_file():
+            return p
+    raise DatasetError(
+        f"dataset '{dataset_name}': no file found (tried {', '.join(map(str, tried))}); download it with D4RL, "
+        "make one with plas-collect, or set dataset.path=/path/to/file.hdf5")
+
+
+def read_hdf5(path: Path) -> dict[str, np.ndarray]:
+    """Read and validate the arrays of a D4RL-layout file; every problem is a one-line DatasetError."""
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise DatasetError(f"{path}: not a readable HDF5 file ({e})") from None
+    with f:
+        if "complete" in f.attrs and not bool(f.attrs["complete"]):
+            raise DatasetError(f"{path}: the file is marked incomplete (an interrupted collection); re-run it")
+        for key in REQUIRED_KEYS:
+            if key not in f:
+                raise DatasetError(f"{path}: missing key '{key}' (D4RL layout needs {', '.join(REQUIRED_KEYS)})")
+        data = {k: np.asarray(f[k][()]) for k in REQUIRED_KEYS}
+        for key in ("timeouts", "next_observations"):
+            if key in f:
+                data[key] = np.asarray(f[key][()])
+    return validate_arrays(data, str(path))
+
+
+def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+    for key in ("observations", "actions") + (("next_observations",) if "next_observations" in data else ()):
+        if data[key].ndim != 2:
+            raise DatasetError(f"{where}: key '{key}' must be 2-D (N, dim), got shape {data[key].shape}")
+    n = len(data["observations"])
+    if n < 2:
+        raise DatasetError(f"{where}: key 'observations' has {n} rows; a dataset needs at least 2")
+    for key in ("rewards", "terminals", "timeouts"):
+        if key in data:
+            arr = data[key]
+            if arr.ndim == 2 and arr.shape[1] == 1:
+                arr = arr[:, 0]
+            if arr.ndim != 1:
+                raise DatasetError(f"{where}: key '{key}' must have shape (N,) or (N, 1), got {data[key].shape}")
+            data[key] = arr
+    for key, arr in data.items():
+        if len(arr) != n:
+            raise DatasetError(f"{where}: key '{key}' has {len(arr)} rows but 'observations' has {n}")
+    if "next_observations" in data and data["next_observations"].shape[1] != data["observations"].shape[1]:
+        raise DatasetError(f"{where}: key 'next_observations' has width {data['next_observations'].shape[1]}, "
+                           f"'observations' has {data['observations'].shape[1]}")
+    for key in ("observations", "actions", "rewards", "next_observations"):
+        if key in data and not np.isfinite(data[key]).all():
+            bad = int((~np.isfinite(data[key])).any(axis=tuple(range(1, data[key].ndim))).sum())
+            raise DatasetError(f"{where}: key '{key}' has NaN or inf values in {bad} rows")
+    return data
+
+
+def episode_ends(data: dict[str, np.ndarray], max_episode_steps: int | None) -> np.ndarray:
+    """Boolean (N,): True where a step is the last of a time-limited episode (D4RL's 'final' step)."""
+    if "timeouts" in data:
+        return data["timeouts"].astype(bool)
+    final = np.zeros(len(data["observations"]), dtype=bool)
+    if max_episode_steps:
+        t = 0
+        terminals = data["terminals"].astype(bool)
+        for i in range(len(final)):
+            final[i] = t == max_episode_steps - 1
+            t = 0 if (terminals[i] or final[i]) else t + 1
+    return final
+
+
+def qlearning_transitions(data: dict[str, np.ndarray], max_episode_steps: int | None) -> Transitions:
+    """D4RL's `qlearning_dataset`: i over 0..N-2, next = obs[i+1], final steps dropped, terminals kept."""
+    obs = data["observations"]
+    n = len(obs)
+    final = episode_ends(data, max_episode_steps)
+    keep = ~final[: n - 1]
+    idx = np.nonzero(keep)[0]
+    f32 = np.float32
+    return Transitions(obs[idx].astype(f32), data["actions"][idx].astype(f32), data["rewards"][idx].astype(f32),
+                       obs[idx + 1].astype(f32), data["terminals"][idx].astype(f32))
+
+
+def stored_next_transitions(data: dict[str, np.ndarray], where: str) -> Transitions:
+    if "next_observations" not in data:
+        raise DatasetError(f"{where}: dataset.transitions=next_observations needs key 'next_observations', "
+                           "which the file lacks (use dataset.transitions=qlearning)")
+    f32 = np.float32
+    return Transitions(data["observations"].astype(f32), data["actions"].astype(f32),
+                       data["rewards"].astype(f32), data["next_observations"].astype(f32),
+                       data["terminals"].astype(f32))
+
+
+def to_transitions(data: dict[str, np.ndarray], mode: str, max_episode_steps: int | None, where: str) -> Transitions:
+    if mode == "qlearning":
+        return qlearning_transitions(data, max_episode_steps)
+    if mode == "next_observations":
+        return stored_next_transitions(data, where)
+    raise DatasetError(f"dataset.transitions must be 'qlearning' or 'next_observations', got '{mode}'")
+
+
+class TensorBuffer:
+    """The whole dataset as one (N, width) tensor on the training device; a batch is one index draw."""
+
+    def __init__(self, table: torch.Tensor, obs_dim: int, action_dim: int, seed: int):
+        self.table = table
+        self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.device = table.device
+        self.generator = torch.Generator(device=table.device).manual_seed(seed)
+        o, a = obs_dim, action_dim
+        self._splits = (o, a, 1, o, 1)
+
+    @classmethod
+    def from_arrays(cls, obs, actions, rewards, next_obs, terminals, *, device, seed: int) -> TensorBuffer:
+        cols = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x, dtype=torch.float32)
+                for x in (obs, actions, rewards, next_obs, terminals)]
+        cols[2], cols[4] = cols[2].reshape(-1, 1), 1.0 - cols[4].reshape(-1, 1)  # store not_done
+        table = torch.cat(cols, dim=1).to(device)
+        return cls(table, cols[0].shape[1], cols[1].shape[1], seed)
+
+    @classmethod
+    def from_transitions(cls, t: Transitions, *, device, seed: int) -> TensorBuffer:
+        return cls.from_arrays(t.observations, t.actions, t.rewards, t.next_observations, t.terminals,
+                               device=device, seed=seed)
+
+    def __len__(self) -> int:
+        return self.table.shape[0]
+
+    def sample(self, batch_size: int) -> Batch:
+        idx = torch.randint(0, self.table.shape[0], (batch_size,), device=self.device, generator=self.generator)
+        return Batch(*torch.split(self.table.index_select(0, idx), self._splits, dim=1))

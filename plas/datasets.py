@@ -1,0 +1,79 @@
+"""From a `dataset` config to validated transitions: locate (or make) the file(s), read, concatenate."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig
+
+from plas.data import DatasetError, Transitions, locate, read_hdf5, to_transitions
+
+
+def _abs(path: str | None) -> str | None:
+    if not path:
+        return None
+    try:
+        return to_absolute_path(str(path))
+    except ValueError:  # outside a Hydra app (tests, scripts): relative to the current directory
+        return str(Path(path).expanduser().resolve())
+
+
+def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
+    """(name, file) for each source of the dataset, making a missing file first where `generate` says how."""
+    if ds.get("sources"):
+        if ds.get("path"):
+            raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both")
+        return [(str(s.name), locate(_abs(s.get("path")), s.get("d4rl_file"), str(s.name))) for s in ds.sources]
+    path = _abs(ds.get("path"))
+    if path and not Path(path).is_file() and ds.get("generate"):
+        generate(ds, Path(path))
+    return [(str(ds.name), locate(path, ds.get("d4rl_file"), str(ds.name)))]
+
+
+def generate(ds: DictConfig, path: Path) -> None:
+    gen = ds.generate
+    if gen.level != "random":
+        raise DatasetError(f"dataset '{ds.name}': dataset.generate.level '{gen.level}' is not one plas can make "
+                           "here (only 'random')")
+    if not ds.env_id:
+        raise DatasetError(f"dataset '{ds.name}': dataset.generate needs dataset.env_id")
+    from plas.d4rl_format import make_random_dataset
+
+    print(f"[plas] dataset {ds.name}: {path} is missing; making it ({gen.transitions} transitions, {gen.level} "
+          f"actions in {ds.env_id})", flush=True)
+    make_random_dataset(path, str(ds.env_id), int(gen.transitions), int(gen.seed), int(ds.max_episode_steps))
+
+
+def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
+    """All sources, read with the configured semantics and concatenated (each source handled on its own, so
+    no transition ever spans two sources). Returns the transitions and the files read."""
+    parts, files = [], []
+    for name, path in source_files(ds):
+        raw = read_hdf5(path)
+        parts.append(to_transitions(raw, str(ds.transitions), ds.get("max_episode_steps"), str(path)))
+        files.append(str(path))
+        if parts[0].obs_dim != parts[-1].obs_dim or parts[0].action_dim != parts[-1].action_dim:
+            raise DatasetError(f"dataset '{ds.name}': source '{name}' ({path}) has obs/action dims "
+                               f"{parts[-1].obs_dim}/{parts[-1].action_dim}, the first source has "
+                               f"{parts[0].obs_dim}/{parts[0].action_dim}")
+    data = parts[0] if len(parts) == 1 else Transitions.concatenate(parts)
+    for key, actual in (("obs_dim", data.obs_dim), ("action_dim", data.action_dim)):
+        expected = ds.get(key)
+        if expected is not None and expected != actual:
+            raise DatasetError(f"dataset '{ds.name}': {', '.join(files)} has {key.replace('_dim', '')} size "
+                               f"{actual}, but dataset.{key} is {expected}")
+    if len(data) == 0:
+        raise DatasetError(f"dataset '{ds.name}': {', '.join(files)} yields no transitions")
+    return data, files
+
+
+def fingerprint(data: Transitions) -> str:
+    """Content hash of the transitions: the CVAE cache key depends on the data, not on where it lives."""
+    h = hashlib.blake2b(digest_size=16)
+    for arr in (data.observations, data.actions, data.rewards, data.next_observations, data.terminals):
+        h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(str(arr.shape).encode())
+    return h.hexdigest()

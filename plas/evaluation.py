@@ -1,0 +1,56 @@
+"""Evaluation: deterministic episodes in a Gymnasium env, all episodes stepped in lockstep with one batched
+policy call per step (the policy's forward pass dominates at paper sizes, so batching is where time goes)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+EVAL_SEED_OFFSET = 10_000  # evaluation resets are seeded apart from training's seed
+
+
+def make_env(env_id: str, max_episode_steps: int | None = None) -> gym.Env:
+    kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    return gym.make(env_id, **kwargs)
+
+
+def env_dims(env: gym.Env) -> tuple[int, int, float]:
+    obs_space, act_space = env.observation_space, env.action_space
+    if not isinstance(act_space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
+        raise ValueError(f"env {env.spec.id if env.spec else env}: needs Box observation and action spaces")
+    return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape)), float(np.max(np.abs(act_space.high)))
+
+
+class Evaluator:
+    """Runs `episodes` episodes per call; episode i of every call starts from reset(seed=base + i)."""
+
+    def __init__(self, env_id: str, episodes: int, seed: int, device: torch.device,
+                 max_episode_steps: int | None = None):
+        self.envs = [make_env(env_id, max_episode_steps) for _ in range(episodes)]
+        self.seed_base = seed + EVAL_SEED_OFFSET
+        self.device = device
+
+    @torch.no_grad()
+    def __call__(self, policy: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
+        n = len(self.envs)
+        obs = np.stack([env.reset(seed=self.seed_base + i)[0] for i, env in enumerate(self.envs)])
+        obs = obs.reshape(n, -1).astype(np.float32)
+        returns = np.zeros(n)
+        active = np.ones(n, dtype=bool)
+        while active.any():
+            idx = np.nonzero(active)[0]
+            actions = policy(torch.as_tensor(obs[idx], device=self.device)).cpu().numpy()
+            for j, i in enumerate(idx):
+                o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
+                returns[i] += r
+                obs[i] = np.asarray(o, dtype=np.float32).reshape(-1)
+                if terminated or truncated:
+                    active[i] = False
+        return returns
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
