@@ -132,11 +132,15 @@ def episode_ends(data: dict[str, np.ndarray], max_episode_steps: int | None) -> 
         return data["timeouts"].astype(bool)
     final = np.zeros(len(data["observations"]), dtype=bool)
     if max_episode_steps:
+        # D4RL's counter, quirk included: after a terminal it restarts at 1 (reset to 0, then incremented).
         t = 0
         terminals = data["terminals"].astype(bool)
         for i in range(len(final)):
             final[i] = t == max_episode_steps - 1
-            t = 0 if (terminals[i] or final[i]) else t + 1
+            if final[i]:
+                t = 0
+                continue
+            t = 1 if terminals[i] else t + 1
     return final
 
 

@@ -1,0 +1,71 @@
+"""Shared test helpers: tiny datasets in D4RL's exact layout, written by the tests themselves."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+# The tests use tiny networks, for which one thread is fastest (and 2 cores are shared by the pytest run).
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def write_d4rl_file(path: Path, n: int = 300, obs_dim: int = 11, act_dim: int = 3, episode_len: int = 50,
+                    *, timeouts: bool = True, next_obs: bool = True, column_shape: bool = False,
+                    dtype=np.float32, terminal_every: int | None = None, seed: int = 0) -> Path:
+    """A file laid out like D4RL's v2 locomotion files (keys, dtypes, shapes), with time-limited episodes of
+    `episode_len` steps and optional true terminals every `terminal_every` steps."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, obs_dim)).astype(dtype)
+    next_o = np.roll(obs, -1, axis=0) + 0.01
+    actions = rng.uniform(-1, 1, size=(n, act_dim)).astype(dtype)
+    rewards = rng.normal(size=n).astype(dtype)
+    term = np.zeros(n, dtype=bool)
+    tout = np.zeros(n, dtype=bool)
+    t = 0
+    for i in range(n):
+        t += 1
+        if terminal_every and t == terminal_every:
+            term[i] = True
+            t = 0
+        elif t == episode_len:
+            tout[i] = True
+            t = 0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "w") as f:
+        f["observations"] = obs
+        f["actions"] = actions
+        f["rewards"] = rewards[:, None] if column_shape else rewards
+        f["terminals"] = term[:, None] if column_shape else term
+        if timeouts:
+            f["timeouts"] = tout
+        if next_obs:
+            f["next_observations"] = next_o.astype(dtype)
+        f["infos/qpos"] = rng.normal(size=(n, 6))
+        f["infos/qvel"] = rng.normal(size=(n, 6))
+    return path
+
+
+@pytest.fixture
+def d4rl_file(tmp_path):
+    return write_d4rl_file(tmp_path / "data" / "tiny.hdf5")
+
+
+@pytest.fixture
+def plas_env(tmp_path):
+    """Environment for running the real `plas` command with every output in tmp_path."""
+    env = dict(os.environ)
+    env["PLAS_CVAE_CACHE"] = str(tmp_path / "cvae_cache")
+    env["PLAS_DATA_DIR"] = str(tmp_path / "datasets")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+PLAS = [sys.executable, "-m", "plas"]

@@ -1,0 +1,115 @@
+"""End-to-end: the real `plas` command on a tiny D4RL-layout file written by the test."""
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import PLAS, write_d4rl_file
+
+
+def run_plas(args, env, check=True):
+    proc = subprocess.run(PLAS + list(args), env=env, capture_output=True, text=True, timeout=300)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_env):
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2"]
+    run1, run2 = tmp_path / "run1", tmp_path / "run2"
+    out1 = run_plas(common + [f"hydra.run.dir={run1}"], plas_env)
+    assert "CVAE phase: trained and cached" in out1.stdout
+    assert f"results in {run1}" in out1.stdout
+
+    for name in (".hydra/config.yaml", ".hydra/overrides.yaml", "eval.csv", "train_log.jsonl", "summary.json",
+                 "checkpoints/policy.pt", "checkpoints/final_policy.pt"):
+        assert (run1 / name).is_file(), name
+    rows = list(csv.DictReader(open(run1 / "eval.csv")))
+    assert [int(r["step"]) for r in rows] == [25, 50]
+    assert set(rows[0]) >= {"step", "return_mean", "return_std", "normalized_score"}
+    s1 = json.loads((run1 / "summary.json").read_text())
+    for key in ("dataset", "seed", "max_latent_action", "epsilon", "status", "final_return",
+                "final_normalized_score", "cvae_reused", "wall_seconds"):
+        assert key in s1, key
+    assert s1["status"] == "completed" and s1["cvae_reused"] is False and s1["dataset"] == "hopper-medium"
+    assert s1["final_return"] == pytest.approx(float(rows[-1]["return_mean"]))
+    lo, hi = -20.272305, 3234.3
+    assert s1["final_normalized_score"] == pytest.approx(100 * (s1["final_return"] - lo) / (hi - lo))
+    log = [json.loads(x) for x in (run1 / "train_log.jsonl").read_text().splitlines()]
+    assert {r["phase"] for r in log} == {"cvae", "policy"}
+    assert all("train/cvae_loss" in r for r in log if r["phase"] == "cvae")
+    assert all("train/critic_loss" in r and "train/actor_loss" in r for r in log if r["phase"] == "policy")
+
+    # Same data, CVAE settings and seed, different policy settings: the CVAE comes from the cache.
+    out2 = run_plas(common + ["perturbation.epsilon=0.05", "policy.max_latent_action=1.0",
+                              f"hydra.run.dir={run2}"], plas_env)
+    assert "reusing cached CVAE" in out2.stdout
+    s2 = json.loads((run2 / "summary.json").read_text())
+    assert s2["cvae_reused"] is True and s2["cvae_key"] == s1["cvae_key"]
+    assert s2["epsilon"] == 0.05 and s2["max_latent_action"] == 1.0
+    assert len(list(Path(plas_env["PLAS_CVAE_CACHE"]).glob("cvae-*.pt"))) == 1
+
+
+def test_interrupted_policy_phase_resumes_from_checkpoint(tmp_path, plas_env):
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=300)
+    run = tmp_path / "run"
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",
+              f"hydra.run.dir={run}"]
+    run_plas(common, plas_env)
+    full = json.loads((run / "summary.json").read_text())
+    # A run directory that holds a mid-run checkpoint (as a killed job leaves it) resumes from it.
+    resumed = tmp_path / "resumed"
+    run_plas(common[:-1] + ["policy.steps=25", f"hydra.run.dir={resumed}"], plas_env)
+    (resumed / "summary.json").unlink()
+    out = run_plas(common[:-1] + [f"hydra.run.dir={resumed}"], plas_env)
+    assert "resuming from step 25" in out.stdout
+    s = json.loads((resumed / "summary.json").read_text())
+    assert s["status"] == "completed" and s["policy_steps_done"] == 50
+    rows = list(csv.DictReader(open(resumed / "eval.csv")))
+    assert [int(r["step"]) for r in rows] == [25, 50]
+    # the same random streams: resuming gives the run an uninterrupted job gives
+    assert s["final_return"] == pytest.approx(full["final_return"], rel=1e-4)
+    # and a completed run directory is skipped, not trained again
+    again = run_plas(common[:-1] + [f"hydra.run.dir={resumed}"], plas_env)
+    assert "already completed" in again.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["dataset=hopper-medium", "dataset.path=/nonexistent/file.hdf5"], "file not found: /nonexistent/file.hdf5"),
+    (["dataset=hopper-medium", "policy.max_latent_action=-1"], "'policy.max_latent_action' must be > 0"),
+    (["dataset=walker2d-medium", "DATA"], "has obs size 11, but dataset.obs_dim is 17"),
+    (["dataset=walker2d-medium", "DATA", "dataset.obs_dim=null", "dataset.action_dim=null"],
+     "but env 'Walker2d-v5' has 17/6"),
+])
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, args, message):
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=100)
+    args = [f"dataset.path={data}" if a == "DATA" else a for a in args]
+    run = tmp_path / "run"
+    proc = run_plas(["experiment=debug", f"hydra.run.dir={run}"] + args, plas_env, check=False)
+    assert proc.returncode == 2
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("plas: error: ") and message in err[0], proc.stderr
+    assert not run.exists()
+    assert not Path(plas_env["PLAS_CVAE_CACHE"]).exists()
+
+
+def test_unknown_dataset_is_refused(plas_env, tmp_path):
+    proc = run_plas(["dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}"], plas_env, check=False)
+    assert proc.returncode != 0 and "hopper-nonsense" in proc.stderr
+
+
+def test_cfg_job_prints_resolved_settings(plas_env):
+    proc = run_plas(["--cfg", "job", "dataset=halfcheetah-medium-expert"], plas_env)
+    assert "name: halfcheetah-medium-expert" in proc.stdout and "max_latent_action: 0.5" in proc.stdout
+
+
+def test_console_script_is_installed(plas_env):
+    script = shutil.which("plas", path=str(Path(sys.executable).parent))
+    assert script, "the `plas` console script is not installed next to this interpreter"
+    proc = subprocess.run([script, "--help"], env=plas_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "dataset" in proc.stdout
