@@ -1,0 +1,31 @@
+"""The `plas-collect` command: a Hydra app whose config is conf/collect.yaml; one job = one dataset."""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from plas.app import CONFIG_DIR
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="collect")
+def main(cfg: DictConfig) -> str:
+    from plas.collect.recipe import CollectError, collect
+    from plas.data import DatasetError
+
+    try:
+        return str(collect(cfg))
+    except ModuleNotFoundError as e:
+        if e.name != "stable_baselines3":
+            raise
+        print("plas-collect: error: SAC needs stable-baselines3: pip install -e '.[collect]'", file=sys.stderr)
+        sys.exit(2)
+    except (CollectError, DatasetError) as e:
+        print(f"plas-collect: error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,287 @@
+"""D4RL's recipe, level by level: settings checks, the SAC run, rollouts, metadata, the atomic HDF5 write."""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import shutil
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import h5py
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from plas.collect.record import concat, cut, rollout
+from plas.d4rl_format import write_d4rl_hdf5
+from plas.data import read_hdf5
+from plas.scores import reference_scores
+
+LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+CONFIG_FILE = Path(__file__).resolve().parent.parent.parent / "conf" / "collect.yaml"
+
+
+class CollectError(ValueError):
+    """A bad collection setting, reported as one line before anything is trained or written."""
+
+
+def _abs(path) -> Path:
+    try:
+        from hydra.utils import to_absolute_path
+        return Path(to_absolute_path(str(path)))
+    except ValueError:  # outside a Hydra app
+        return Path(str(path)).expanduser().resolve()
+
+
+class Plan:
+    """The checked settings of one collection and the names derived from them."""
+
+    def __init__(self, cfg: DictConfig):
+        env, level, size = str(cfg.env), str(cfg.level), str(cfg.size)
+        if env not in cfg.envs:
+            raise CollectError(f"setting 'env': unknown env '{env}' (known: {', '.join(cfg.envs)}; add one under "
+                               "envs: in conf/collect.yaml)")
+        if level not in LEVELS:
+            raise CollectError(f"setting 'level' must be one of {', '.join(LEVELS)}, got '{level}'")
+        if size not in cfg.sizes:
+            raise CollectError(f"setting 'size' must be one of {', '.join(cfg.sizes)}, got '{size}'")
+        if str(cfg.medium.at_budget) not in ("error", "use"):
+            raise CollectError(f"setting 'medium.at_budget' must be error or use, got '{cfg.medium.at_budget}'")
+        for key in ("seed", "max_episode_steps", "medium.max_steps", "expert.max_steps", "eval.every",
+                    "eval.episodes", "checkpoint.every", "agent.learning_starts", "agent.batch_size",
+                    "agent.buffer_size"):
+            value = OmegaConf.select(cfg, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if key == "seed" else 1):
+                raise CollectError(f"setting '{key}' must be a positive integer, got {value!r}")
+        for lvl in ("random", "medium", "expert"):
+            n = cfg.sizes[size].get(lvl)
+            if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+                raise CollectError(f"setting 'sizes.{size}.{lvl}' must be an integer >= 2, got {n!r}")
+        self.cfg, self.env, self.level, self.size = cfg, env, level, size
+        self.env_id = str(cfg.envs[env].env_id)
+        self.seed = int(cfg.seed)
+        self.max_episode_steps = int(cfg.max_episode_steps)
+        try:
+            self.ref_min, self.ref_max = reference_scores(f"{env}-medium")
+        except KeyError:
+            self.ref_min = self.ref_max = None
+            if cfg.medium.target_return is None or cfg.expert.target_return is None:
+                raise CollectError(f"env '{env}' has no D4RL reference returns: set medium.target_return and "
+                                   "expert.target_return") from None
+        self.medium_target = float(cfg.medium.target_return if cfg.medium.target_return is not None
+                                   else float(cfg.medium.fraction) * self.ref_max)
+        self.expert_target = float(cfg.expert.target_return if cfg.expert.target_return is not None
+                                   else self.ref_max)
+        self.name = f"{env}-{level}" + ("-small" if size != "full" and level != "medium-replay" else "")
+        self.out = _abs(cfg.out) if cfg.out else _abs(cfg.data_dir) / f"{self.name}.hdf5"
+        self.work_dir = _abs(cfg.work_dir)
+        agent = OmegaConf.to_container(cfg.agent, resolve=True)
+        spec = {"env_id": self.env_id, "seed": self.seed, "agent": agent, "eval": OmegaConf.to_container(cfg.eval),
+                "max_episode_steps": self.max_episode_steps, "medium_target": self.medium_target}
+        self.agent = agent
+        self.run_key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
+        self.run_folder = self.work_dir / f"{self.env_id}-sac-seed{self.seed}-{self.run_key}"
+
+    def with_level(self, level: str) -> Plan:
+        cfg = self.cfg.copy()
+        cfg.level, cfg.out = level, None
+        cfg.data_dir = str(self.out.parent)
+        return Plan(cfg)
+
+    def normalize(self, value: float | None) -> float | None:
+        if value is None or self.ref_min is None:
+            return None
+        return 100.0 * (value - self.ref_min) / (self.ref_max - self.ref_min)
+
+    def training(self):
+        from plas.collect.sac import TrainingRun
+
+        c = self.cfg
+        return TrainingRun(self.run_folder, self.env_id, self.seed, self.agent, c.eval.every, c.eval.episodes,
+                           c.checkpoint.every, self.max_episode_steps, self.medium_target)
+
+
+@contextmanager
+def _lock(path: Path):
+    """One collection per SAC run at a time (parallel `plas` jobs making the same dataset take turns)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def is_complete(path: Path) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return bool(f.attrs.get("complete", False))
+    except OSError:
+        return False
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for pkg in ("plas", "stable-baselines3", "gymnasium", "mujoco", "torch", "numpy", "h5py"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def collect(cfg: DictConfig) -> Path:
+    """Make the dataset `cfg` describes (reusing a complete file, a finished or interrupted SAC run and an
+    interrupted rollout); returns its path."""
+    plan = Plan(cfg)
+    if is_complete(plan.out):
+        print(f"[plas-collect] {plan.out} exists and is complete; nothing to do (delete it to make it again)",
+              flush=True)
+        return plan.out
+    with _lock(plan.work_dir / f"{plan.run_folder.name}.lock"):
+        if is_complete(plan.out):  # made by another job while this one waited
+            return plan.out
+        start = time.time()
+        arrays, meta = _make(plan)
+        meta["collect_seconds"] = round(time.time() - start, 1)
+        print(f"[plas-collect] writing {plan.out} ({len(arrays['observations'])} transitions)", flush=True)
+        write_d4rl_hdf5(plan.out, arrays, meta)
+    shutil.rmtree(_rollout_dir(plan), ignore_errors=True)
+    b, s = meta["behaviour_return_mean"], meta["behaviour_normalized_score"]
+    print(f"[plas-collect] {plan.name}: {len(arrays['observations'])} transitions, {meta['episodes']} episodes, "
+          f"behaviour return {b if b is None else round(b, 1)} (normalised {s if s is None else round(s, 1)}); "
+          f"{plan.out}", flush=True)
+    return plan.out
+
+
+def _rollout_dir(plan: Plan) -> Path:
+    return plan.work_dir / f"rollout-{plan.name}-{plan.run_key}"
+
+
+def _finished_returns(arrays: dict[str, np.ndarray], max_episode_steps: int) -> list[float]:
+    """Returns of the episodes that ended in the data: a terminal, or a time-out at the episode limit
+    (a time-out before the limit marks a cut, not an end)."""
+    returns, acc, t = [], 0.0, 0
+    for r, term, tout in zip(arrays["rewards"], arrays["terminals"], arrays["timeouts"], strict=True):
+        acc, t = acc + float(r), t + 1
+        if term or tout:
+            if term or t == max_episode_steps:
+                returns.append(acc)
+            acc, t = 0.0, 0
+    return returns
+
+
+def _policy_act(path: Path, device: str):
+    from stable_baselines3 import SAC
+
+    model = SAC.load(path, device=device)
+    # The behaviour is SAC's stochastic policy (sampled actions), as a behaviour policy acts.
+    return lambda obs: model.predict(obs, deterministic=False)[0]
+
+
+def _make(plan: Plan) -> tuple[dict[str, np.ndarray], dict]:
+    c = plan.cfg
+    meta = {"env_id": plan.env_id, "env_version": plan.env_id.rsplit("-", 1)[-1], "level": plan.level,
+            "size": plan.size, "d4rl_name": f"{plan.env}-{plan.level}", "seed": plan.seed,
+            "max_episode_steps": plan.max_episode_steps, "ref_min_score": plan.ref_min,
+            "ref_max_score": plan.ref_max, "versions": versions(),
+            "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    n_rollout = c.sizes[plan.size].get(plan.level)
+    if plan.level == "random":
+        arrays, _ = rollout(plan.env_id, int(n_rollout), plan.seed, plan.max_episode_steps, _rollout_dir(plan),
+                            None, int(c.checkpoint.every), desc=f"random {plan.env_id}")
+        meta.update(agent="uniform-random", agent_training_steps=0, behaviour_eval_return_mean=None,
+                    policy_file=None)
+    elif plan.level == "medium-expert":
+        parts, sources = [], []
+        for level in ("medium", "expert"):
+            sub = plan.with_level(level)
+            path = collect(sub.cfg)
+            with h5py.File(path, "r") as f:
+                part = {k: np.asarray(f[k][()]) for k in ("observations", "actions", "rewards", "terminals",
+                                                          "timeouts", "next_observations", "infos/qpos",
+                                                          "infos/qvel")}
+                sub_meta = {k: f[f"metadata/{k}"][()] for k in ("agent_training_steps",
+                                                                "behaviour_eval_return_mean")}
+            read_hdf5(path)  # the loader's checks
+            if level == "medium":  # D4RL's medium-expert: medium cut at its last episode end, then expert
+                part = _drop_cut_episode(part, plan.max_episode_steps)
+            parts.append(part)
+            sources.append({"file": str(path), "level": level, "transitions": len(part["observations"]),
+                            "agent_training_steps": int(sub_meta["agent_training_steps"]),
+                            "behaviour_eval_return_mean": _num(sub_meta["behaviour_eval_return_mean"])})
+        arrays = concat(parts)
+        meta.update(agent="stable-baselines3 SAC", sources=sources,
+                    agent_training_steps=[s["agent_training_steps"] for s in sources],
+                    behaviour_eval_return_mean=[s["behaviour_eval_return_mean"] for s in sources],
+                    policy_file=[str(plan.with_level(lvl).out.with_suffix(".policy.zip"))
+                                 for lvl in ("medium", "expert")])
+    else:
+        run = plan.training()
+        if plan.level in ("medium", "medium-replay"):
+            state = run.train("medium", int(c.medium.max_steps), progress=bool(c.progress),
+                              medium_at_budget=str(c.medium.at_budget) == "use")
+            point, policy = state["medium"], run.medium_policy
+            if point is None:
+                best = max((e[1] for e in state["evals"]), default=None)
+                raise CollectError(
+                    f"{plan.env_id}: SAC did not reach the medium return {plan.medium_target:.0f} within "
+                    f"medium.max_steps={c.medium.max_steps} (best evaluation {best}); raise medium.max_steps, "
+                    "or set medium.at_budget=use to take the policy at the budget")
+        else:
+            state = run.train("expert", int(c.expert.max_steps), expert_target=plan.expert_target,
+                              progress=bool(c.progress))
+            point, policy = state["expert"], run.expert_policy
+        meta.update(agent="stable-baselines3 SAC", agent_settings=plan.agent, agent_training_steps=point["step"],
+                    behaviour_eval_return_mean=point["eval_return_mean"], behaviour_point=point["why"],
+                    medium_target_return=plan.medium_target, training_run=str(run.folder),
+                    training_seconds=point.get("seconds", state["seconds"]))
+        if plan.level == "medium-replay":
+            arrays = run.medium_replay()
+        else:
+            arrays, _ = rollout(plan.env_id, int(n_rollout), plan.seed, plan.max_episode_steps,
+                                _rollout_dir(plan), _policy_act(policy, str(plan.agent["device"])),
+                                int(c.checkpoint.every), desc=f"{plan.level} {plan.env_id}")
+        policy_copy = plan.out.with_suffix(".policy.zip")  # saved with the data, to roll it out again later
+        policy_copy.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(policy, policy_copy)
+        meta["policy_file"] = str(policy_copy)
+    returns = _finished_returns(arrays, plan.max_episode_steps)
+    behaviour = float(np.mean(returns)) if returns else None
+    meta.update(episodes=len(returns), behaviour_return_mean=behaviour,
+                behaviour_normalized_score=plan.normalize(behaviour))
+    return arrays, meta
+
+
+def _drop_cut_episode(part: dict[str, np.ndarray], max_episode_steps: int) -> dict[str, np.ndarray]:
+    """A rollout's episodes are all whole except perhaps the last (cut at the size): drop that one."""
+    ends = np.nonzero(part["terminals"] | part["timeouts"])[0]
+    start = int(ends[-2]) + 1 if len(ends) > 1 else 0
+    last_is_whole = part["terminals"][-1] or len(part["terminals"]) - start == max_episode_steps
+    if last_is_whole or len(ends) < 2:
+        return part
+    return cut(part, start)
+
+
+def _num(value):
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, str):
+        return None if value == "null" else float(value)
+    return float(value)
+
+
+def load_config(overrides: dict | None = None) -> DictConfig:
+    """conf/collect.yaml (without its hydra: block) with `overrides` merged: for callers outside Hydra."""
+    cfg = OmegaConf.load(CONFIG_FILE)
+    cfg.pop("hydra", None)
+    if overrides:
+        cfg = OmegaConf.merge(cfg, overrides)
+    return cfg
