@@ -1,0 +1,192 @@
+"""Find run directories under the given paths, read their files (docs/OUTPUTS.md), decide which runs count,
+and say what number each run contributes (final evaluation or mean of the last k)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from plas.scores import canonical_name
+
+# Directories never searched: a run's own sub-folders hold no runs and checkpoints can be large.
+_SKIP = {"checkpoints", ".hydra", ".git", "__pycache__", ".venv", "cvae_cache", "datasets"}
+# The dataset-name suffixes of data this project makes itself (plas-collect: -local; quickstart: -small).
+LOCAL_SUFFIXES = ("-local", "-small")
+
+
+@dataclass(frozen=True)
+class Metric:
+    """Which number a run contributes: its final evaluation, or the mean of its last k evaluations
+    (k = None: the run's own eval.last_k, as recorded in summary.json)."""
+
+    kind: str = "final"
+    k: int | None = None
+
+    def describe(self) -> str:
+        if self.kind == "final":
+            return "final evaluation of each run"
+        return f"mean of the last {self.k if self.k else 'eval.last_k (per run)'} evaluations of each run"
+
+
+@dataclass
+class Run:
+    path: Path
+    status: str                 # the summary's status, or missing / unreadable
+    included: bool = False
+    reason: str = ""            # why a run is left out
+    summary: dict = field(default_factory=dict)
+    evals: pd.DataFrame | None = None
+    score: float | None = None  # the chosen metric: normalised score (0-100)
+    ret: float | None = None    # the chosen metric: average return
+
+    @property
+    def dataset(self) -> str:
+        return str(self.summary.get("dataset", "?"))
+
+    @property
+    def seed(self) -> int | None:
+        return self.summary.get("seed")
+
+    @property
+    def mla(self) -> float | None:
+        v = self.summary.get("max_latent_action")
+        return None if v is None else float(v)
+
+    @property
+    def epsilon(self) -> float | None:
+        v = self.summary.get("epsilon")
+        return None if v is None else float(v)
+
+    @property
+    def setting(self) -> str:
+        return "Latent" if not self.epsilon else "Latent+P"
+
+
+def paper_row(dataset: str) -> str:
+    """The paper's row name for a run's dataset. hopper-medium-expert-b is the paper's '(b)' and
+    hopper-medium-expert its '(a)'; -local / -small data and D4RL versions map to the same row."""
+    name = canonical_name(dataset)
+    if name == "hopper-medium-expert":
+        return "hopper-medium-expert(a)"
+    if name == "hopper-medium-expert-b":
+        return "hopper-medium-expert(b)"
+    return name
+
+
+def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
+    """Every directory below the paths that is a run directory (has summary.json or Hydra's .hydra/); and
+    the given paths that do not exist."""
+    found, missing = [], []
+    for p in map(Path, paths):
+        if not p.exists():
+            missing.append(str(p))
+            continue
+        for root, dirs, files in os.walk(p):
+            here = Path(root)
+            if "summary.json" in files or (here / ".hydra" / "config.yaml").is_file():
+                found.append(here)
+            dirs[:] = sorted(d for d in dirs if d not in _SKIP)
+    return sorted(set(found)), missing
+
+
+def _read_evals(path: Path) -> pd.DataFrame | None:
+    f = path / "eval.csv"
+    if not f.is_file():
+        return None
+    try:
+        df = pd.read_csv(f)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError):
+        return None
+    if "step" not in df.columns or "return_mean" not in df.columns:
+        return None
+    for c in ("normalized_score", "return_mean", "step"):
+        if c in df.columns:
+            df[c] = pd.to_numeric(df[c], errors="coerce")
+    return df.sort_values("step").reset_index(drop=True)
+
+
+def _mean_tail(values: pd.Series, k: int) -> float | None:
+    v = values.tail(k).dropna()
+    return float(v.mean()) if len(v) else None
+
+
+def load_run(path: Path, metric: Metric) -> Run:
+    """Read one run directory; never raises for a broken run, it is returned with included=False."""
+    sfile = path / "summary.json"
+    if not sfile.is_file():
+        return Run(path, "missing", reason="no summary.json (the job never started or died before writing)")
+    try:
+        summary = json.loads(sfile.read_text())
+        if not isinstance(summary, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as e:
+        return Run(path, "unreadable", reason=f"summary.json unreadable ({e})")
+    status = str(summary.get("status", "?"))
+    run = Run(path, status, summary=summary, evals=_read_evals(path))
+    if status != "completed":
+        detail = {"running": "unfinished (status 'running': still running, or killed)",
+                  "diverged": "diverged", "failed": "failed", "pruned": "pruned by the sweeper"}.get(status, status)
+        error = summary.get("error")
+        run.reason = detail + (f": {error}" if error else "")
+        return run
+    run.ret, run.score = _metric_values(run, metric)
+    if run.ret is None:
+        run.reason = "completed without evaluations (dataset.env_id null or eval.episodes 0)"
+    elif not math.isfinite(run.ret) or (run.score is not None and not math.isfinite(run.score)):
+        run.reason = "non-finite evaluation"
+    else:
+        run.included = True
+    return run
+
+
+def _metric_values(run: Run, metric: Metric) -> tuple[float | None, float | None]:
+    s, df = run.summary, run.evals
+    if df is None or df.empty:  # eval.csv gone: the summary holds the final and last-k numbers
+        if metric.kind == "final":
+            return s.get("final_return"), s.get("final_normalized_score")
+        if metric.k is None:
+            return s.get("last_k_return"), s.get("last_k_normalized_score")
+        return None, None
+    k = 1 if metric.kind == "final" else int(metric.k or s.get("last_k") or 1)
+    score = _mean_tail(df["normalized_score"], k) if "normalized_score" in df.columns else None
+    return _mean_tail(df["return_mean"], k), score
+
+
+def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[Run], list[str]]:
+    dirs, missing = find_run_dirs(paths)
+    return [load_run(d, metric) for d in dirs], missing
+
+
+def runs_frame(runs: list[Run]) -> pd.DataFrame:
+    """One row per run directory found: its settings, status, whether it counts and its numbers."""
+    cols = ["path", "dataset", "paper_row", "seed", "max_latent_action", "epsilon", "setting", "status",
+            "included", "reason", "return", "normalized_score"]
+    return pd.DataFrame([{"path": str(r.path), "dataset": r.dataset, "paper_row": paper_row(r.dataset),
+                          "seed": r.seed, "max_latent_action": r.mla, "epsilon": r.epsilon,
+                          "setting": r.setting, "status": r.status, "included": r.included,
+                          "reason": r.reason, "return": r.ret, "normalized_score": r.score} for r in runs],
+                        columns=cols)
+
+
+def report(runs: list[Run], missing: list[str], metric: Metric) -> str:
+    """The lines every command prints: what was found, which number counts, what was left out and why."""
+    used = sum(r.included for r in runs)
+    lines = [f"runs: {len(runs)} run directories found, {used} used; number per run: {metric.describe()}"]
+    lines += [f"  not found: {m}" for m in missing]
+    for r in runs:
+        if not r.included:
+            lines.append(f"  left out: {r.path} [{r.dataset} seed {r.seed}] {r.reason}")
+    seen: dict[tuple, list[str]] = {}
+    for r in runs:
+        if r.included:
+            seen.setdefault((r.dataset, r.mla, r.epsilon, r.seed), []).append(str(r.path))
+    for (ds, mla, eps, seed), paths in seen.items():
+        if len(paths) > 1:  # e.g. one sweep passed twice, or a rerun beside the original: both count
+            lines.append(f"  warning: {ds} mla={mla:g} eps={eps:g} seed {seed} appears {len(paths)} times, all "
+                         f"counted: {', '.join(paths)}")
+    return "\n".join(lines)
