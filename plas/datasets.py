@@ -26,11 +26,25 @@ def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
     if ds.get("sources"):
         if ds.get("path"):
             raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both")
-        return [(str(s.name), locate(_abs(s.get("path")), s.get("d4rl_file"), str(s.name))) for s in ds.sources]
+        return [_minari_dir(s) or (str(s.name), locate(_abs(s.get("path")), s.get("d4rl_file"), str(s.name)))
+                for s in ds.sources]
+    if _minari_dir(ds):
+        return [_minari_dir(ds)]
+    if ds.get("hdf5_mismatch"):  # an HDF5 whose observation layout is not the eval env's
+        raise DatasetError(f"dataset '{ds.name}': HDF5 files are refused here: {ds.hdf5_mismatch}")
     path = _abs(ds.get("path"))
     if path and not Path(path).is_file() and ds.get("generate"):
         generate(ds, Path(path))
     return [(str(ds.name), locate(path, ds.get("d4rl_file"), str(ds.name)))]
+
+
+def _minari_dir(src: DictConfig) -> tuple[str, Path] | None:
+    """(name, folder) of a local Minari dataset where the source names a `minari_id` and no `path`."""
+    if not src.get("minari_id") or src.get("path"):
+        return None
+    from plas.minari_source import dataset_dir
+
+    return str(src.name), dataset_dir(str(src.minari_id), str(src.name))
 
 
 def generate(ds: DictConfig, path: Path) -> None:
@@ -51,9 +65,14 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
     """All sources, read with the configured semantics and concatenated (each source handled on its own, so
     no transition ever spans two sources). Returns the transitions and the files read."""
     parts, files = [], []
-    for name, path in source_files(ds):
-        raw = read_hdf5(path)
-        parts.append(to_transitions(raw, str(ds.transitions), ds.get("max_episode_steps"), str(path)))
+    for (name, path), src in zip(source_files(ds), ds.sources or [ds], strict=True):
+        if _minari_dir(src):
+            from plas.minari_source import load as load_minari
+
+            parts.append(load_minari(ds, src))
+        else:
+            raw = read_hdf5(path)
+            parts.append(to_transitions(raw, str(ds.transitions), ds.get("max_episode_steps"), str(path)))
         files.append(str(path))
         if parts[0].obs_dim != parts[-1].obs_dim or parts[0].action_dim != parts[-1].action_dim:
             raise DatasetError(f"dataset '{ds.name}': source '{name}' ({path}) has obs/action dims "

@@ -13,8 +13,9 @@ EVAL_SEED_OFFSET = 10_000  # evaluation resets are seeded apart from training's 
 
 
 def make_env(env_id: str, max_episode_steps: int | None = None) -> gym.Env:
-    kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
-    return gym.make(env_id, **kwargs)
+    from plas.envs import make  # gymnasium-robotics ids and dict observations, flattened as the data's
+
+    return make(env_id, max_episode_steps)
 
 
 def env_dims(env: gym.Env) -> tuple[int, int, float]:

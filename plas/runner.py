@@ -61,6 +61,13 @@ class Prepared:
     def _references(ds: DictConfig) -> tuple[float, float] | None:
         if ds.ref_min_score is not None:
             return float(ds.ref_min_score), float(ds.ref_max_score)
+        if ds.get("minari_id") and not ds.get("path"):  # the Minari dataset's metadata, else D4RL's by name
+            from plas.minari_source import references
+
+            found = references(ds)
+            if found is not None:
+                print(f"[plas] reference returns {found[0]} from the {found[1]}", flush=True)
+            return found[0] if found else None
         try:
             return reference_scores(str(ds.name))
         except KeyError:

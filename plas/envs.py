@@ -1,0 +1,203 @@
+"""Evaluation envs, including gymnasium-robotics ones, and the one flattening of dict observations used for both
+the data and the env (so a policy trained on a Minari dataset sees exactly the vector the env gives it)."""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import numpy as np
+
+ROBOTICS_HINT = "install the robotics extra: pip install -e '.[robotics]'"
+
+# The D4RL evaluation tasks of Tables 4-5, registered on top of gymnasium-robotics' maze and kitchen envs.
+# Mazes: D4RL's fixed goal cells (row, col of the maze_map; D4RL's maze2d/antmaze 'G' and antmaze's target),
+# antmaze also D4RL's fixed start cell; maze2d resets anywhere (as D4RL's maze2d). Reward/termination:
+# maze2d keeps going after reaching the goal (reward 1 per step there, as D4RL's maze2d), antmaze ends at the
+# goal (return = success, as D4RL's antmaze), kitchen removes each task when done and ends when all are done
+# (return = number of tasks done, as D4RL's kitchen).
+R, G = "r", "g"
+_UMAZE = [[1, 1, 1, 1, 1], [1, 0, 0, 0, 1], [1, 1, 1, 0, 1], [1, 0, 0, 0, 1], [1, 1, 1, 1, 1]]
+_MEDIUM = [[1, 1, 1, 1, 1, 1, 1, 1], [1, 0, 0, 1, 1, 0, 0, 1], [1, 0, 0, 1, 0, 0, 0, 1],
+           [1, 1, 0, 0, 0, 1, 1, 1], [1, 0, 0, 1, 0, 0, 0, 1], [1, 0, 1, 0, 0, 1, 0, 1],
+           [1, 0, 0, 0, 1, 0, 0, 1], [1, 1, 1, 1, 1, 1, 1, 1]]
+_LARGE = [[1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1], [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 1],
+          [1, 0, 1, 1, 0, 1, 0, 1, 0, 1, 0, 1], [1, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1],
+          [1, 0, 1, 1, 1, 1, 0, 1, 1, 1, 0, 1], [1, 0, 0, 1, 0, 1, 0, 0, 0, 0, 0, 1],
+          [1, 1, 0, 1, 0, 1, 0, 1, 0, 1, 1, 1], [1, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1],
+          [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]]
+
+
+def _with(maze: list[list], cells: dict[tuple[int, int], str]) -> list[list]:
+    out = [list(row) for row in maze]
+    for (r, c), v in cells.items():
+        if out[r][c] != 0:
+            raise ValueError(f"maze cell {(r, c)} is a wall")
+        out[r][c] = v
+    return out
+
+
+_KITCHEN_COMPLETE = ["microwave", "kettle", "light switch", "slide cabinet"]  # D4RL kitchen-complete/partial
+_KITCHEN_MIXED = ["microwave", "kettle", "bottom burner", "light switch"]  # D4RL kitchen-mixed
+
+# plas id -> (gymnasium-robotics base id, kwargs over the base's, D4RL's episode limit)
+PLAS_ENVS: dict[str, tuple[str, dict, int]] = {
+    "plas/PointMaze_UMaze_D4RL-v3": ("PointMaze_UMaze-v3", {"maze_map": _with(_UMAZE, {(1, 1): G}),
+                                                            "continuing_task": True, "reset_target": False}, 300),
+    "plas/PointMaze_Medium_D4RL-v3": ("PointMaze_Medium-v3", {"maze_map": _with(_MEDIUM, {(6, 6): G}),
+                                                              "continuing_task": True, "reset_target": False}, 600),
+    "plas/PointMaze_Large_D4RL-v3": ("PointMaze_Large-v3", {"maze_map": _with(_LARGE, {(7, 9): G}),
+                                                            "continuing_task": True, "reset_target": False}, 800),
+    "plas/AntMaze_UMaze_D4RL-v4": ("AntMaze_UMaze-v4", {"maze_map": _with(_UMAZE, {(1, 1): R, (3, 1): G}),
+                                                        "continuing_task": False}, 700),
+    "plas/AntMaze_Medium_D4RL-v4": ("AntMaze_Medium-v4", {"maze_map": _with(_MEDIUM, {(1, 1): R, (6, 6): G}),
+                                                          "continuing_task": False}, 1000),
+    "plas/AntMaze_Large_D4RL-v4": ("AntMaze_Large-v4", {"maze_map": _with(_LARGE, {(1, 1): R, (7, 9): G}),
+                                                        "continuing_task": False}, 1000),
+    "plas/FrankaKitchen_MicrowaveKettleLightSlider-v1": (
+        "FrankaKitchen-v1", {"tasks_to_complete": _KITCHEN_COMPLETE}, 280),
+    "plas/FrankaKitchen_MicrowaveKettleBottomBurnerLight-v1": (
+        "FrankaKitchen-v1", {"tasks_to_complete": _KITCHEN_MIXED}, 280),
+}
+
+
+_ROBOTICS_PREFIXES = ("plas/", "PointMaze", "AntMaze", "AdroitHand", "FrankaKitchen")
+
+
+def _ensure_registered(env_id: str) -> None:
+    """Register gymnasium-robotics' envs when an id needs them; an unknown id of another kind is left to
+    gym.make's own error."""
+    if env_id in gym.registry:
+        return
+    try:
+        register_robotics()
+    except RuntimeError:
+        if env_id.startswith(_ROBOTICS_PREFIXES):
+            raise
+
+
+def _mujoco_enum_fix() -> None:
+    """gymnasium-robotics 1.4.2's get_joint_qpos/qvel test `model.jnt_type[i] in (mjJNT_HINGE, mjJNT_SLIDE)`.
+    From mujoco 3.12 on (4.x included), `mjtJoint.__eq__(numpy.int32)` is False (only `numpy.int32 == enum`, the
+    other way round, is True), so `in` fails for every hinge and FrankaKitchen-v1 cannot be built. Where that is
+    the case, replace the two helpers with ones that compare plain ints (same addresses, same sizes)."""
+    import mujoco
+    from gymnasium_robotics.utils import mujoco_utils
+
+    hinge = mujoco.mjtJoint.mjJNT_HINGE
+    if np.int32(int(hinge)) in (hinge,) or getattr(mujoco_utils, "_plas_fixed", False):
+        return
+    kinds = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6), int(mujoco.mjtJoint.mjJNT_BALL): (4, 3),
+             int(mujoco.mjtJoint.mjJNT_HINGE): (1, 1), int(mujoco.mjtJoint.mjJNT_SLIDE): (1, 1)}
+
+    def joint(model, name):
+        joint_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        assert joint_id != -1, f"Joint with name '{name}' is not part of the model!"
+        return joint_id, kinds[int(model.jnt_type[joint_id])]
+
+    def get_joint_qpos(model, data, name):
+        joint_id, (nq, _) = joint(model, name)
+        start = model.jnt_qposadr[joint_id]
+        return data.qpos[start:start + nq].copy()
+
+    def get_joint_qvel(model, data, name):
+        joint_id, (_, nv) = joint(model, name)
+        start = model.jnt_dofadr[joint_id]
+        return data.qvel[start:start + nv].copy()
+
+    mujoco_utils.get_joint_qpos, mujoco_utils.get_joint_qvel = get_joint_qpos, get_joint_qvel
+    mujoco_utils._plas_fixed = True
+
+
+@functools.cache
+def register_robotics() -> None:
+    """Register gymnasium-robotics' envs and plas' D4RL task variants (once per process)."""
+    try:
+        import gymnasium_robotics
+    except ImportError:
+        raise RuntimeError(f"gymnasium-robotics is not installed ({ROBOTICS_HINT})") from None
+    gym.register_envs(gymnasium_robotics)
+    _mujoco_enum_fix()
+    for env_id, (base, kwargs, steps) in PLAS_ENVS.items():
+        if env_id not in gym.registry:
+            spec = gym.spec(base)
+            gym.register(env_id, entry_point=spec.entry_point, kwargs={**spec.kwargs, **kwargs},
+                         max_episode_steps=steps)
+
+
+# ---- one flattening for data and env -------------------------------------------------------------------------
+def obs_layout(space: gym.Space, prefix: str = "") -> list[tuple[str, tuple[int, ...]]]:
+    """(key path, shape) of every leaf, in the order they are flattened: a Dict space's own key order (Gymnasium
+    sorts the keys of a Dict built from a plain dict, e.g. achieved_goal, desired_goal, observation)."""
+    if isinstance(space, gym.spaces.Dict):
+        return [leaf for key, sub in space.spaces.items() for leaf in obs_layout(sub, f"{prefix}{key}/")]
+    if isinstance(space, gym.spaces.Box):
+        return [(prefix.rstrip("/") or "obs", tuple(space.shape))]
+    raise ValueError(f"observation space {space} is not a Box or a Dict of Boxes")
+
+
+def flatten_batch(space: gym.Space, obs) -> np.ndarray:
+    """(n, dim) float32 from n observations: an array (n, *shape) for a Box, a dict of such for a Dict space."""
+    if isinstance(space, gym.spaces.Dict):
+        missing = [k for k in space.spaces if k not in obs]
+        if missing:
+            raise ValueError(f"observation lacks key(s) {missing} of its space")
+        return np.concatenate([flatten_batch(sub, obs[key]) for key, sub in space.spaces.items()], axis=1)
+    arr = np.asarray(obs, dtype=np.float32)
+    return arr.reshape(len(arr), -1)
+
+
+def flat_dim(space: gym.Space) -> int:
+    return int(sum(np.prod(shape, dtype=int) for _, shape in obs_layout(space)))
+
+
+class FlattenDict(gym.ObservationWrapper):
+    """A Dict observation as the one vector `flatten_batch` makes of the same dict in the data."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._source = env.observation_space
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (flat_dim(self._source),), np.float32)
+
+    def observation(self, observation):
+        return flatten_batch(self._source, _add_batch_axis(observation))[0]
+
+
+def _add_batch_axis(obs):
+    if isinstance(obs, dict):
+        return {k: _add_batch_axis(v) for k, v in obs.items()}
+    return np.asarray(obs)[None]
+
+
+MINARI_PREFIX = "minari:"
+
+
+@functools.cache
+def _minari_eval_spec(minari_id: str, root: str) -> gym.envs.registration.EnvSpec:
+    from plas.minari_source import open_dataset
+
+    dataset = open_dataset(minari_id, minari_id)
+    # Minari keeps the env meant for evaluation apart from the one that collected the data, when they differ
+    return dataset._eval_env_spec or dataset.spec.env_spec
+
+
+def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True) -> gym.Env:
+    """The env for `env_id` (a Gymnasium id, a gymnasium-robotics id, one of PLAS_ENVS, or `minari:<dataset id>`
+    for the evaluation env that a local Minari dataset records) with D4RL's (or the given) episode limit; dict
+    observations flattened as the data's."""
+    kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    if env_id.startswith(MINARI_PREFIX):
+        from plas.minari_source import datasets_root
+
+        spec = _minari_eval_spec(env_id[len(MINARI_PREFIX):], str(datasets_root()))
+        _ensure_registered(spec.id)
+        env = gym.make(spec, **kwargs)
+    else:
+        _ensure_registered(env_id)
+        env = gym.make(env_id, **kwargs)
+    if flatten and isinstance(env.observation_space, gym.spaces.Dict):
+        env = FlattenDict(env)
+    return env
+
+
+__all__ = ["make", "flatten_batch", "obs_layout", "flat_dim", "FlattenDict", "PLAS_ENVS", "register_robotics"]
