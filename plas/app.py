@@ -26,7 +26,7 @@ def _discard_if_fresh(run_dir: Path) -> None:
         shutil.rmtree(run_dir, ignore_errors=True)
 
 
-def task(cfg: DictConfig) -> dict:
+def task(cfg: DictConfig, on_eval=None) -> dict:
     from plas.data import DatasetError
     from plas.runner import run
     from plas.settings import SettingError
@@ -34,7 +34,7 @@ def task(cfg: DictConfig) -> dict:
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     try:
-        summary = run(cfg, run_dir)
+        summary = run(cfg, run_dir, on_eval=on_eval)
     except (SettingError, DatasetError, ValueError) as e:
         if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
             raise
@@ -46,11 +46,19 @@ def task(cfg: DictConfig) -> dict:
     score = summary.get("final_normalized_score")
     print(f"[plas] {summary['status']}: dataset {summary['dataset']}, final return {summary['final_return']}, "
           f"normalized score {score if score is None else round(score, 2)}; results in {run_dir}", flush=True)
+    from plas.datasets import behaviour_line  # the data's own level, from the files' metadata, to compare
+
+    if line := behaviour_line(cfg.dataset, summary.get("dataset_files") or []):
+        print(f"[plas] {line}", flush=True)
     return summary
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig):
+    if HydraConfig.get().mode == RunMode.MULTIRUN:
+        from plas.sweep import multirun_job  # Optuna reporting and the sweep's summary table
+
+        return multirun_job(cfg, task)
     return task(cfg)
 
 

@@ -110,9 +110,18 @@ class Diverged(RuntimeError):
     pass
 
 
+class Pruned(Exception):
+    """Raised by an on_eval hook (an Optuna trial's pruner) to stop the run early: status `pruned`."""
+
+    def __init__(self, step: int, message: str):
+        super().__init__(message)
+        self.step = step
+
+
 class Run:
-    def __init__(self, cfg: DictConfig, run_dir: Path, prepared: Prepared):
+    def __init__(self, cfg: DictConfig, run_dir: Path, prepared: Prepared, on_eval=None):
         self.cfg, self.run_dir, self.p = cfg, Path(run_dir), prepared
+        self.on_eval = on_eval  # called as on_eval(step, eval_row, evaluation_index); may raise Pruned
         self.device = resolve_device(str(cfg.device))
         self.start = time.time()
         self.log_path = self.run_dir / "train_log.jsonl"
@@ -246,6 +255,8 @@ class Run:
                    "wall_seconds": round(time.time() - self.start, 3)}
             evals.append(row)
             self.write_eval_csv(evals)
+            if self.on_eval is not None:
+                self.on_eval(s, row, len(evals))
             score = row["normalized_score"]
             return f"eval={row['return_mean']:.1f}" + (f" ({score:.1f})" if score is not None else "")
 
@@ -283,6 +294,9 @@ class Run:
         except Diverged as e:
             print(f"[plas] {e}", flush=True)
             return self.summary("diverged", evals, cvae_reused, step, str(e), key)
+        except Pruned as e:
+            print(f"[plas] {e}", flush=True)
+            return self.summary("pruned", evals, cvae_reused, e.step, str(e), key)
         except BaseException as e:
             self.summary("failed", evals, cvae_reused, step, f"{type(e).__name__}: {e}", key)
             raise
@@ -298,14 +312,15 @@ def already_completed(run_dir: Path) -> dict | None:
     return None
 
 
-def run(cfg: DictConfig, run_dir: Path) -> dict:
-    """Validate and load (raising SettingError / DatasetError before anything is written), then train."""
+def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
+    """Validate and load (raising SettingError / DatasetError before anything is written), then train.
+    on_eval(step, eval_row, evaluation_index), if given, sees each evaluation and may raise Pruned."""
     done = already_completed(run_dir)
     if done is not None:
         print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
         return done
     prepared = Prepared(cfg)
-    return Run(cfg, run_dir, prepared).execute()
+    return Run(cfg, run_dir, prepared, on_eval).execute()
 
 
 def read_eval_csv(path: Path) -> list[dict]:

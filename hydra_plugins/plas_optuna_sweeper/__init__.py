@@ -1,0 +1,1 @@
+"""The plas Optuna sweeper plugin (`hydra/sweeper=plas_optuna`)."""

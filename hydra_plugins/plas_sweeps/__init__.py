@@ -1,0 +1,1 @@
+"""Hydra plugins of the plas project: the sweeps/ config root and the `list` (dry-run) launcher."""

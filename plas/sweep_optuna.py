@@ -1,0 +1,281 @@
+"""Optuna searches run by Hydra: the search space from Hydra's sweep syntax, the study (storage, sampler,
+pruner), the sweeper's ask-launch-tell loop, and the job-side hook that reports evaluations and prunes."""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import optuna
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
+from hydra.core.utils import JobStatus
+from omegaconf import DictConfig, OmegaConf
+from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
+from optuna.trial import TrialState
+
+log = logging.getLogger(__name__)
+# Heartbeats, retries and Trial(study, trial_id) are marked experimental; they are what multi-worker needs.
+warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+# Optuna's heartbeats are made for Study.optimize; the sweeper records them itself for its in-flight trials.
+warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+
+SWEEPER_TARGET = "hydra_plugins.plas_optuna_sweeper.optuna_sweeper.PlasOptunaSweeper"
+PRUNERS = {
+    "median": optuna.pruners.MedianPruner, "percentile": optuna.pruners.PercentilePruner,
+    "hyperband": optuna.pruners.HyperbandPruner, "successive_halving": optuna.pruners.SuccessiveHalvingPruner,
+    "threshold": optuna.pruners.ThresholdPruner, "nop": optuna.pruners.NopPruner,
+}
+SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomSampler,
+            "grid": optuna.samplers.GridSampler}
+# A trial whose job really ran and failed carries this user attribute; a trial failed by the heartbeat check
+# (its worker died) does not, so it does not count towards n_trials and is re-run.
+ERROR_ATTR = "plas_error"
+WORKER = f"{socket.gethostname()}:{os.getpid()}"  # which sweeper process ran a trial
+
+
+class SearchError(ValueError):
+    """A bad search setting, reported before any trial starts."""
+
+
+# ---- search space ------------------------------------------------------------------------------------
+def _distribution(key: str, override) -> BaseDistribution:
+    value = override._value  # the parsed sweep (ChoiceSweep / RangeSweep / IntervalSweep)
+    if isinstance(value, (ChoiceSweep, RangeSweep)):
+        return CategoricalDistribution(list(override.sweep_iterator()))
+    if isinstance(value, IntervalSweep):
+        log_scale = "log" in value.tags
+        if isinstance(value.start, int) and isinstance(value.end, int):
+            return IntDistribution(int(value.start), int(value.end), log=log_scale)
+        return FloatDistribution(float(value.start), float(value.end), log=log_scale)
+    raise SearchError(f"search parameter '{key}': unsupported sweep {override.input_line!r}")
+
+
+def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str, BaseDistribution], list[str]]:
+    """`hydra.sweeper.params` plus the command line (which wins for the same key): a sweep value
+    (`interval(0.25, 3)`, `choice(0.5, 1, 2, 3)`, `tag(log, interval(...))`, `range(...)`, `a,b,c`) is searched,
+    a plain value is passed unchanged to every trial."""
+    parser = OverridesParser.create()
+    merged: dict[str, str] = {}
+    for line in [f"{k}={v}" for k, v in (params or {}).items()] + list(arguments):
+        merged[parser.parse_override(line).get_key_element()] = line
+    space, fixed = {}, []
+    for key, line in merged.items():
+        override = parser.parse_override(line)
+        if override.is_sweep_override():
+            space[key] = _distribution(key, override)
+        else:
+            fixed.append(line)
+    if not space:
+        raise SearchError("the Optuna sweeper has nothing to search: give hydra.sweeper.params or a sweep on "
+                          "the command line, e.g. 'policy.max_latent_action=interval(0.25,3.0)'")
+    return space, fixed
+
+
+def _override_value(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str) and any(c in value for c in " ,'\"()[]{}=:"):
+        return "'" + value.replace("'", "\\'") + "'"
+    return str(value)
+
+
+# ---- study -------------------------------------------------------------------------------------------
+def _kwargs(node: DictConfig | dict) -> tuple[str, dict]:
+    d = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
+    return str(d.pop("name")), d
+
+
+def make_pruner(node) -> optuna.pruners.BasePruner:
+    name, kw = _kwargs(node)
+    if name not in PRUNERS:
+        raise SearchError(f"setting 'hydra.sweeper.pruner.name' must be one of {sorted(PRUNERS)}, got {name!r}")
+    return PRUNERS[name](**kw)
+
+
+def make_sampler(node, space: dict[str, BaseDistribution]) -> optuna.samplers.BaseSampler:
+    name, kw = _kwargs(node)
+    if name not in SAMPLERS:
+        raise SearchError(f"setting 'hydra.sweeper.sampler.name' must be one of {sorted(SAMPLERS)}, got {name!r}")
+    if name == "grid":
+        continuous = [k for k, d in space.items() if not isinstance(d, CategoricalDistribution)]
+        if continuous:
+            raise SearchError(f"the grid sampler needs discrete values (choice(...)), but {continuous} are ranges")
+        kw["search_space"] = {k: list(d.choices) for k, d in space.items()}
+    return SAMPLERS[name](**kw)
+
+
+def storage_url(storage: str | None, sweep_dir: Path) -> str:
+    """null = an SQLite file in the sweep directory (embedded: nothing to start)."""
+    if storage:
+        return str(storage)
+    return f"sqlite:///{(Path(sweep_dir) / 'optuna.db').resolve()}"
+
+
+def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: int | None = None,
+                 max_retries: int | None = None) -> optuna.storages.RDBStorage:
+    engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
+    retry = None
+    if heartbeat_interval and max_retries:
+        retry = optuna.storages.RetryFailedTrialCallback(max_retry=max_retries, inherit_intermediate_values=True)
+    return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
+                                      grace_period=grace_period, heartbeat_stale_trial_callback=retry)
+
+
+def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
+    return t.state in (TrialState.COMPLETE, TrialState.PRUNED) or (
+        t.state == TrialState.FAIL and ERROR_ATTR in t.user_attrs)
+
+
+# ---- the sweeper's loop ------------------------------------------------------------------------------
+class Search:
+    """Ask a batch of trials, launch them with whatever launcher is configured, tell Optuna the outcome;
+    until the study holds n_trials finished trials (COMPLETE, PRUNED or FAIL), counting other workers'."""
+
+    def __init__(self, sweeper, arguments: list[str]):
+        self.s = sweeper
+        cfg = sweeper.config
+        self.space, self.fixed = search_space(sweeper.params, arguments)
+        self.sweep_dir = Path(str(cfg.hydra.sweep.dir))
+        self.url = storage_url(sweeper.storage, self.sweep_dir)
+        self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
+        if int(sweeper.n_trials) < 1 or int(sweeper.n_jobs) < 1:
+            raise SearchError("settings 'hydra.sweeper.n_trials' and 'hydra.sweeper.n_jobs' must be >= 1")
+        self.sampler = make_sampler(sweeper.sampler, self.space)
+        self.pruner = make_pruner(sweeper.pruner)
+        self.storage = make_storage(self.url, sweeper.heartbeat_interval, sweeper.grace_period, sweeper.max_retries)
+        self.in_flight: set[int] = set()
+        self._stop = threading.Event()
+
+    def _heartbeats(self) -> None:
+        """Jobs do not heartbeat themselves (they may run on other machines): the sweeper, alive while its
+        trials run, does it for them; a dead sweeper's trials go stale and are failed (and retried)."""
+        while not self._stop.wait(max(1, int(self.s.heartbeat_interval) // 2)):
+            for trial_id in list(self.in_flight):
+                try:
+                    self.storage.record_heartbeat(trial_id)
+                except Exception as e:  # a transient database error must not kill the sweep
+                    log.warning(f"heartbeat for trial {trial_id} failed: {e}")
+
+    def run(self) -> list:
+        s = self.s
+        OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
+        study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
+                                    pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        print(f"[plas-optuna] study '{s.study_name}' in {self.url}: {len(study.trials)} trials so far, target "
+              f"{s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}", flush=True)
+        hb = None
+        if s.heartbeat_interval:
+            hb = threading.Thread(target=self._heartbeats, daemon=True)
+            hb.start()
+        results, poll = [], min(10, max(1, int(s.heartbeat_interval or 10)))
+        try:
+            while True:
+                if s.heartbeat_interval:
+                    optuna.storages.fail_stale_trials(study)
+                trials = study.get_trials(deepcopy=False)
+                done = sum(counts_towards_budget(t) for t in trials)
+                others = [t for t in trials if t.state == TrialState.RUNNING and t._trial_id not in self.in_flight]
+                want = int(s.n_trials) - done - len(others)
+                if want <= 0:
+                    if others and s.heartbeat_interval:  # wait: another worker's trials may yet fail and need a re-run
+                        time.sleep(poll)
+                        continue
+                    break
+                results.extend(self._batch(study, min(int(s.n_jobs), want)))
+        finally:
+            self._stop.set()
+            if hb is not None:
+                hb.join(timeout=5)
+        self._report(study)
+        return results
+
+    def _batch(self, study: optuna.Study, n: int) -> list:
+        trials = [study.ask(self.space) for _ in range(n)]
+        batch = []
+        for trial in trials:
+            self.in_flight.add(trial._trial_id)  # no public accessor; Trial(study, trial_id) needs it
+            trial.set_user_attr("plas_worker", WORKER)
+            retried = optuna.storages.RetryFailedTrialCallback.retried_trial_number(
+                self.storage.get_trial(trial._trial_id))
+            # a retried trial (its worker died) runs in the original trial's directory and resumes its checkpoint
+            dir_number = trial.number if retried is None else retried
+            overrides = [f"{k}={_override_value(v)}" for k, v in trial.params.items()] + self.fixed + [
+                f"hydra.sweeper.trial_id={trial._trial_id}", f"hydra.sweep.subdir=trial-{dir_number:04d}",
+                f"hydra.sweeper.storage={_override_value(self.url)}",
+                f"hydra.sweeper.study_name={_override_value(str(self.s.study_name))}"]
+            batch.append(overrides)
+        returns = self.s.launcher.launch(batch, initial_job_idx=trials[0].number)
+        for trial, ret in zip(trials, returns, strict=True):
+            self._tell(study, trial, ret)
+            self.in_flight.discard(trial._trial_id)
+        return list(returns)
+
+    def _tell(self, study: optuna.Study, trial: optuna.trial.Trial, ret) -> None:
+        objective = str(self.s.objective)
+        if ret.status != JobStatus.COMPLETED:
+            error = f"{type(ret._return_value).__name__}: {ret._return_value}"  # the job's exception
+        else:
+            summary = ret.return_value if isinstance(ret.return_value, dict) else {}
+            status = summary.get("status")
+            if status == "pruned":
+                study.tell(trial, state=TrialState.PRUNED, skip_if_finished=True)
+                print(f"[plas-optuna] trial {trial.number} {trial.params}: pruned", flush=True)
+                return
+            value = summary.get(objective)
+            if status == "completed" and value is not None:
+                study.tell(trial, float(value), skip_if_finished=True)
+                print(f"[plas-optuna] trial {trial.number} {trial.params}: {objective} = {value:.3f}", flush=True)
+                return
+            error = (summary.get("error") or f"status {status!r}") if status != "completed" else (
+                f"the run has no '{objective}' (no evaluation, or no reference returns for normalising)")
+        trial.set_user_attr(ERROR_ATTR, error[:2000])
+        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+        print(f"[plas-optuna] trial {trial.number} {trial.params}: failed ({error.splitlines()[0][:300]})",
+              flush=True)
+
+    def _report(self, study: optuna.Study) -> None:
+        df = study.trials_dataframe(attrs=("number", "value", "state", "params", "user_attrs", "duration"))
+        df.to_csv(self.sweep_dir / "trials.csv", index=False)
+        try:
+            best = study.best_trial
+            print(f"[plas-optuna] best of {len(study.trials)} trials: #{best.number} {best.params} "
+                  f"-> {best.value:.3f}; all trials in {self.sweep_dir / 'trials.csv'}", flush=True)
+        except ValueError:
+            print(f"[plas-optuna] no completed trial yet; trials in {self.sweep_dir / 'trials.csv'}", flush=True)
+
+
+# ---- the job's side ----------------------------------------------------------------------------------
+def trial_hook(hc: DictConfig) -> Callable[[int, dict, int], None] | None:
+    """For a job launched by the Optuna sweeper: a callback for each evaluation that reports it to the job's
+    trial and raises plas.runner.Pruned when the pruner says stop. None for any other job."""
+    sw = hc.sweeper
+    if sw.get("_target_") != SWEEPER_TARGET or sw.get("trial_id") is None:
+        return None
+    from plas.runner import Pruned
+
+    # The same pruner as the sweeper's: a study loaded without one silently gets Optuna's default MedianPruner.
+    study = optuna.load_study(study_name=str(sw.study_name), storage=make_storage(str(sw.storage)),
+                              pruner=make_pruner(sw.pruner))
+    trial = optuna.trial.Trial(study, int(sw.trial_id))
+    column = "return_mean" if str(sw.objective).endswith("return") else "normalized_score"
+
+    def on_eval(step: int, row: dict, index: int) -> None:
+        # Pruner steps count evaluations (index 1, 2, ...; it continues after a resume), so n_warmup_steps and
+        # Hyperband's resources are in evaluations, not policy steps.
+        value = row.get(column)
+        if value is None:
+            return
+        trial.report(float(value), index)
+        if trial.should_prune():
+            raise Pruned(step, f"pruned by {type(study.pruner).__name__} after evaluation {index} "
+                               f"(policy step {step}, {column} {value:.3f})")
+
+    return on_eval

@@ -1,0 +1,22 @@
+# @package _global_
+# An Optuna search over max latent action for one dataset and seed (default: a continuous range), maximising
+# the final normalised score; trials report every evaluation and the median pruner stops bad ones early.
+#   plas -m +sweep=optuna-mla dataset=hopper-medium seed=0
+#   the paper's discrete values:  ... hydra/sweeper/sampler=grid 'policy.max_latent_action=choice(0.5,1,2,3)'
+#   several workers / machines:   ... hydra.sweeper.storage=postgresql://user@host/optuna  (run it N times)
+# Re-running the same command continues the study (same name and storage) up to n_trials.
+defaults:
+  - override /hydra/sweeper: plas_optuna
+
+hydra:
+  sweeper:
+    study_name: mla-${dataset.name}-seed${seed}
+    objective: final_normalized_score
+    direction: maximize
+    n_trials: 20
+    n_jobs: 1
+    params:
+      policy.max_latent_action: interval(0.25, 3.0)
+  sweep:
+    # fixed per study, so the SQLite file (optuna.db here) and the trial directories are found again
+    dir: outputs/optuna/${hydra.sweeper.study_name}

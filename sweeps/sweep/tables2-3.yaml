@@ -1,0 +1,19 @@
+# @package _global_
+# Tables 2-3 (appendix B): the 13 MuJoCo datasets x {Latent, Latent+P} x 3 seeds = 78 jobs.
+# hopper-medium-expert is D4RL's file (the paper's "(a)"), hopper-medium-expert-b the paper's (b).
+# Latent = perturbation=eps0; Latent+P = perturbation=eps0.05 (the paper does not state its epsilon;
+# 0.05 is what the original code's README used). Max latent action is each dataset's default.
+#   list:  plas -m +sweep=tables2-3 hydra/launcher=list
+hydra:
+  sweeper:
+    params:
+      dataset: halfcheetah-random,halfcheetah-medium,halfcheetah-medium-replay,halfcheetah-medium-expert,hopper-random,hopper-medium,hopper-medium-replay,hopper-medium-expert-b,walker2d-random,walker2d-medium,walker2d-medium-replay,walker2d-medium-expert,hopper-medium-expert
+      perturbation: eps0,eps0.05
+      seed: 0,1,2
+  sweep:
+    dir: outputs/sweeps/tables2-3
+    subdir: ${dataset.name}/${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [sweep, dataset, dataset.path]
