@@ -3,6 +3,7 @@ from metadata, a missing id (one line), and the Hydra spelling `dataset=minari d
 
 from __future__ import annotations
 
+import json
 import subprocess
 from types import SimpleNamespace
 
@@ -141,3 +142,22 @@ def test_a_missing_minari_id_fails_with_one_clear_line(tmp_path, plas_env):
     assert len(lines) == 1, proc.stderr
     assert "Minari dataset 'D4RL/nothing/here-v0' not found at" in lines[0] and "never downloads" in lines[0]
     assert not run_dir.exists()
+
+
+def test_plas_trains_on_a_local_minari_dataset_by_its_id(tmp_path, plas_env, monkeypatch):
+    """The command line spelling: `plas dataset=minari dataset.minari_id=...`, evaluated in the dataset's own env."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    plas_env["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
+    made = make_random_dataset("mujoco/hopper/medium-v0", "Hopper-v5", episodes=3, max_episode_steps=20)
+    expected = sum(len(e.actions) - (not e.terminations[-1]) for e in made.iterate_episodes())  # qlearning
+    run_dir = tmp_path / "run"
+    proc = subprocess.run(PLAS + ["dataset=minari", "dataset.minari_id=mujoco/hopper/medium-v0", "experiment=debug",
+                                  "cvae.steps=4", "policy.steps=4", "eval.every=4", "eval.episodes=1", "eval.last_k=1",
+                                  "checkpoint.every=4", "log.every=2", f"hydra.run.dir={run_dir}"],
+                          env=plas_env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "reference returns (-20.272305, 3234.3) from the D4RL reference returns of hopper-medium" in proc.stdout
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["transitions"] == expected and s["dataset_files"] == [str(tmp_path / "minari/mujoco/hopper/medium-v0")]
+    assert s["status"] == "completed" and s["env_id"] == "minari:mujoco/hopper/medium-v0"
+    assert s["final_normalized_score"] == pytest.approx(100 * (s["final_return"] + 20.272305) / (3234.3 + 20.272305))
