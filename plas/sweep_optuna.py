@@ -33,8 +33,18 @@ PRUNERS = {
     "hyperband": optuna.pruners.HyperbandPruner, "successive_halving": optuna.pruners.SuccessiveHalvingPruner,
     "threshold": optuna.pruners.ThresholdPruner, "nop": optuna.pruners.NopPruner,
 }
+
+
+class AskTellGridSampler(optuna.samplers.GridSampler):
+    """Optuna's GridSampler calls study.stop() once the grid is used up, which only works inside
+    study.optimize; the sweeper asks and tells, and checks is_exhausted() itself before each ask."""
+
+    def after_trial(self, study, trial, state, values) -> None:
+        pass
+
+
 SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomSampler,
-            "grid": optuna.samplers.GridSampler}
+            "grid": AskTellGridSampler}
 # A trial whose job really ran and failed carries this user attribute; a trial failed by the heartbeat check
 # (its worker died) does not, so it does not count towards n_trials and is re-run.
 ERROR_ATTR = "plas_error"
@@ -52,7 +62,7 @@ def _distribution(key: str, override) -> BaseDistribution:
         return CategoricalDistribution(list(override.sweep_iterator()))
     if isinstance(value, IntervalSweep):
         log_scale = "log" in value.tags
-        if isinstance(value.start, int) and isinstance(value.end, int):
+        if "int" in value.tags:  # Hydra parses interval bounds as floats; tag(int, interval(8, 64)) for integers
             return IntDistribution(int(value.start), int(value.end), log=log_scale)
         return FloatDistribution(float(value.start), float(value.end), log=log_scale)
     raise SearchError(f"search parameter '{key}': unsupported sweep {override.input_line!r}")
@@ -60,7 +70,8 @@ def _distribution(key: str, override) -> BaseDistribution:
 
 def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str, BaseDistribution], list[str]]:
     """`hydra.sweeper.params` plus the command line (which wins for the same key): a sweep value
-    (`interval(0.25, 3)`, `choice(0.5, 1, 2, 3)`, `tag(log, interval(...))`, `range(...)`, `a,b,c`) is searched,
+    (`interval(0.25, 3)`, `choice(0.5, 1, 2, 3)`, `tag(log, interval(...))`, `tag(int, interval(...))`,
+    `range(...)`, `a,b,c`) is searched,
     a plain value is passed unchanged to every trial."""
     parser = OverridesParser.create()
     merged: dict[str, str] = {}
@@ -154,6 +165,20 @@ class Search:
         self.in_flight: set[int] = set()
         self._stop = threading.Event()
 
+    def _check_same_space(self, study: optuna.Study) -> None:
+        """A continued study must search the same space (Optuna refuses a changed distribution mid-study)."""
+        for t in study.get_trials(deepcopy=False):
+            for key, dist in t.distributions.items():
+                if key not in self.space:
+                    continue
+                try:
+                    optuna.distributions.check_distribution_compatibility(dist, self.space[key])
+                except ValueError:
+                    raise SearchError(
+                        f"study '{self.s.study_name}' in {self.url} searched '{key}' over {dist}, this command over "
+                        f"{self.space[key]}: keep the search space to continue the study, or set a new "
+                        "hydra.sweeper.study_name") from None
+
     def _heartbeats(self) -> None:
         """Jobs do not heartbeat themselves (they may run on other machines): the sweeper, alive while its
         trials run, does it for them; a dead sweeper's trials go stale and are failed (and retried)."""
@@ -169,6 +194,7 @@ class Search:
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
         study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
                                     pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        self._check_same_space(study)
         print(f"[plas-optuna] study '{s.study_name}' in {self.url}: {len(study.trials)} trials so far, target "
               f"{s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}", flush=True)
         hb = None
@@ -189,6 +215,9 @@ class Search:
                         time.sleep(poll)
                         continue
                     break
+                if isinstance(self.sampler, optuna.samplers.GridSampler) and self.sampler.is_exhausted(study):
+                    print("[plas-optuna] every grid point has been tried", flush=True)
+                    break
                 results.extend(self._batch(study, min(int(s.n_jobs), want)))
         finally:
             self._stop.set()
@@ -198,7 +227,11 @@ class Search:
         return results
 
     def _batch(self, study: optuna.Study, n: int) -> list:
-        trials = [study.ask(self.space) for _ in range(n)]
+        trials = []
+        for _ in range(n):
+            if trials and isinstance(self.sampler, optuna.samplers.GridSampler) and self.sampler.is_exhausted(study):
+                break  # the grid has fewer points left than the batch has places
+            trials.append(study.ask(self.space))
         batch = []
         for trial in trials:
             self.in_flight.add(trial._trial_id)  # no public accessor; Trial(study, trial_id) needs it

@@ -10,7 +10,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
 from conftest import PLAS, write_d4rl_file
 
 
@@ -64,6 +63,7 @@ def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_
     assert len(list((tmp_path / "cvae_cache").glob("cvae-*.pt"))) == 1
 
 
+@pytest.mark.slow  # about 40 s here: submitit starts and polls a process per job
 def test_submitit_local_runs_the_sweep(tmp_path, plas_env):
     cmd = tiny_sweep(tmp_path, "max_latent_action=mla0.5,mla3", "hydra/launcher=submitit_local",
                      "hydra.launcher.timeout_min=10", "hydra.launcher.cpus_per_task=1")

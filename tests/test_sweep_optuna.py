@@ -1,0 +1,130 @@
+"""The Optuna sweeper (`hydra/sweeper=plas_optuna`): the search space from Hydra's syntax, the job-side hook that
+reports evaluations and prunes, and real searches on SQLite: pruning, a failing trial, resume."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import optuna
+import pytest
+from conftest import PLAS, write_d4rl_file
+from omegaconf import OmegaConf
+from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+from optuna.trial import TrialState
+
+from plas.runner import Pruned
+from plas.sweep_optuna import (
+    ERROR_ATTR,
+    SWEEPER_TARGET,
+    SearchError,
+    make_pruner,
+    make_sampler,
+    make_storage,
+    search_space,
+    trial_hook,
+)
+
+
+def test_search_space_from_hydra_sweep_syntax():
+    space, fixed = search_space({"policy.max_latent_action": "interval(0.25, 3.0)", "policy.actor_lr": "1e-4"},
+                                ["policy.critic_lr=tag(log, interval(1e-5, 1e-2))", "seed=3",
+                                 "policy.batch_size=range(64, 257, 64)", "perturbation=eps0,eps0.05"])
+    assert space["policy.max_latent_action"] == FloatDistribution(0.25, 3.0)
+    assert space["policy.critic_lr"] == FloatDistribution(1e-5, 1e-2, log=True)
+    assert space["policy.batch_size"] == CategoricalDistribution([64, 128, 192, 256])
+    assert space["perturbation"] == CategoricalDistribution(["eps0", "eps0.05"])
+    assert fixed == ["policy.actor_lr=1e-4", "seed=3"]
+    # the command line wins over the config's params for the same key
+    space, _ = search_space({"policy.max_latent_action": "interval(0.25, 3.0)"},
+                            ["policy.max_latent_action=choice(0.5,1,2,3)"])
+    assert space == {"policy.max_latent_action": CategoricalDistribution([0.5, 1, 2, 3])}
+    assert search_space({}, ["cvae.steps=tag(int, interval(10, 20))"])[0]["cvae.steps"] == IntDistribution(10, 20)
+    with pytest.raises(SearchError, match="nothing to search"):
+        search_space({}, ["seed=0"])
+
+
+def test_pruners_and_samplers_are_optunas_own():
+    p = make_pruner({"name": "median", "n_startup_trials": 2, "n_warmup_steps": 1, "interval_steps": 1})
+    assert isinstance(p, optuna.pruners.MedianPruner)
+    assert isinstance(make_pruner({"name": "hyperband", "min_resource": 1, "max_resource": "auto",
+                                   "reduction_factor": 3}), optuna.pruners.HyperbandPruner)
+    with pytest.raises(SearchError, match="hydra.sweeper.pruner.name"):
+        make_pruner({"name": "nonsense"})
+    grid = make_sampler({"name": "grid", "seed": 0}, {"m": CategoricalDistribution([0.5, 1.0])})
+    assert isinstance(grid, optuna.samplers.GridSampler)
+    with pytest.raises(SearchError, match="grid sampler needs discrete"):
+        make_sampler({"name": "grid", "seed": 0}, {"m": FloatDistribution(0.1, 1.0)})
+
+
+def test_the_job_hook_reports_and_a_median_pruner_stops_a_worse_trial(tmp_path):
+    url = f"sqlite:///{tmp_path / 'optuna.db'}"
+    pruner = {"name": "median", "n_startup_trials": 1, "n_warmup_steps": 0, "interval_steps": 1}
+    study = optuna.create_study(study_name="s", storage=make_storage(url), direction="maximize",
+                                pruner=make_pruner(pruner))
+    first = study.ask()
+    for i, v in enumerate([10.0, 12.0, 14.0], 1):
+        first.report(v, i)
+    study.tell(first, 14.0)
+
+    def hc(trial):
+        return OmegaConf.create({"sweeper": {"_target_": SWEEPER_TARGET, "trial_id": trial._trial_id,
+                                             "storage": url, "study_name": "s", "pruner": pruner,
+                                             "objective": "final_normalized_score"}})
+
+    good, bad = study.ask(), study.ask()
+    report_good, report_bad = trial_hook(hc(good)), trial_hook(hc(bad))
+    report_good(5000, {"normalized_score": 11.0}, 1)  # above the median at evaluation 1: goes on
+    with pytest.raises(Pruned, match="MedianPruner after evaluation 1"):
+        report_bad(5000, {"normalized_score": 3.0}, 1)
+    assert study.trials[1].intermediate_values == {1: 11.0}
+    assert study.trials[2].intermediate_values == {1: 3.0}
+    assert trial_hook(OmegaConf.create({"sweeper": {"_target_": "other", "trial_id": None}})) is None
+
+
+def search_cmd(tmp_path: Path, *extra: str) -> list[str]:
+    data = tmp_path / "data" / "hopper.hdf5"
+    if not data.is_file():
+        write_d4rl_file(data)
+    return [*PLAS, "-m", "+sweep=optuna-mla", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
+            "seed=0", "eval.episodes=1", f"hydra.sweep.dir={tmp_path / 'search'}", *extra]
+
+
+def load(tmp_path: Path, name: str = "mla-hopper-medium-seed0") -> optuna.Study:
+    return optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path / 'search' / 'optuna.db'}")
+
+
+def test_sqlite_search_prunes_records_a_failed_trial_goes_on_and_resumes(tmp_path, plas_env):
+    # Grid over two values: 0.5 runs and is pruned at its first evaluation (threshold far above any score);
+    # -1.0 is an invalid setting: that trial fails, and the search goes on.
+    cmd = search_cmd(tmp_path, "hydra/sweeper/sampler=grid", "policy.max_latent_action=choice(0.5,-1.0)",
+                     "hydra/sweeper/pruner=threshold", "hydra.sweeper.pruner.lower=1e6", "hydra.sweeper.n_trials=2")
+    r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    study = load(tmp_path)
+    by_value = {t.params["policy.max_latent_action"]: t for t in study.trials}
+    assert set(by_value) == {0.5, -1.0}
+    pruned, failed = by_value[0.5], by_value[-1.0]
+    assert pruned.state == TrialState.PRUNED and list(pruned.intermediate_values) == [1]
+    assert failed.state == TrialState.FAIL and "policy.max_latent_action" in failed.user_attrs[ERROR_ATTR]
+    run = json.loads((tmp_path / "search" / f"trial-{pruned.number:04d}" / "summary.json").read_text())
+    assert run["status"] == "pruned" and run["policy_steps_done"] == 25 < run["policy_steps"] == 50
+    assert "ThresholdPruner" in run["error"]
+    trials_csv = (tmp_path / "search" / "trials.csv").read_text()
+    assert "PRUNED" in trials_csv and "FAIL" in trials_csv
+    assert "2 jobs: 1 failed, 1 pruned" in (tmp_path / "search" / "summary.md").read_text()
+
+    # Re-running the same command continues the study: nothing is re-run, and the used-up grid adds nothing.
+    first_summary = (tmp_path / "search" / f"trial-{pruned.number:04d}" / "summary.json").read_text()
+    r2 = subprocess.run([*cmd[:-1], "hydra.sweeper.n_trials=3"], env=plas_env, capture_output=True, text=True,
+                        timeout=600)
+    assert r2.returncode == 0, r2.stderr[-3000:]
+    assert "2 trials so far, target 3" in r2.stdout and "every grid point has been tried" in r2.stdout
+    assert [(t.number, t.state) for t in load(tmp_path).trials] == [(t.number, t.state) for t in study.trials]
+    assert (tmp_path / "search" / f"trial-{pruned.number:04d}" / "summary.json").read_text() == first_summary
+    # A different search space cannot continue this study: one clear line, no trial started.
+    r3 = subprocess.run(search_cmd(tmp_path, "hydra.sweeper.n_trials=3"), env=plas_env, capture_output=True,
+                        text=True, timeout=600)
+    assert r3.returncode != 0 and "keep the search space to continue the study" in r3.stderr
+    assert len(load(tmp_path).trials) == 2
