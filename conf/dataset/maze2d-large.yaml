@@ -1,7 +1,7 @@
 # @package _global_
 # D4RL maze2d-large-v1 (appendix Tables 4-5): data from Minari's D4RL/pointmaze/large-v2, read from the local Minari folder
 # ($MINARI_DATASETS_PATH or ~/.minari/datasets; never downloaded); evaluated in plas/PointMaze_Large_D4RL-v3
-# (800 steps, D4RL's limit). D4RL maze2d-large-v1 has 4,000,000 (Minari's: 1,000,000) transitions: not under 1e6, so the paper's CVAE (750, 750).
+# (800 steps, D4RL's limit). D4RL maze2d-large-v1 has 4,000,000 transitions: not under 1e6, so the paper's CVAE (750, 750).
 # D4RL's own HDF5 files are refused (see hdf5_mismatch).
 dataset:
   name: maze2d-large

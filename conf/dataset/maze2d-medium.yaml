@@ -1,7 +1,7 @@
 # @package _global_
 # D4RL maze2d-medium-v1 (appendix Tables 4-5): data from Minari's D4RL/pointmaze/medium-v2, read from the local Minari folder
 # ($MINARI_DATASETS_PATH or ~/.minari/datasets; never downloaded); evaluated in plas/PointMaze_Medium_D4RL-v3
-# (600 steps, D4RL's limit). D4RL maze2d-medium-v1 has 2,000,000 (Minari's: 1,000,000) transitions: not under 1e6, so the paper's CVAE (750, 750).
+# (600 steps, D4RL's limit). D4RL maze2d-medium-v1 has 2,000,000 transitions: not under 1e6, so the paper's CVAE (750, 750).
 # D4RL's own HDF5 files are refused (see hdf5_mismatch).
 dataset:
   name: maze2d-medium
