@@ -131,10 +131,23 @@ DOMAINS = [  # dataset config, env the data is collected in, Minari metadata ref
 @pytest.mark.parametrize("name,env_id,meta_refs,d4rl_refs", DOMAINS, ids=[d[0] for d in DOMAINS])
 def test_each_domain_trains_and_evaluates_end_to_end(tmp_path, monkeypatch, name, env_id, meta_refs, d4rl_refs):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    steps = 12
+    run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps=12, eval_episodes=1, train_steps=4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,env_id,meta_refs,d4rl_refs", DOMAINS, ids=[d[0] for d in DOMAINS])
+def test_each_domain_with_d4rl_episode_limits(tmp_path, monkeypatch, name, env_id, meta_refs, d4rl_refs):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    limit = compose_cfg([f"dataset={name}"]).dataset.max_episode_steps
+    run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps=limit, eval_episodes=2, train_steps=50)
+
+
+def run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps, eval_episodes, train_steps):
+    steps = episode_steps
     extra = {"ref_min_score": meta_refs[0], "ref_max_score": meta_refs[1]} if meta_refs else {}
-    cfg = compose_cfg([f"dataset={name}", "experiment=debug", "cvae.steps=4", "policy.steps=4", "eval.every=4",
-                       "eval.episodes=1", "eval.last_k=1", "log.every=2", "checkpoint.every=4",
+    cfg = compose_cfg([f"dataset={name}", "experiment=debug", f"cvae.steps={train_steps}",
+                       f"policy.steps={train_steps}", f"eval.every={train_steps}", f"eval.episodes={eval_episodes}",
+                       "eval.last_k=1", "log.every=2", f"checkpoint.every={train_steps}",
                        f"dataset.max_episode_steps={steps}", f"cvae_cache_dir={tmp_path / 'cache'}"])
     made = make_random_dataset(cfg.dataset.minari_id, env_id, episodes=2, max_episode_steps=steps, seed=11, **extra)
     episodes = list(made.iterate_episodes())
@@ -149,13 +162,13 @@ def test_each_domain_trains_and_evaluates_end_to_end(tmp_path, monkeypatch, name
     on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert on_disk == summary
     rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
-    assert len(rows) == 1 and int(rows[0]["episodes"]) == 1
+    assert len(rows) == 1 and int(rows[0]["episodes"]) == eval_episodes
     lo, hi = meta_refs or d4rl_refs
     expect_transitions = sum(len(e.actions) - (not e.terminations[-1]) for e in episodes)  # qlearning
     assert summary["status"] == "completed" and summary["dataset"] == name
     assert summary["env_id"] == cfg.dataset.env_id and summary["transitions"] == expect_transitions
     assert summary["dataset_files"] == [str(Path(tmp_path / "minari" / cfg.dataset.minari_id))]
-    assert summary["policy_steps_done"] == 4 and summary["final_return"] == pytest.approx(float(rows[0]["return_mean"]))
+    assert summary["policy_steps_done"] == train_steps and summary["final_return"] == pytest.approx(float(rows[0]["return_mean"]))
     assert summary["final_normalized_score"] == pytest.approx(100 * (summary["final_return"] - lo) / (hi - lo))
     if name.startswith(("antmaze", "kitchen")):  # success counts
         assert summary["final_return"] == int(summary["final_return"]) and 0 <= summary["final_return"] <= 4
