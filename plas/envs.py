@@ -201,3 +201,27 @@ def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True
 
 
 __all__ = ["make", "flatten_batch", "obs_layout", "flat_dim", "FlattenDict", "PLAS_ENVS", "register_robotics"]
+
+
+def steps_per_second(env_id: str, steps: int = 2000, seed: int = 0) -> float:
+    """Random-action steps per second of the env as plas evaluates in it (flattened observations)."""
+    import time
+
+    env = make(env_id, None)
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    return steps / (time.perf_counter() - start)
+
+
+if __name__ == "__main__":  # python -m plas.envs [ENV_ID ...]: how fast each eval env steps here
+    import sys
+
+    for name in sys.argv[1:] or ["plas/PointMaze_UMaze_D4RL-v3", "plas/AntMaze_UMaze_D4RL-v4", "AdroitHandDoor-v1",
+                                 "plas/FrankaKitchen_MicrowaveKettleBottomBurnerLight-v1"]:
+        print(f"{name}: {steps_per_second(name):.0f} random steps/s", flush=True)
