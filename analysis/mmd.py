@@ -143,7 +143,11 @@ def plot(df: pd.DataFrame, figure: str, s: Settings) -> plt.Figure:
             ax.plot(best.x, best.mmd, "v", color="black", ms=5)
             for ref in ((1.0,) if figure == "figure8" else (-1.5, 1.5)):
                 ax.axvline(ref, color="grey", ls=":", lw=0.8)
-            ax.set_title(f"{name}, sigma={sigma:g}\nmin at x={best.x:.2f}", fontsize=8)
+            twin = figure == "figure9" and abs(best.x) > 1e-9  # the curve is symmetric: minima at +-x
+            if twin:
+                ax.plot(-best.x, best.mmd, "v", color="black", ms=5)
+            where = f"\u00b1{abs(best.x):.2f}" if twin else f"{best.x:.2f}"
+            ax.set_title(f"{name}, sigma={sigma:g}\nmin at x={where}", fontsize=8)
             ax.set_xlabel("x" if i == len(KERNELS) - 1 else "")
             ax.set_ylabel("MMD loss" if j == 0 else "")
             ax.tick_params(labelsize=7)
@@ -168,6 +172,7 @@ def run(out: Path, s: Settings) -> str:
         lines.append(f"  wrote {path}")
     mins = df.loc[df.groupby(["figure", "kernel", "sigma"]).mmd.idxmin(), ["figure", "kernel", "sigma", "x"]]
     for _, m in mins[mins.figure == "figure9"].iterrows():
-        lines.append(f"  figure9 {m.kernel} sigma={m.sigma:g}: minimum at x={m.x:.2f}")
+        where = f"+-{abs(m.x):.2f}" if abs(m.x) > 1e-9 else "0.00"
+        lines.append(f"  figure9 {m.kernel} sigma={m.sigma:g}: minimum at x={where}")
     lines.append(f"  wrote {out / 'mmd.csv'}")
     return "\n".join(lines)
