@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import socket
 import threading
 import time
@@ -14,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import optuna
+import sqlalchemy.exc
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
 from hydra.core.utils import JobStatus
@@ -136,8 +138,17 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
     retry = None
     if heartbeat_interval and max_retries:
         retry = optuna.storages.RetryFailedTrialCallback(max_retry=max_retries, inherit_intermediate_values=True)
-    return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
-                                      grace_period=grace_period, heartbeat_stale_trial_callback=retry)
+    for attempt in range(6):
+        try:
+            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
+                                              grace_period=grace_period, heartbeat_stale_trial_callback=retry)
+        except sqlalchemy.exc.DBAPIError:
+            # Workers starting together on a fresh database race to create Optuna's tables (PostgreSQL:
+            # duplicate type "studydirection"); the loser finds them made on its next try.
+            if attempt == 5:
+                raise
+            time.sleep(0.5 + random.random())
+    raise AssertionError("unreachable")
 
 
 def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:

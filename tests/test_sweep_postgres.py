@@ -1,0 +1,103 @@
+"""Several Optuna workers on one study, against a real PostgreSQL server that the test starts on a free loopback
+port and stops (and, marked slow, the same on one SQLite file): shared trials, a failing trial, resume."""
+
+from __future__ import annotations
+
+import os
+import pwd
+import shutil
+import socket
+import subprocess
+import tempfile
+from pathlib import Path
+
+import optuna
+import pytest
+from conftest import PLAS, write_d4rl_file
+from optuna.trial import TrialState
+
+from plas.sweep_optuna import ERROR_ATTR, counts_towards_budget
+
+GRID = (0.5, 1.0, 2.0, 3.0, -1.0)  # -1.0 is an invalid max latent action: that trial fails
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def postgres_url():
+    """A throw-away PostgreSQL cluster (initdb) served on 127.0.0.1:<free port>, stopped afterwards."""
+    if shutil.which("initdb") is None or shutil.which("pg_ctl") is None:
+        if os.environ.get("PLAS_REQUIRE_POSTGRES"):
+            pytest.fail("PLAS_REQUIRE_POSTGRES is set but initdb/pg_ctl are not on PATH")
+        pytest.skip("PostgreSQL's initdb/pg_ctl are not on PATH (CI sets PLAS_REQUIRE_POSTGRES)")
+    base = Path(tempfile.mkdtemp(prefix="plas-pg-"))  # directly in /tmp: the server's user must reach it
+    as_user: list[str] = []
+    if os.geteuid() == 0:  # postgres refuses to run as root: run it as an unprivileged user
+        nobody = pwd.getpwnam("nobody")
+        os.chown(base, nobody.pw_uid, nobody.pw_gid)
+        as_user = ["runuser", "-u", "nobody", "--"]
+    data, port = base / "data", _free_port()
+    subprocess.run([*as_user, "initdb", "-D", str(data), "-U", "plas", "--auth=trust", "--no-sync", "-E", "UTF8"],
+                   check=True, capture_output=True, timeout=120)
+    subprocess.run([*as_user, "pg_ctl", "-D", str(data), "-l", str(base / "server.log"), "-w", "-t", "60", "-o",
+                    f"-p {port} -k {base} -c listen_addresses=127.0.0.1 -c fsync=off", "start"],
+                   check=True, capture_output=True, timeout=120)
+    try:
+        yield f"postgresql+psycopg2://plas@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*as_user, "pg_ctl", "-D", str(data), "-m", "immediate", "-w", "stop"], capture_output=True,
+                       timeout=60)
+        shutil.rmtree(base, ignore_errors=True)
+
+
+def worker_cmd(tmp_path: Path, worker: str, storage: str, n_trials: int) -> list[str]:
+    data = tmp_path / "data" / "hopper.hdf5"
+    if not data.is_file():
+        write_d4rl_file(data)
+    # each worker has its own sweep directory, as on separate machines; only the study is shared
+    return [*PLAS, "-m", "+sweep=optuna-mla", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
+            "seed=0", "eval.episodes=1", f"hydra.sweep.dir={tmp_path / worker}", f"hydra.sweeper.storage={storage}",
+            "hydra/sweeper/sampler=grid", f"policy.max_latent_action=choice({','.join(map(str, GRID))})",
+            "hydra/sweeper/pruner=none", "hydra.sweeper.heartbeat_interval=2", f"hydra.sweeper.n_trials={n_trials}"]
+
+
+def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> None:
+    procs = [subprocess.Popen(worker_cmd(tmp_path, w, storage, 4), env=plas_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for w in ("a", "b")]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], "\n".join(o[-2000:] for o in outs)
+    study = optuna.load_study(study_name="mla-hopper-medium-seed0", storage=storage)
+    trials = study.get_trials()
+    # the two workers together ran the study's budget (one more at most, when both asked at the same moment)
+    assert 4 <= sum(counts_towards_budget(t) for t in trials) <= 5
+    assert all(t.state.is_finished() for t in trials)
+    assert len({t.user_attrs["plas_worker"] for t in trials}) == 2  # both workers took trials
+    assert all(f"[plas-optuna] trial {t.number} " in outs[0] + outs[1] for t in trials)
+
+    # Resume: the same command with a larger budget continues the study; one worker finishes the grid.
+    r = subprocess.run(worker_cmd(tmp_path, "a", storage, 5), env=plas_env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"{len(trials)} trials so far, target 5" in r.stdout
+    after = optuna.load_study(study_name="mla-hopper-medium-seed0", storage=storage).get_trials()
+    assert [(t.number, t.state) for t in after[:len(trials)]] == [(t.number, t.state) for t in trials]
+    assert sorted(t.params["policy.max_latent_action"] for t in after) == sorted(GRID)
+    for t in after:
+        if t.params["policy.max_latent_action"] < 0:  # the failing trial is recorded as failed; the rest ran
+            assert t.state == TrialState.FAIL and "policy.max_latent_action" in t.user_attrs[ERROR_ATTR]
+        else:
+            assert t.state == TrialState.COMPLETE, t.user_attrs
+            assert t.value is not None and len(t.intermediate_values) == 2
+
+
+def test_two_workers_on_one_postgresql_study_with_a_failing_trial_and_resume(tmp_path, plas_env, postgres_url):
+    two_workers_then_resume(tmp_path, plas_env, postgres_url)
+
+
+@pytest.mark.slow
+def test_two_workers_on_one_sqlite_study_with_a_failing_trial_and_resume(tmp_path, plas_env):
+    two_workers_then_resume(tmp_path, plas_env, f"sqlite:///{tmp_path / 'shared.db'}")
