@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
+import yaml
 
 from plas.scores import canonical_name
 
@@ -78,6 +79,18 @@ def paper_row(dataset: str) -> str:
     return name
 
 
+def _is_plas_job(config: Path) -> bool:
+    """A Hydra job directory of the `plas` app (its config has the policy and dataset groups), as opposed to
+    another app's (plas-collect, ...) that happens to lie in the same tree."""
+    if not config.is_file():
+        return False
+    try:
+        cfg = yaml.safe_load(config.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError):
+        return True  # unreadable: report it rather than hide it
+    return isinstance(cfg, dict) and "policy" in cfg and "dataset" in cfg
+
+
 def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
     """Every directory below the paths that is a run directory (has summary.json or Hydra's .hydra/); and
     the given paths that do not exist."""
@@ -88,7 +101,7 @@ def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
             continue
         for root, dirs, files in os.walk(p):
             here = Path(root)
-            if "summary.json" in files or (here / ".hydra" / "config.yaml").is_file():
+            if "summary.json" in files or _is_plas_job(here / ".hydra" / "config.yaml"):
                 found.append(here)
             dirs[:] = sorted(d for d in dirs if d not in _SKIP)
     return sorted(set(found)), missing

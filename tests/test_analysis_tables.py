@@ -76,7 +76,9 @@ def runset(tmp_path):
     write_run(root / "running", "hopper-medium", 9, [400.0], status="running")
     write_run(root / "pruned", "hopper-medium", 10, [400.0], status="pruned")
     (root / "crashed" / ".hydra").mkdir(parents=True)
-    (root / "crashed" / ".hydra" / "config.yaml").write_text("seed: 3\n")
+    (root / "crashed" / ".hydra" / "config.yaml").write_text("seed: 3\ndataset: {name: hopper-medium}\npolicy: {}\n")
+    (root / "collect_job" / ".hydra").mkdir(parents=True)  # another app's Hydra job: not a run, not reported
+    (root / "collect_job" / ".hydra" / "config.yaml").write_text("collect: {level: medium}\n")
     (root / "garbled").mkdir()
     (root / "garbled" / "summary.json").write_text("{not json")
     return root
@@ -132,6 +134,7 @@ def test_tables_rows_means_stds_counts(runset, tmp_path, capsys):
     assert "number per run: final evaluation" in printed
     runs = pd.read_csv(out / "runs.csv")
     assert len(runs) == 15 and runs["included"].sum() == 9
+    assert not any("collect_job" in p for p in runs["path"])
     md = (out / "table2.md").read_text()
     assert "1333.3 ± 152.8 (n=3; mla=2)" in md and "Number per run: final evaluation" in md
     tex = (out / "table2.tex").read_text()
