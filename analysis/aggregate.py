@@ -111,13 +111,16 @@ def run(runs: list[Run], out: Path, header: str, reps: int, seed: int, confidenc
 
 def _plot(table: pd.DataFrame, out: Path) -> None:
     metrics_ = list(table.metric.unique())
+    colors = {"Latent": "tab:blue", "Latent+P": "tab:orange"}
     fig, axes = plt.subplots(1, len(metrics_), figsize=(3.4 * len(metrics_), 2.2), squeeze=False)
     for ax, m in zip(axes[0], metrics_, strict=True):
         d = table[table.metric == m].reset_index(drop=True)
         k = 1.0 if m.startswith("P(") else 100.0
         for i, r in d.iterrows():
-            ax.plot([r.ci_low * k, r.ci_high * k], [i, i], lw=6, alpha=0.5, solid_capstyle="butt")
+            ax.plot([r.ci_low * k, r.ci_high * k], [i, i], lw=6, alpha=0.5, solid_capstyle="butt",
+                    color=colors.get(r.setting, "tab:green"))
             ax.plot([r.estimate * k], [i], "k|", ms=12)
+        ax.set_xlabel("probability" if k == 1.0 else "normalised score")
         ax.set_yticks(range(len(d)), d.setting)
         ax.set_ylim(-0.7, len(d) - 0.3)
         ax.set_title(m, fontsize=9)

@@ -96,6 +96,7 @@ def curves(runs: list[Run], out: Path) -> str:
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.8 * ncols, 3.0 * nrows), squeeze=False)
     for ax, panel in zip(axes.flat, panels, strict=False):
         sns.lineplot(data=df[df.panel == panel], x="step", y=value, hue="setting", errorbar="sd", ax=ax,
+                     hue_order=sorted(df.setting.unique()),
                      palette="deep", linewidth=1.2)
         ax.set_title(panel, fontsize=9)
         ax.set_ylabel(ylabel)

@@ -6,8 +6,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
+import scipy.stats
 from conftest import PLAS
 from test_analysis_tables import write_run
 
@@ -79,6 +81,11 @@ def test_aggregate_numbers(tiny, tmp_path):
     assert a.loc[("P(Latent+P > Latent)", "Latent+P,Latent"), "estimate"] == 1.0
     iqm = a.loc[("IQM", "Latent"), ["estimate", "ci_low", "ci_high"]]
     assert iqm["ci_low"] <= iqm["estimate"] <= iqm["ci_high"]
+    # IQM by hand: the trimmed mean (25% each side) of all 4 normalised finals (best mla: 0.5 on both tasks)
+    finals = [normalized_score(ds, r) / 100 for ds in ("hopper-medium", "walker2d-random") for r in (1000, 1010)]
+    assert iqm["estimate"] == pytest.approx(scipy.stats.trim_mean(finals, 0.25))
+    gap = a.loc[("optimality gap", "Latent"), "estimate"]
+    assert gap == pytest.approx(np.mean([max(1 - f, 0) for f in finals]))
     assert a["tasks"].iloc[0] == 2 and a["runs_per_task"].iloc[0] == 2
 
 
