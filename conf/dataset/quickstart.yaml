@@ -1,9 +1,11 @@
 # @package _global_
-# A small Hopper dataset that plas makes itself on first use (nothing to download), in D4RL's layout.
+# A small medium-replay-style Hopper dataset that plas makes itself on first use (nothing to download), with
+# D4RL's recipe: the whole replay buffer of a brief SB3 SAC run (plas-collect's settings, docs/DATASETS.md),
+# in D4RL's layout. Later runs reuse the file; delete it to collect again.
 dataset:
-  name: hopper-random-small
+  name: hopper-quickstart-replay
   env_id: Hopper-v5
-  path: ${data_dir}/hopper-random-small.hdf5
+  path: ${data_dir}/hopper-quickstart-replay.hdf5
   d4rl_file: null
   sources: null
   transitions: qlearning
@@ -11,9 +13,17 @@ dataset:
   max_action: 1.0
   obs_dim: 11
   action_dim: 3
-  ref_min_score: null        # D4RL's hopper reference returns
-  ref_max_score: null
+  ref_min_score: -20.272305  # D4RL's hopper reference returns
+  ref_max_score: 3234.3
   generate:                  # made when dataset.path is missing
-    level: random            # uniform random actions
-    transitions: 20000
+    level: medium-replay     # the SAC run's replay data up to its "medium" point
     seed: 0
+    collect:                 # plas-collect settings (conf/collect.yaml) for this file
+      env: hopper
+      agent: {net_arch: [64, 64], learning_starts: 1000}
+      eval: {every: 2000, episodes: 3}
+      checkpoint: {every: 2000}
+      medium:
+        max_steps: 8000      # a brief run: it stops here, well short of D4RL's medium return
+        at_budget: use       # the policy and the replay data at 8,000 steps are the "medium point"
+      progress: true

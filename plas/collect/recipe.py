@@ -145,11 +145,14 @@ def collect(cfg: DictConfig) -> Path:
         print(f"[plas-collect] {plan.out} exists and is complete; nothing to do (delete it to make it again)",
               flush=True)
         return plan.out
+    start = time.time()
+    # medium-expert's parts first: each takes the run's lock itself (flock does not nest)
+    parts = [collect(plan.with_level(lvl).cfg) for lvl in ("medium", "expert")] if plan.level == "medium-expert" \
+        else []
     with _lock(plan.work_dir / f"{plan.run_folder.name}.lock"):
         if is_complete(plan.out):  # made by another job while this one waited
             return plan.out
-        start = time.time()
-        arrays, meta = _make(plan)
+        arrays, meta = _make(plan, parts)
         meta["collect_seconds"] = round(time.time() - start, 1)
         print(f"[plas-collect] writing {plan.out} ({len(arrays['observations'])} transitions)", flush=True)
         write_d4rl_hdf5(plan.out, arrays, meta)
@@ -162,7 +165,8 @@ def collect(cfg: DictConfig) -> Path:
 
 
 def _rollout_dir(plan: Plan) -> Path:
-    return plan.work_dir / f"rollout-{plan.name}-{plan.run_key}"
+    where = hashlib.sha256(str(plan.out).encode()).hexdigest()[:8]
+    return plan.work_dir / f"rollout-{plan.name}-{plan.run_key}-{where}"
 
 
 def _finished_returns(arrays: dict[str, np.ndarray], max_episode_steps: int) -> list[float]:
@@ -186,7 +190,7 @@ def _policy_act(path: Path, device: str):
     return lambda obs: model.predict(obs, deterministic=False)[0]
 
 
-def _make(plan: Plan) -> tuple[dict[str, np.ndarray], dict]:
+def _make(plan: Plan, part_files: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     c = plan.cfg
     meta = {"env_id": plan.env_id, "env_version": plan.env_id.rsplit("-", 1)[-1], "level": plan.level,
             "size": plan.size, "d4rl_name": f"{plan.env}-{plan.level}", "seed": plan.seed,
@@ -201,9 +205,7 @@ def _make(plan: Plan) -> tuple[dict[str, np.ndarray], dict]:
                     policy_file=None)
     elif plan.level == "medium-expert":
         parts, sources = [], []
-        for level in ("medium", "expert"):
-            sub = plan.with_level(level)
-            path = collect(sub.cfg)
+        for level, path in zip(("medium", "expert"), part_files, strict=True):
             with h5py.File(path, "r") as f:
                 part = {k: np.asarray(f[k][()]) for k in ("observations", "actions", "rewards", "terminals",
                                                           "timeouts", "next_observations", "infos/qpos",
@@ -285,3 +287,19 @@ def load_config(overrides: dict | None = None) -> DictConfig:
     if overrides:
         cfg = OmegaConf.merge(cfg, overrides)
     return cfg
+
+
+def collect_for_dataset(ds: DictConfig, path: Path) -> Path:
+    """Make a `plas` dataset's missing file with plas-collect's recipe: conf/collect.yaml merged with the
+    dataset's `generate.collect` settings; the SAC run is kept beside the file (a re-run resumes it)."""
+    gen = ds.generate
+    settings = OmegaConf.to_container(gen.collect, resolve=True)
+    settings.update(level=str(gen.level), seed=int(gen.get("seed", 0)), out=str(path))
+    settings.setdefault("work_dir", str(Path(path).parent / "collect"))
+    cfg = load_config(settings)
+    if ds.get("env_id") and str(cfg.envs[str(cfg.env)].env_id) != str(ds.env_id):
+        raise CollectError(f"dataset '{ds.name}': dataset.generate.collect.env '{cfg.env}' is "
+                           f"{cfg.envs[str(cfg.env)].env_id}, but dataset.env_id is {ds.env_id}")
+    print(f"[plas] dataset {ds.name}: {path} is missing; making it with plas-collect's recipe "
+          f"(SAC in {cfg.envs[str(cfg.env)].env_id}, level {cfg.level})", flush=True)
+    return collect(cfg)

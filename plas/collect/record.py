@@ -15,7 +15,8 @@ from plas.utils import atomic_write_bytes, atomic_write_json
 
 COLUMNS = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations",
            "infos/qpos", "infos/qvel")
-_FLOAT = ("observations", "actions", "rewards", "next_observations", "infos/qpos", "infos/qvel")
+_FLOAT32 = ("observations", "actions", "rewards", "next_observations")
+_FLOAT64 = ("infos/qpos", "infos/qvel")  # the simulator's own precision, so a state can be set back exactly
 
 
 def make_env(env_id: str, max_episode_steps: int) -> gym.Env:
@@ -68,7 +69,7 @@ def to_arrays(rows: dict[str, list]) -> dict[str, np.ndarray]:
     out = {}
     for key in COLUMNS:
         arr = np.asarray(rows[key])
-        out[key] = arr.astype(np.float32) if key in _FLOAT else arr.astype(bool)
+        out[key] = arr.astype(np.float32 if key in _FLOAT32 else np.float64 if key in _FLOAT64 else bool)
     return out
 
 
