@@ -73,7 +73,8 @@ def build(table: str, df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                 cell = f"{mean:.1f}" + (f" ± {std:.1f}" if n > 1 else "") + f" (n={n}; {s['config']}"
                 cell += f"; best of {int(s['configs_seen'])})" if s["configs_seen"] > 1 else ")"
             show[f"ours {setting}"] = cell
-            show[f"{setting} - paper"] = "" if math.isnan(mean - p) else f"{mean - p:+.1f}"
+            if setting in ref.columns:  # Tables 4-5 have no Latent+P of the paper's to compare with
+                show[f"{setting} - paper"] = "" if math.isnan(mean - p) else f"{mean - p:+.1f}"
         numbers.append(num)
         display.append(show)
     return pd.DataFrame(numbers), pd.DataFrame(display)
