@@ -98,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.metric == "final" and args.k is not None:
         print("analysis: error: '--k' needs '--metric last-k'", file=sys.stderr)
         return 2
+    if args.command == "aggregate" and (args.reps < 1 or not 0 < args.confidence < 1):
+        print("analysis: error: settings '--reps' must be >= 1 and '--confidence' in (0, 1)", file=sys.stderr)
+        return 2
     metric = R.Metric(args.metric.replace("last-k", "last_k"), args.k)
     runs, missing = R.load_runs(args.paths, metric)
     runs, filtered = _filter(runs, args)

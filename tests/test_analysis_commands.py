@@ -101,6 +101,16 @@ def test_mmd_command(tmp_path, capsys):
     assert main(["mmd", "--out", str(out), "--samples", "0"]) == 2
 
 
+def test_bad_options_are_one_line_errors(tiny, tmp_path, capsys):
+    assert main(["aggregate", str(tiny), "--out", str(tmp_path), "--confidence", "1.5"]) == 2
+    assert main(["tables", str(tiny), "--out", str(tmp_path), "--metric", "last-k", "--k", "0"]) == 2
+    assert main(["tables", str(tiny), "--out", str(tmp_path), "--k", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "'--confidence'" in err and "'--k' must be >= 1" in err and "needs '--metric last-k'" in err
+    with pytest.raises(SystemExit):
+        main(["mmd", "--sigmas", "a,b"])
+
+
 def test_nothing_found_does_not_crash(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     for command in ("tables", "sensitivity", "ablation", "curves", "aggregate"):
