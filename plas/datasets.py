@@ -49,6 +49,11 @@ def _minari_dir(src: DictConfig) -> tuple[str, Path] | None:
 
 def generate(ds: DictConfig, path: Path) -> None:
     gen = ds.generate
+    if gen.get("collect") is not None:  # D4RL's recipe with a SAC behaviour agent (plas-collect's settings)
+        from plas.collect.recipe import collect_for_dataset
+
+        collect_for_dataset(ds, path)
+        return
     if gen.level != "random":
         raise DatasetError(f"dataset '{ds.name}': dataset.generate.level '{gen.level}' is not one plas can make "
                            "here (only 'random')")
@@ -72,6 +77,7 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
             parts.append(load_minari(ds, src))
         else:
             raw = read_hdf5(path)
+            check_env(ds, name, path)
             parts.append(to_transitions(raw, str(ds.transitions), ds.get("max_episode_steps"), str(path)))
         files.append(str(path))
         if parts[0].obs_dim != parts[-1].obs_dim or parts[0].action_dim != parts[-1].action_dim:
@@ -87,6 +93,52 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
     if len(data) == 0:
         raise DatasetError(f"dataset '{ds.name}': {', '.join(files)} yields no transitions")
     return data, files
+
+
+def file_metadata(path: Path) -> dict:
+    """The file's `metadata/*` scalars (plas-collect writes env_id, level, behaviour returns, ...)."""
+    import h5py
+
+    out = {}
+    with h5py.File(path, "r") as f:
+        group = f.get("metadata")
+        for key in group if isinstance(group, h5py.Group) else ():
+            if isinstance(group[key], h5py.Dataset) and group[key].shape == ():
+                value = group[key][()]
+                out[key] = value.decode() if isinstance(value, bytes) else value
+    return out
+
+
+def check_env(ds: DictConfig, name: str, path: Path) -> None:
+    """A file that names the env it was collected in must match dataset.env_id (one clear line if not)."""
+    made_in = file_metadata(path).get("env_id")
+    if ds.get("env_id") and made_in and str(made_in) != str(ds.env_id):
+        raise DatasetError(f"dataset '{ds.name}': source '{name}' ({path}) was collected in {made_in}, but "
+                           f"dataset.env_id is {ds.env_id}")
+
+
+def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
+    """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry none)."""
+    from plas.scores import reference_scores
+
+    try:
+        values = [file_metadata(Path(f)).get("behaviour_return_mean") for f in files]
+    except OSError:
+        return None
+    values = [float(v) for v in values if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)]
+    if len(values) != len(files) or not values:
+        return None
+    ref = (ds.ref_min_score, ds.ref_max_score) if ds.get("ref_min_score") is not None else None
+    if ref is None:
+        try:
+            ref = reference_scores(str(ds.name))
+        except KeyError:
+            ref = None
+    rets = ", ".join(f"{v:.1f}" for v in values)
+    score = f" (normalised {', '.join(f'{100.0 * (v - ref[0]) / (ref[1] - ref[0]):.1f}' for v in values)})" \
+        if ref else ""
+    what = "behaviour return of the data" if len(values) == 1 else "behaviour returns of the sources"
+    return f"{what} {rets}{score}"
 
 
 def fingerprint(data: Transitions) -> str:
