@@ -279,17 +279,25 @@ def test_medium_not_reached_fails_with_one_line(tmp_path):
     assert "\n" not in msg and "medium.max_steps=100" in msg and "at_budget=use" in msg
 
 
-def test_console_script_random_level(tmp_path):
+def test_hydra_config_composes_and_random_level(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from plas.app import CONFIG_DIR
+
     out = tmp_path / "r.hdf5"
-    proc = subprocess.run([sys.executable, "-m", "plas.collect.app", "env=hopper", "level=random", "size=small",
-                           f"out={out}", f"work_dir={tmp_path / 'work'}", "progress=false",
-                           "sizes.small.random=500", "max_episode_steps=50"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("collect", [
+            "env=hopper", "level=random", "size=small", f"out={out}", f"work_dir={tmp_path / 'work'}",
+            "progress=false", "sizes.small.random=500", "max_episode_steps=50"])
+    collect(cfg)
     data, meta, complete = arrays(out)
     assert complete and len(data["rewards"]) == 500 and meta["agent"] == "uniform-random"
     assert meta["policy_file"] == "null" and meta["agent_training_steps"] == 0
+    assert meta["episodes"] >= 10 and data["timeouts"][:-1].sum() + data["terminals"].sum() >= 10
+
+
+def test_console_script_bad_env_is_one_line(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "plas.collect.app", "env=nowhere", f"work_dir={tmp_path / 'w'}"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2
-    assert bad.stderr.strip().splitlines() == [bad.stderr.strip()] and "unknown env 'nowhere'" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and "unknown env 'nowhere'" in bad.stderr
