@@ -1,17 +1,27 @@
-"""Benchmark: gradient steps/s of the CVAE and policy phases at the paper's sizes on synthetic Hopper-sized data.
+"""Benchmark: PLAS training, batched training, evaluation and data loading at the paper's sizes, this project
+side by side with d3rlpy 2.8.1 and a plain loop in the original code's style, as ratios from one run.
 
-    python -m plas.bench [--steps 300] [--repeats 5] [--threads N] [--device cpu]
+    python -m plas.bench [--steps 200] [--repeats 5] [--threads N] [--d3rlpy-python PATH | --no-d3rlpy]
+                         [--sections train,batched,eval,load]
 
-Prints the median over repeats (after a warm-up) for this project's updates and for a plain loop in the
-original code's style (unfused Adam, critic weight gradients computed during the actor loss), measured
-side by side in one process.
+Training rates are gradient steps/s on synthetic Hopper-sized data (11-dim states, 3-dim actions, batch 100,
+CVAE (750, 750), actor/critic (400, 300)), medians over repeats. The candidates are measured round-robin
+(repeat r of every candidate before repeat r + 1 of any), d3rlpy in a subprocess of its own virtual
+environment that waits for each of its turns, so a busy shared machine slows them all alike.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import resource
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -20,6 +30,7 @@ from plas.algorithm import CVAE, Batch, CVAETrainer, PolicyTrainer, cvae_loss
 from plas.data import TensorBuffer
 
 STATE_DIM, ACTION_DIM, N = 11, 3, 200_000
+D3RLPY_VENV = Path(os.environ.get("PLAS_D3RLPY_VENV", "/work/d3rlpy-venv"))
 
 
 def synthetic_buffer(device: torch.device, seed: int = 0) -> TensorBuffer:
@@ -75,58 +86,385 @@ class PlainPolicy:
 
 
 def steps_per_second(update, buffer: TensorBuffer, batch_size: int, steps: int, repeats: int) -> float:
-    for _ in range(max(10, steps // 10)):  # warm-up
-        update(buffer.sample(batch_size))
-    rates = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(steps):
-            update(buffer.sample(batch_size))
-        if buffer.device.type == "cuda":
-            torch.cuda.synchronize()
-        rates.append(steps / (time.perf_counter() - start))
+    """Median rate of one candidate on its own (kept for callers of the core benchmark)."""
+    rates = round_robin({"x": lambda n: _timed(update, buffer, batch_size, n)}, steps, repeats)["x"]
     return statistics.median(rates)
 
 
-def make_trainers(device: torch.device, epsilon: float = 0.0):
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def _timed(update, buffer: TensorBuffer, batch_size: int, steps: int) -> float:
+    start = time.perf_counter()
+    for _ in range(steps):
+        update(buffer.sample(batch_size))
+    _sync(buffer.device)
+    return steps / (time.perf_counter() - start)
+
+
+def round_robin(candidates: dict, steps: int, repeats: int, warmup: int | None = None) -> dict[str, list[float]]:
+    """candidates: name -> run(n_steps) returning steps/s. Warm-up once, then repeat r of every candidate
+    before repeat r + 1 of any."""
+    for run in candidates.values():
+        run(warmup if warmup is not None else max(10, steps // 10))
+    rates: dict[str, list[float]] = {name: [] for name in candidates}
+    for _ in range(repeats):
+        for name, run in candidates.items():
+            rates[name].append(run(steps))
+    return rates
+
+
+def make_trainers(device: torch.device, epsilon: float = 0.0, precision: str = "fp32", fast: bool = True,
+                  max_latent_action: float = 2.0, seed: int = 0):
+    torch.manual_seed(seed)
+    cvae = CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (750, 750), 1.0).to(device)
+    cvae_trainer = CVAETrainer(cvae, lr=1e-4, kl_weight=0.5, precision=precision, fast=fast)
+    policy_cvae = CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (750, 750), 1.0).to(device)
+    policy_trainer = make_policy(policy_cvae, epsilon, precision, fast, max_latent_action)
+    return cvae_trainer, policy_trainer
+
+
+def make_policy(cvae: CVAE, epsilon: float = 0.0, precision: str = "fp32", fast: bool = True,
+                max_latent_action: float = 2.0) -> PolicyTrainer:
+    return PolicyTrainer(cvae, STATE_DIM, ACTION_DIM, hidden=(400, 300), perturbation_hidden=(400, 300),
+                         max_latent_action=max_latent_action, epsilon=epsilon, actor_lr=1e-4, critic_lr=1e-3,
+                         discount=0.99, tau=0.005, lmbda=1.0, precision=precision, fast=fast)
+
+
+# ---- d3rlpy, in its own virtual environment ----------------------------------------------------------------
+# The driver is sent to the other interpreter as source text: it builds d3rlpy's PLAS / PLASWithPerturbation
+# at the paper's sizes on synthetic data of the same shape, then serves "run PHASE N" requests on stdin so its
+# repeats interleave with ours. It times `algo.update(batch)` on pre-sampled batches (d3rlpy's own
+# per-transition sampling is left out, which favours d3rlpy).
+D3RLPY_DRIVER = r'''
+import json, sys, time
+import numpy as np, torch, d3rlpy
+from d3rlpy.algos import PLASConfig, PLASWithPerturbationConfig
+from d3rlpy.models.encoders import VectorEncoderFactory
+from d3rlpy.dataset import MDPDataset
+a = json.loads(sys.argv[1])
+torch.set_num_threads(a["threads"])
+d3rlpy.seed(0)
+rng = np.random.default_rng(0)
+n, sd, ad = a["n"], a["state_dim"], a["action_dim"]
+timeouts = np.zeros(n, dtype=np.float32); timeouts[999::1000] = 1.0
+ds = MDPDataset(rng.standard_normal((n, sd)).astype(np.float32), (rng.random((n, ad)) * 2 - 1).astype(np.float32),
+                rng.standard_normal(n).astype(np.float32), np.zeros(n, dtype=np.float32), timeouts=timeouts)
+algos = {}
+for name, cls, warmup in (("cvae", PLASConfig, 10**9), ("policy", PLASConfig, 0),
+                          ("policy_perturbation", PLASWithPerturbationConfig, 0)):
+    algo = cls(batch_size=a["batch_size"], warmup_steps=warmup,
+               actor_encoder_factory=VectorEncoderFactory(a["hidden"]),
+               critic_encoder_factory=VectorEncoderFactory(a["hidden"]),
+               imitator_encoder_factory=VectorEncoderFactory(a["cvae_hidden"])).create(device="cpu:0")
+    algo.build_with_dataset(ds)
+    algos[name] = (algo, [ds.sample_transition_batch(a["batch_size"]) for _ in range(64)])
+print(json.dumps({"ready": True, "d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
+                  "threads": torch.get_num_threads()}), flush=True)
+for line in sys.stdin:
+    cmd, name, steps = line.split()
+    algo, batches = algos[name]
+    t = time.perf_counter()
+    for i in range(int(steps)):
+        algo.update(batches[i % 64])
+    print(json.dumps({"rate": int(steps) / (time.perf_counter() - t)}), flush=True)
+'''
+
+
+def ensure_d3rlpy(python: str | None) -> str:
+    """The interpreter of d3rlpy's own venv; created (torch 2.13.0 CPU first, then d3rlpy 2.8.1) if missing."""
+    if python:
+        return python
+    exe = D3RLPY_VENV / "bin" / "python"
+    if not exe.is_file():
+        print(f"[bench] creating d3rlpy's virtual environment in {D3RLPY_VENV}", flush=True)
+        subprocess.run([sys.executable, "-m", "venv", str(D3RLPY_VENV)], check=True)
+        pip = [str(exe), "-m", "pip", "install", "-q"]
+        subprocess.run(pip + ["torch==2.13.0"], check=True)  # first, so no CUDA build is pulled
+        subprocess.run(pip + ["d3rlpy==2.8.1"], check=True)
+    return str(exe)
+
+
+class D3rlpy:
+    def __init__(self, python: str, threads: int, batch_size: int):
+        args = {"threads": threads, "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
+                "batch_size": batch_size, "hidden": [400, 300], "cvae_hidden": [750, 750]}
+        self.proc = subprocess.Popen([python, "-c", D3RLPY_DRIVER, json.dumps(args)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self.info = self._read()
+
+    def _read(self) -> dict:
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the d3rlpy driver exited early (run it by hand to see why)")
+        return json.loads(line)
+
+    def runner(self, phase: str):
+        def run(steps: int) -> float:
+            self.proc.stdin.write(f"run {phase} {steps}\n")
+            self.proc.stdin.flush()
+            return self._read()["rate"]
+        return run
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+# ---- sections ------------------------------------------------------------------------------------------------
+def bench_train(args, device, buffer, d3) -> list[tuple[str, str, float, list[float]]]:
+    bs = args.batch_size
+    cvae_fast, pol_fast = make_trainers(device)
+    cvae_bf16, pol_bf16 = make_trainers(device, precision="bf16")
+    _, pert_fast = make_trainers(device, epsilon=0.05)
+    plain_cvae = PlainCVAE(make_trainers(device)[0].cvae)
+    plain_policy = PlainPolicy(make_trainers(device)[1])
+
+    def ours(update):
+        return lambda n: _timed(update, buffer, bs, n)
+
+    cands = {
+        ("cvae", "plas fp32"): ours(cvae_fast.update),
+        ("cvae", "plas bf16 (opt-in)"): ours(cvae_bf16.update),
+        ("cvae", "plain loop"): ours(plain_cvae.update),
+        ("policy", "plas fp32"): ours(pol_fast.update),
+        ("policy", "plas bf16 (opt-in)"): ours(pol_bf16.update),
+        ("policy", "plain loop"): ours(plain_policy.update),
+        ("policy+perturbation", "plas fp32"): ours(pert_fast.update),
+    }
+    if d3 is not None:
+        cands[("cvae", "d3rlpy 2.8.1 PLAS")] = d3.runner("cvae")
+        cands[("policy", "d3rlpy 2.8.1 PLAS")] = d3.runner("policy")
+        cands[("policy+perturbation", "d3rlpy 2.8.1 PLASWithPerturbation")] = d3.runner("policy_perturbation")
+    rates = round_robin(cands, args.steps, args.repeats)
+    return [(phase, name, statistics.median(r), r) for (phase, name), r in rates.items()]
+
+
+def bench_batched(args, device, buffer) -> dict:
+    """K = 4 policies (Figure 6: max latent action 0.5, 1, 2, 3) on one shared CVAE: batched vs one after
+    another; the rate is summed policy steps/s (K * steps / time)."""
+    from plas.batched import BatchedPolicyTrainer, sample_members
+
+    mlas = (0.5, 1.0, 2.0, 3.0)
+    k, bs = len(mlas), args.batch_size
     torch.manual_seed(0)
     cvae = CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (750, 750), 1.0).to(device)
-    cvae_trainer = CVAETrainer(cvae, lr=1e-4, kl_weight=0.5)
-    policy_cvae = CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (750, 750), 1.0).to(device)
-    policy_trainer = PolicyTrainer(policy_cvae, STATE_DIM, ACTION_DIM, hidden=(400, 300),
-                                   perturbation_hidden=(400, 300), max_latent_action=2.0, epsilon=epsilon,
-                                   actor_lr=1e-4, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=1.0)
-    return cvae_trainer, policy_trainer
+    seq = [make_policy(cvae, max_latent_action=m) for m in mlas]
+    batched = BatchedPolicyTrainer([make_policy(cvae, max_latent_action=m) for m in mlas])
+    gens = [torch.Generator(device=device).manual_seed(i) for i in range(k)]
+
+    def sequential(n: int) -> float:
+        start = time.perf_counter()
+        for t in seq:
+            for _ in range(n):
+                t.update(buffer.sample(bs))
+        _sync(device)
+        return k * n / (time.perf_counter() - start)
+
+    def together(n: int) -> float:
+        start = time.perf_counter()
+        for _ in range(n):
+            batched.update(sample_members(buffer, gens, bs))
+        _sync(device)
+        return k * n / (time.perf_counter() - start)
+
+    steps = max(20, args.steps // 2)
+    rates = round_robin({"sequential": sequential, "batched": together}, steps, args.repeats, warmup=10)
+    return {name: (statistics.median(r), r) for name, r in rates.items()}
+
+
+def bench_eval(args, device) -> dict:
+    """10 episodes x 1000 steps of Hopper-v5 (termination off, so every episode runs the full 1000 steps)
+    with a paper-size policy: the batched Evaluator vs one episode after another (batch-1 policy calls)."""
+    import gymnasium as gym
+    import numpy as np
+
+    from plas.evaluation import Evaluator, inference_threads
+
+    episodes, length = 10, 1000
+    torch.manual_seed(0)
+    policy = make_policy(CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (750, 750), 1.0).to(device)).policy
+
+    def make():
+        return gym.make("Hopper-v5", terminate_when_unhealthy=False, max_episode_steps=length)
+
+    def one_after_another() -> float:
+        env = make()
+        start = time.perf_counter()
+        # the same thread setting as the Evaluator's, so the ratio is batching alone
+        with torch.inference_mode(), inference_threads(device):
+            for i in range(episodes):
+                obs, _ = env.reset(seed=10_000 + i)
+                done = False
+                while not done:
+                    a = policy(torch.as_tensor(obs, dtype=torch.float32, device=device)[None]).cpu().numpy()[0]
+                    obs, _, term, trunc, _ = env.step(a)
+                    done = term or trunc
+        env.close()
+        return time.perf_counter() - start
+
+    evaluator = Evaluator("Hopper-v5", episodes, 0, device, length)
+    for env in evaluator.envs:
+        env.close()
+    evaluator.envs = [make() for _ in range(episodes)]
+
+    def batched() -> float:
+        start = time.perf_counter()
+        returns = evaluator(policy)
+        assert len(returns) == episodes and np.isfinite(returns).all()
+        return time.perf_counter() - start
+
+    times = {"one after another": [], "batched (plas Evaluator)": []}
+    for _ in range(max(1, min(args.repeats, 3))):
+        times["one after another"].append(one_after_another())
+        times["batched (plas Evaluator)"].append(batched())
+    evaluator.close()
+    return {name: (statistics.median(t), t) for name, t in times.items()}
+
+
+LOAD_CHILD = r'''
+import json, resource, sys, time
+t0 = time.perf_counter()
+import torch
+from hydra import compose, initialize_config_dir
+from plas.app import CONFIG_DIR
+from plas.runner import Prepared
+from plas.data import TensorBuffer
+from plas.algorithm import CVAE, CVAETrainer, PolicyTrainer
+path, steps = sys.argv[1], int(sys.argv[2])
+with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    cfg = compose(config_name="config", overrides=["dataset=hopper-medium", f"dataset.path={path}",
+                                                   "dataset.env_id=null", "eval.episodes=0"])
+t1 = time.perf_counter()
+p = Prepared(cfg)
+buf = TensorBuffer.from_transitions(p.data, device="cpu", seed=0)
+t2 = time.perf_counter()
+rss_loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+cvae = CVAE(p.data.obs_dim, p.data.action_dim, 6, [750, 750], 1.0)
+ct = CVAETrainer(cvae, 1e-4, 0.5)
+for _ in range(steps):
+    ct.update(buf.sample(100))
+pt = PolicyTrainer(cvae, p.data.obs_dim, p.data.action_dim, hidden=[400, 300], perturbation_hidden=[400, 300],
+                   max_latent_action=2.0, epsilon=0.0, actor_lr=1e-4, critic_lr=1e-3, discount=0.99, tau=0.005,
+                   lmbda=1.0)
+for _ in range(steps):
+    pt.update(buf.sample(100))
+print("LOAD_RESULT " + json.dumps({"load_s": t2 - t1, "imports_s": t1 - t0, "transitions": len(buf),
+      "rss_after_load_mb": rss_loaded / 1024, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+'''
+
+
+def write_d4rl_file(path: Path, n: int, seed: int = 0) -> None:
+    """A D4RL-layout HDF5 file of n Hopper-sized transitions (episodes of 1000 steps ending in time-outs)."""
+    import h5py
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    with h5py.File(path, "w") as f:
+        f["observations"] = rng.standard_normal((n, STATE_DIM), dtype=np.float32)
+        f["next_observations"] = rng.standard_normal((n, STATE_DIM), dtype=np.float32)
+        f["actions"] = rng.uniform(-1, 1, (n, ACTION_DIM)).astype(np.float32)
+        f["rewards"] = rng.standard_normal(n, dtype=np.float32)
+        f["terminals"] = np.zeros(n, dtype=bool)
+        timeouts = np.zeros(n, dtype=bool)
+        timeouts[999::1000] = True
+        f["timeouts"] = timeouts
+
+
+def bench_load(args) -> dict:
+    """A 2M-transition file through the runner's own loading (Prepared: read, validate, qlearning
+    transitions, fingerprint) into the TensorBuffer, then 200 CVAE + 200 policy steps at paper sizes, in a
+    fresh process; its peak resident memory (ru_maxrss) is the training process's."""
+    n = args.load_transitions
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "hopper-2m.hdf5"
+        write_d4rl_file(path, n)
+        size_mb = path.stat().st_size / 2**20
+        out = subprocess.run([sys.executable, "-c", LOAD_CHILD, str(path), "200"], capture_output=True, text=True,
+                             env={**os.environ, "OMP_NUM_THREADS": str(torch.get_num_threads())})
+        lines = [ln for ln in out.stdout.splitlines() if ln.startswith("LOAD_RESULT ")]
+        if out.returncode != 0 or not lines:
+            raise RuntimeError(f"load benchmark failed: {out.stderr.strip().splitlines()[-1:]}")
+        return {**json.loads(lines[0][len("LOAD_RESULT "):]), "file_mb": size_mb}
+
+
+def _machine() -> str:
+    try:
+        model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        model = "unknown CPU"
+    return f"{model}, {os.cpu_count()} logical CPUs, load average {os.getloadavg()[0]:.2f} at start"
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--steps", type=int, default=200, help="steps per repeat and candidate")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch-size", type=int, default=100)
-    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, = cores)")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--d3rlpy-python", default=None,
+                        help=f"interpreter with d3rlpy 2.8.1 (default: {D3RLPY_VENV}/bin/python, made if missing)")
+    parser.add_argument("--no-d3rlpy", action="store_true")
+    parser.add_argument("--sections", default="train,batched,eval,load")
+    parser.add_argument("--load-transitions", type=int, default=2_000_000)
+    parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    sections = set(args.sections.split(","))
     device = torch.device(args.device)
+    print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, batch {args.batch_size}, "
+          f"CVAE (750, 750), actor/critic (400, 300); {_machine()}", flush=True)
+    results: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": _machine()}
     buffer = synthetic_buffer(device)
-    cvae_trainer, policy_trainer = make_trainers(device)
-    plain_cvae = PlainCVAE(make_trainers(device)[0].cvae)
-    plain_policy = PlainPolicy(make_trainers(device)[1])
-
-    rows = []
-    for name, update in (("cvae phase (plas)", cvae_trainer.update), ("cvae phase (plain loop)", plain_cvae.update),
-                         ("policy phase (plas)", policy_trainer.update),
-                         ("policy phase (plain loop)", plain_policy.update)):
-        rows.append((name, steps_per_second(update, buffer, args.batch_size, args.steps, args.repeats)))
-    print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, "
-          f"batch {args.batch_size}, CVAE (750, 750), actor/critic (400, 300), "
-          f"median of {args.repeats} x {args.steps} steps")
-    print(f"{'phase':<28}{'steps/s':>10}")
-    for name, rate in rows:
-        print(f"{name:<28}{rate:>10.1f}")
-    print(f"ratio cvae plas/plain: {rows[0][1] / rows[1][1]:.2f}; policy plas/plain: {rows[2][1] / rows[3][1]:.2f}")
+    if "train" in sections:
+        d3 = None
+        if not args.no_d3rlpy and device.type == "cpu":
+            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size)
+            results["d3rlpy"] = d3.info
+        try:
+            rows = bench_train(args, device, buffer, d3)
+        finally:
+            if d3 is not None:
+                d3.close()
+        print(f"\n== training: gradient steps/s, median of {args.repeats} x {args.steps} steps (round-robin)")
+        print(f"{'phase':<22}{'candidate':<36}{'steps/s':>9}{'vs plain':>10}{'vs d3rlpy':>11}")
+        ref = {(ph, nm): r for ph, nm, r, _ in rows}
+        for phase, name, rate, _ in rows:
+            plain = ref.get((phase, "plain loop"))
+            d3r = next((r for (ph, nm), r in ref.items() if ph == phase and nm.startswith("d3rlpy")), None)
+            print(f"{phase:<22}{name:<36}{rate:>9.1f}{rate / plain if plain else float('nan'):>10.2f}"
+                  f"{rate / d3r if d3r else float('nan'):>11.2f}")
+        results["train"] = [{"phase": ph, "candidate": nm, "median": r, "rates": rs} for ph, nm, r, rs in rows]
+    if "batched" in sections:
+        b = bench_batched(args, device, buffer)
+        ratio = b["batched"][0] / b["sequential"][0]
+        print("\n== batched policies: 4 members (max latent action 0.5, 1, 2, 3) on one CVAE, summed policy steps/s")
+        for name, (rate, _) in b.items():
+            print(f"{name:<22}{rate:>9.1f}")
+        print(f"batched / sequential: {ratio:.2f}")
+        results["batched"] = {name: {"median": r, "rates": rs} for name, (r, rs) in b.items()} | {"ratio": ratio}
+    if "eval" in sections:
+        e = bench_eval(args, device)
+        ratio = e["one after another"][0] / e["batched (plas Evaluator)"][0]
+        print("\n== evaluation: 10 episodes x 1000 steps, Hopper-v5, seconds (median)")
+        for name, (sec, _) in e.items():
+            print(f"{name:<28}{sec:>8.2f}")
+        print(f"speed-up batched: {ratio:.2f}")
+        results["eval"] = {name: {"median_s": s, "times": ts} for name, (s, ts) in e.items()} | {"speedup": ratio}
+    if "load" in sections:
+        r = bench_load(args)
+        print(f"\n== data: {r['transitions']} transitions ({r['file_mb']:.0f} MB HDF5)")
+        print(f"load (read + validate + transitions + fingerprint + buffer): {r['load_s']:.2f} s")
+        print(f"peak RSS after loading {r['rss_after_load_mb']:.0f} MB; after 200 CVAE + 200 policy steps "
+              f"{r['peak_rss_mb']:.0f} MB")
+        results["load"] = r
+    results["self_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

@@ -1,9 +1,14 @@
 """Evaluation: deterministic episodes in a Gymnasium env, all episodes stepped in lockstep with one batched
-policy call per step (the policy's forward pass dominates at paper sizes, so batching is where time goes)."""
+policy call per step (the policy's forward pass dominates at paper sizes, so batching is where time goes).
+
+On the CPU the policy runs with one thread during evaluation: a forward pass of at most `episodes` rows gains
+nothing from a second thread, and on a shared machine every multi-threaded kernel waits for its slowest
+thread (measured: `python -m plas.bench --sections eval`, BENCHMARKS.md)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import gymnasium as gym
 import numpy as np
@@ -25,6 +30,20 @@ def env_dims(env: gym.Env) -> tuple[int, int, float]:
     return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape)), float(np.max(np.abs(act_space.high)))
 
 
+@contextmanager
+def inference_threads(device: torch.device, threads: int = 1) -> Iterator[None]:
+    """torch's intra-op threads set to `threads` for the block on the CPU (restored after)."""
+    if torch.device(device).type != "cpu":
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(min(threads, before))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 class Evaluator:
     """Runs `episodes` episodes per call; episode i of every call starts from reset(seed=base + i)."""
 
@@ -34,8 +53,11 @@ class Evaluator:
         self.seed_base = seed + EVAL_SEED_OFFSET
         self.device = device
 
-    @torch.no_grad()
     def __call__(self, policy: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
+        with torch.inference_mode(), inference_threads(self.device):
+            return self._run(policy)
+
+    def _run(self, policy: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
         n = len(self.envs)
         obs = np.stack([env.reset(seed=self.seed_base + i)[0] for i, env in enumerate(self.envs)])
         obs = obs.reshape(n, -1).astype(np.float32)
