@@ -22,6 +22,10 @@ def main(cfg: DictConfig) -> str:
             raise
         print("plas-collect: error: SAC needs stable-baselines3: pip install -e '.[collect]'", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:
+        print("plas-collect: interrupted; run the same command again to resume from the last checkpoint",
+              file=sys.stderr)
+        sys.exit(130)
     except (CollectError, DatasetError) as e:
         print(f"plas-collect: error: {e}", file=sys.stderr)
         sys.exit(2)

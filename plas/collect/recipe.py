@@ -158,7 +158,7 @@ def collect(cfg: DictConfig) -> Path:
         write_d4rl_hdf5(plan.out, arrays, meta)
     shutil.rmtree(_rollout_dir(plan), ignore_errors=True)
     b, s = meta["behaviour_return_mean"], meta["behaviour_normalized_score"]
-    print(f"[plas-collect] {plan.name}: {len(arrays['observations'])} transitions, {meta['episodes']} episodes, "
+    print(f"[plas-collect] {plan.out.stem}: {len(arrays['observations'])} transitions, {meta['episodes']} episodes, "
           f"behaviour return {b if b is None else round(b, 1)} (normalised {s if s is None else round(s, 1)}); "
           f"{plan.out}", flush=True)
     return plan.out
