@@ -84,7 +84,7 @@ def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env):
         (d, m) for d in ("hopper-medium-replay", "walker2d-medium") for m in (0.5, 1.0, 2.0, 3.0)}
     # deterministic run directories named by the job's settings, so a re-launch finds its own jobs
     assert {Path(x["run_dir"]).relative_to(sweep_dir).as_posix() for x in rows if x["dataset"] == "walker2d-medium"} == {
-        f"walker2d-medium/max_latent_action=mla{m},seed=0" for m in ("0.5", "1", "2", "3")}
+        f"walker2d-medium/max_latent_action=mla{m}/seed=0" for m in ("0.5", "1", "2", "3")}
     assert not sweep_dir.exists()  # nothing written, nothing trained
     assert not (tmp_path / "cvae_cache").exists()
 

@@ -20,7 +20,7 @@ def tiny_sweep(tmp_path: Path, *extra: str) -> list[str]:
 
 
 def summaries(sweep_dir: Path) -> dict[str, dict]:
-    return {p.parent.name: json.loads(p.read_text()) for p in sweep_dir.rglob("summary.json")}
+    return {p.parent.relative_to(sweep_dir).as_posix(): json.loads(p.read_text()) for p in sweep_dir.rglob("summary.json")}
 
 
 def table(sweep_dir: Path) -> list[dict]:
@@ -71,8 +71,8 @@ def test_submitit_local_runs_the_sweep(tmp_path, plas_env):
     assert r.returncode == 0, r.stderr[-3000:]
     sweep = tmp_path / "sweep"
     done = summaries(sweep)
-    assert sorted(done) == ["eval.episodes=1,experiment=debug,max_latent_action=mla0.5,seed=0",
-                            "eval.episodes=1,experiment=debug,max_latent_action=mla3,seed=0"]
+    assert sorted(done) == ["hopper-medium/eval.episodes=1/experiment=debug/max_latent_action=mla0.5/seed=0",
+                            "hopper-medium/eval.episodes=1/experiment=debug/max_latent_action=mla3/seed=0"]
     assert all(s["status"] == "completed" for s in done.values())
     assert sorted(s["max_latent_action"] for s in done.values()) == [0.5, 3.0]
     assert list(sweep.rglob(".submitit"))  # it really went through submitit (its job folders)

@@ -22,4 +22,7 @@ hydra:
   job:
     config:
       override_dirname:
+        # one directory level per setting (<dataset>/max_latent_action=mla2/seed=0): readable, and no
+        # file-name length limit however many settings are added on the command line
+        item_sep: /
         exclude_keys: [sweep, dataset, dataset.path]
