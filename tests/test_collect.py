@@ -301,3 +301,38 @@ def test_console_script_bad_env_is_one_line(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "unknown env 'nowhere'" in bad.stderr
+
+
+@pytest.mark.slow
+def test_killed_collection_leaves_no_file_and_resumes(tmp_path):
+    """SIGKILL (no chance to clean up) in the middle of SAC training, then the same command again."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "killed.hdf5"
+    args = [sys.executable, "-m", "plas.collect.app", "env=hopper", "level=medium-replay", f"out={out}",
+            f"work_dir={tmp_path / 'work'}", "progress=false", "agent.net_arch=[16,16]",
+            "agent.learning_starts=50", "agent.batch_size=32", "agent.buffer_size=5000", "eval.every=500",
+            "eval.episodes=1", "checkpoint.every=100", "medium.target_return=1e9", "medium.at_budget=use",
+            "medium.max_steps=3000", f"max_episode_steps={LIMIT}"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    state_file = None
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        found = list((tmp_path / "work").glob("Hopper-v5-sac-*/state.json"))
+        if found and json.loads(found[0].read_text())["steps"] >= 200:
+            state_file = found[0]
+            break
+        time.sleep(0.2)
+    assert state_file is not None and proc.poll() is None, "the collection ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = json.loads(state_file.read_text())["steps"]
+    assert not out.exists() and 0 < killed_at < 3000
+    again = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"at step {killed_at}" in again.stdout
+    data, meta, complete = arrays(out)
+    assert complete and len(data["observations"]) == 3000 and meta["agent_training_steps"] == 3000
+    read_hdf5(out)
