@@ -68,6 +68,9 @@ def test_resolved_settings_follow_the_dataset_defaults_and_the_sweep_axis():
     f7 = resolve_jobs("figure7", expand_sweep("figure7", ["dataset=halfcheetah-medium-expert", "seed=2"]))
     assert sorted(r["epsilon"] for r in f7) == [0.0, 0.01, 0.05, 0.1, 0.2, 0.5]
     assert {r["max_latent_action"] for r in f7} == {0.5}
+    # every one of Tables 4-5's 24 datasets composes (their files are in conf/dataset/)
+    t45 = resolve_jobs("tables4-5", expand_sweep("tables4-5", ["seed=0", "max_latent_action=mla1"]))
+    assert {r["dataset"] for r in t45} == MORE24 and {r["max_latent_action"] for r in t45} == {1.0}
 
 
 def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env):

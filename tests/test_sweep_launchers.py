@@ -81,7 +81,7 @@ def test_submitit_local_runs_the_sweep(tmp_path, plas_env):
 
 @pytest.mark.slow
 def test_full_listing_of_every_appendix_sweep_through_the_list_launcher(tmp_path, plas_env):
-    for name, n, cvaes in (("figure6", 144, 36), ("figure7", 216, 36), ("tables2-3", 78, 39)):
+    for name, n, cvaes in (("figure6", 144, 36), ("figure7", 216, 36), ("tables2-3", 78, 39), ("tables4-5", 216, 72)):
         r = subprocess.run([*PLAS, "-m", f"+sweep={name}", "hydra/launcher=list",
                             f"hydra.sweep.dir={tmp_path / name}"], env=plas_env, capture_output=True, text=True,
                            timeout=600)

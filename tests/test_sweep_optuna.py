@@ -128,3 +128,25 @@ def test_sqlite_search_prunes_records_a_failed_trial_goes_on_and_resumes(tmp_pat
                         text=True, timeout=600)
     assert r3.returncode != 0 and "keep the search space to continue the study" in r3.stderr
     assert len(load(tmp_path).trials) == 2
+
+
+@pytest.mark.slow
+def test_a_dead_workers_trial_goes_stale_and_is_rerun_in_its_own_directory(tmp_path, plas_env):
+    (tmp_path / "search").mkdir()
+    url = f"sqlite:///{tmp_path / 'search' / 'optuna.db'}"
+    study = optuna.create_study(study_name="mla-hopper-medium-seed0", direction="maximize",
+                                storage=make_storage(url, heartbeat_interval=1, grace_period=2, max_retries=2))
+    dead = study.ask()  # a worker asked this trial, heartbeat once, then died
+    value = dead.suggest_float("policy.max_latent_action", 0.25, 3.0)
+    study._storage.record_heartbeat(dead._trial_id)
+    cmd = search_cmd(tmp_path, "hydra.sweeper.heartbeat_interval=1", "hydra.sweeper.grace_period=2",
+                     "hydra.sweeper.n_trials=1", "hydra/sweeper/pruner=none")
+    r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    trials = load(tmp_path).trials
+    assert [t.state for t in trials] == [TrialState.FAIL, TrialState.COMPLETE]
+    assert ERROR_ATTR not in trials[0].user_attrs  # failed by the heartbeat check, so it did not use the budget
+    assert trials[1].params["policy.max_latent_action"] == value  # the same trial again ...
+    run = json.loads((tmp_path / "search" / "trial-0000" / "summary.json").read_text())  # ... in its directory
+    assert run["status"] == "completed" and run["max_latent_action"] == pytest.approx(value)
+    assert not (tmp_path / "search" / "trial-0001").exists()
