@@ -80,7 +80,7 @@ def _mujoco_enum_fix() -> None:
     """gymnasium-robotics 1.4.2's get_joint_qpos/qvel test `model.jnt_type[i] in (mjJNT_HINGE, mjJNT_SLIDE)`.
     From mujoco 3.12 on (4.x included), `mjtJoint.__eq__(numpy.int32)` is False (only `numpy.int32 == enum`, the
     other way round, is True), so `in` fails for every hinge and FrankaKitchen-v1 cannot be built. Where that is
-    the case, replace the two helpers with ones that compare plain ints (same addresses, same sizes)."""
+    the case, replace the four joint helpers with ones that compare plain ints (same addresses, same sizes)."""
     import mujoco
     from gymnasium_robotics.utils import mujoco_utils
 
@@ -105,7 +105,18 @@ def _mujoco_enum_fix() -> None:
         start = model.jnt_dofadr[joint_id]
         return data.qvel[start:start + nv].copy()
 
+    def set_joint_qpos(model, data, name, value):
+        joint_id, (nq, _) = joint(model, name)
+        start = model.jnt_qposadr[joint_id]
+        data.qpos[start:start + nq] = np.asarray(value).reshape(nq) if nq > 1 else value
+
+    def set_joint_qvel(model, data, name, value):
+        joint_id, (_, nv) = joint(model, name)
+        start = model.jnt_dofadr[joint_id]
+        data.qvel[start:start + nv] = np.asarray(value).reshape(nv) if nv > 1 else value
+
     mujoco_utils.get_joint_qpos, mujoco_utils.get_joint_qvel = get_joint_qpos, get_joint_qvel
+    mujoco_utils.set_joint_qpos, mujoco_utils.set_joint_qvel = set_joint_qpos, set_joint_qvel  # same check
     mujoco_utils._plas_fixed = True
 
 

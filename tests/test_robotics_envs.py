@@ -96,6 +96,9 @@ def test_franka_kitchen_builds_and_reads_joints_right_with_this_mujoco():
         width = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}.get(int(model.jnt_type[jid]), 1)
         start = model.jnt_qposadr[jid]
         np.testing.assert_array_equal(mujoco_utils.get_joint_qpos(model, data, name), data.qpos[start:start + width])
+    mujoco_utils.set_joint_qpos(model, data, "robot:panda0_joint2", 0.25)  # a hinge
+    mujoco_utils.set_joint_qvel(model, data, "robot:panda0_joint2", -0.5)
+    assert data.qpos[model.jnt_qposadr[1]] == 0.25 and data.qvel[model.jnt_dofadr[1]] == -0.5
     env.close()
 
 
