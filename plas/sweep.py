@@ -151,8 +151,50 @@ def resolve_jobs(name: str, jobs: list[list[str]]) -> list[dict]:
             c = compose("config", overrides=job)
             out.append({"overrides": job, "dataset": str(c.dataset.name), "seed": int(c.seed),
                         "max_latent_action": float(c.policy.max_latent_action),
-                        "epsilon": float(c.perturbation.epsilon), "cvae_hidden": list(c.cvae.hidden)})
+                        "epsilon": float(c.perturbation.epsilon), "cvae_hidden": list(c.cvae.hidden),
+                        "cvae_steps": int(c.cvae.steps), "cvae_batch": int(c.cvae.batch_size),
+                        "policy_hidden": list(c.policy.hidden), "policy_steps": int(c.policy.steps),
+                        "policy_batch": int(c.policy.batch_size), "perturbation_hidden": list(c.perturbation.hidden)})
     return out
+
+
+def compute_cost(name: str, overrides: list[str] = (), steps: int = 100, repeats: int = 3) -> dict:
+    """What CVAE sharing saves on a sweep: the jobs' and distinct CVAEs' gradient steps (from the composed
+    configs), priced by steps/s of each network shape measured here at its batch size (plas.bench's synthetic
+    Hopper-sized data, round-robin so that all shapes see the same machine load). Evaluation is not priced."""
+    import torch
+
+    from plas.algorithm import CVAE, CVAETrainer
+    from plas.bench import ACTION_DIM, STATE_DIM, _timed, round_robin, synthetic_buffer
+    from plas.bench import make_policy as bench_policy
+
+    jobs = resolve_jobs(name, expand_sweep(name, overrides))
+    cvae_of = lambda j: (j["dataset"], j["seed"], tuple(j["cvae_hidden"]), j["cvae_steps"], j["cvae_batch"])  # noqa: E731
+    distinct = {cvae_of(j): j for j in jobs}
+    shapes_c = {(tuple(j["cvae_hidden"]), j["cvae_batch"]) for j in jobs}
+    shapes_p = {(tuple(j["cvae_hidden"]), tuple(j["policy_hidden"]), j["epsilon"] > 0, j["policy_batch"])
+                for j in jobs}
+    device = torch.device("cpu")
+    buffer = synthetic_buffer(device)
+    candidates = {}
+    for hidden, batch in shapes_c:
+        t = CVAETrainer(CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, hidden, 1.0), lr=1e-4, kl_weight=0.5)
+        candidates[("cvae", hidden, batch)] = lambda n, t=t, b=batch: _timed(t.update, buffer, b, n)
+    for ch, ph, perturbed, batch in shapes_p:
+        if ph != (400, 300):
+            raise ValueError(f"compute_cost prices the paper's (400, 300) actor/critic only, got {ph}")
+        t = bench_policy(CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, ch, 1.0), 0.05 if perturbed else 0.0)
+        candidates[("policy", ch, perturbed, batch)] = lambda n, t=t, b=batch: _timed(t.update, buffer, b, n)
+    rates = {k: sorted(v)[len(v) // 2] for k, v in round_robin(candidates, steps, repeats).items()}
+    cvae_s = lambda j: j["cvae_steps"] / rates[("cvae", tuple(j["cvae_hidden"]), j["cvae_batch"])]  # noqa: E731
+    policy_s = sum(j["policy_steps"] / rates[("policy", tuple(j["cvae_hidden"]), j["epsilon"] > 0,
+                                               j["policy_batch"])] for j in jobs)
+    shared, unshared = sum(cvae_s(j) for j in distinct.values()), sum(cvae_s(j) for j in jobs)
+    return {"jobs": len(jobs), "cvae_trainings_shared": len(distinct), "cvae_trainings_unshared": len(jobs),
+            "rates_steps_per_s": {" ".join(map(str, k)): round(v, 1) for k, v in rates.items()},
+            "cvae_hours_shared": shared / 3600, "cvae_hours_unshared": unshared / 3600,
+            "policy_hours": policy_s / 3600, "threads": torch.get_num_threads(),
+            "saved_fraction": (unshared - shared) / (unshared + policy_s)}
 
 
 # ---- the command -------------------------------------------------------------------------------------
@@ -163,6 +205,11 @@ def main(argv: list[str] | None = None) -> int:
     ls.add_argument("name", help="e.g. figure6, figure7, tables2-3, tables4-5")
     ls.add_argument("overrides", nargs="*", help="narrowing, e.g. dataset=hopper-medium seed=0")
     ls.add_argument("--resolve", action="store_true", help="compose each job to show resolved settings")
+    co = sub.add_parser("cost", help="what CVAE sharing saves on a sweep (gradient steps priced on this machine)")
+    co.add_argument("name")
+    co.add_argument("overrides", nargs="*")
+    co.add_argument("--steps", type=int, default=100, help="steps per timing (default 100)")
+    co.add_argument("--repeats", type=int, default=3)
     sm = sub.add_parser("summary", help="(re)build and print a multirun directory's summary table")
     sm.add_argument("sweep_dir")
     sm.add_argument("--by", default="dataset,max_latent_action,epsilon",
@@ -181,6 +228,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"#{i:<4d} {' '.join(job)}")
         print(f"{len(jobs)} jobs (nothing was run; the exact list with run directories: "
               f"plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
+        return 0
+    if a.cmd == "cost":
+        c = compute_cost(a.name, a.overrides, a.steps, a.repeats)
+        for k, v in c["rates_steps_per_s"].items():
+            print(f"{k:>40s}: {v} steps/s")
+        print(f"{c['jobs']} jobs; CVAE trainings {c['cvae_trainings_shared']} shared vs {c['cvae_trainings_unshared']} "
+              f"unshared; CVAE phases {c['cvae_hours_shared']:.1f} h vs {c['cvae_hours_unshared']:.1f} h, policy "
+              f"phases {c['policy_hours']:.1f} h ({c['threads']} threads, evaluation not counted): sharing saves "
+              f"{100 * c['saved_fraction']:.0f}% of the sweep's gradient compute")
         return 0
     import pandas as pd
 
