@@ -139,7 +139,8 @@ class _Shadow:
 
     def __init__(self, tensors: Sequence[torch.Tensor], precision: str):
         if precision not in PRECISIONS:
-            raise ValueError(f"setting 'precision' must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+            raise ValueError(f"setting 'precision' (cvae.precision / policy.precision) must be one of "
+                             f"{', '.join(PRECISIONS)}, got {precision!r}")
         self.src = [t.detach() for t in tensors]
         self.bf16 = precision == "bf16"
         self.tensors = [t.to(torch.bfloat16) for t in self.src] if self.bf16 else self.src

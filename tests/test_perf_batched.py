@@ -1,0 +1,114 @@
+"""Batched training of several policies gives each member the results of its own separate run."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import write_d4rl_file
+
+from plas.algorithm import CVAE, PolicyTrainer
+from plas.batched import BatchedPolicyTrainer, _member_overrides, compose_members, run_batched, sample_members
+from plas.data import TensorBuffer
+
+S, A = 5, 2
+
+
+def buffer(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return TensorBuffer.from_arrays(torch.randn(500, S, generator=g), torch.rand(500, A, generator=g) * 2 - 1,
+                                    torch.randn(500, generator=g), torch.randn(500, S, generator=g),
+                                    (torch.rand(500, generator=g) > 0.9).float(), device="cpu", seed=0)
+
+
+def member(cvae, mla, seed, epsilon, actor_lr=1e-3):
+    torch.manual_seed(seed)
+    return PolicyTrainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
+                         epsilon=epsilon, actor_lr=actor_lr, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=0.75)
+
+
+@pytest.mark.parametrize("epsilon,shared", [(0.0, True), (0.1, False), (0.1, True)])
+def test_batched_members_equal_separate_runs(epsilon, shared):
+    torch.manual_seed(0)
+    cvaes = [CVAE(S, A, 2 * A, [16, 16], 1.0) for _ in range(2)]
+    specs = [(0.5, 1, 0), (2.0, 2, 0 if shared else 1), (1.0, 3, 0)]  # (max latent action, seed, cvae)
+    separate = [member(cvaes[c], mla, seed, epsilon) for mla, seed, c in specs]
+    batched = BatchedPolicyTrainer([member(cvaes[c], mla, seed, epsilon) for mla, seed, c in specs])
+    assert batched.shared_decoder is shared
+    buf = buffer()
+    gens_sep = [torch.Generator().manual_seed(seed) for _, seed, _ in specs]
+    gens_bat = [torch.Generator().manual_seed(seed) for _, seed, _ in specs]
+    for _ in range(15):
+        outs = []
+        for t, g in zip(separate, gens_sep, strict=True):
+            buf.generator = g
+            outs.append(t.update(buf.sample(32)))
+        out_b = batched.update(sample_members(buf, gens_bat, 32))
+        for k, o in enumerate(outs):
+            for key, v in o.items():
+                assert out_b[key].shape == (3,)
+                assert out_b[key][k].item() == pytest.approx(v.item(), rel=1e-5, abs=1e-6), (k, key)
+    batched.sync_optimizers()
+    for t, m in zip(separate, batched.members, strict=True):
+        for net in ("policy", "policy_target", "critic", "critic_target"):
+            for a, b in zip(getattr(t, net).parameters(), getattr(m, net).parameters(), strict=True):
+                assert torch.allclose(a, b, atol=1e-6), net
+        sd1, sd2 = t.state_dict(), m.state_dict()
+        for opt in ("actor_optim", "critic_optim"):
+            assert sd1[opt]["state"].keys() == sd2[opt]["state"].keys()
+            for i, st in sd1[opt]["state"].items():
+                assert torch.allclose(st["exp_avg_sq"], sd2[opt]["state"][i]["exp_avg_sq"], atol=1e-9)
+                assert float(st["step"]) == float(sd2[opt]["state"][i]["step"]) == 15
+    # members differ from each other (different max latent action / seed), so equality above is not vacuous
+    p0, p1 = (list(m.policy.parameters())[0] for m in batched.members[:2])
+    assert not torch.allclose(p0, p1)
+
+
+def test_batched_refuses_incompatible_members():
+    cvae = CVAE(S, A, 2 * A, [16, 16], 1.0)
+    with pytest.raises(ValueError, match="learning rate"):
+        BatchedPolicyTrainer([member(cvae, 1.0, 0, 0.0), member(cvae, 1.0, 1, 0.0, actor_lr=1e-4)])
+    with pytest.raises(ValueError, match="perturbation"):
+        BatchedPolicyTrainer([member(cvae, 1.0, 0, 0.0), member(cvae, 1.0, 1, 0.1)])
+    trained = member(cvae, 1.0, 0, 0.0)
+    trained.update(buffer().sample(8))
+    with pytest.raises(ValueError, match="fresh"):
+        BatchedPolicyTrainer([trained, member(cvae, 1.0, 1, 0.0)])
+
+
+def test_member_overrides_zip_and_refuse_other_keys():
+    assert _member_overrides(["policy.max_latent_action=1,2", "seed=3"]) == [
+        ["policy.max_latent_action=1", "seed=3"], ["policy.max_latent_action=2", "seed=3"]]
+    with pytest.raises(SystemExit, match="may differ only"):
+        _member_overrides(["policy.actor_lr=1,2"])
+
+
+def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, monkeypatch):
+    from plas.runner import run
+
+    monkeypatch.setenv("PLAS_CVAE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("PLAS_DATA_DIR", str(tmp_path / "datasets"))
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1"]
+    cfgs, members = compose_members(common, ["policy.max_latent_action=1,2"])
+    dirs = [tmp_path / "batched" / str(k) for k in range(2)]
+    summaries = run_batched(cfgs, dirs, [common + m for m in members])
+    assert [s["status"] for s in summaries] == ["completed", "completed"]
+    assert summaries[1]["cvae_reused"] is True  # the second member reuses the first one's CVAE
+    alone = run(cfgs[1], tmp_path / "alone")
+    for name in (".hydra/config.yaml", ".hydra/overrides.yaml", "eval.csv", "train_log.jsonl", "summary.json",
+                 "checkpoints/policy.pt", "checkpoints/final_policy.pt"):
+        assert (dirs[1] / name).is_file(), name
+    s_b = json.loads((dirs[1] / "summary.json").read_text())
+    assert s_b["max_latent_action"] == 2.0 and s_b["policy_steps_done"] == 50
+    assert s_b["final_return"] == pytest.approx(alone["final_return"], rel=1e-4)
+    pb = torch.load(dirs[1] / "checkpoints" / "final_policy.pt")
+    pa = torch.load(Path(tmp_path / "alone" / "checkpoints" / "final_policy.pt"))
+    assert pb.keys() == pa.keys() and all(torch.allclose(pb[k], pa[k], atol=1e-5) for k in pa)
+    log_b = [json.loads(x) for x in (dirs[1] / "train_log.jsonl").read_text().splitlines()]
+    log_a = [json.loads(x) for x in (tmp_path / "alone" / "train_log.jsonl").read_text().splitlines()]
+    pol_b = [r for r in log_b if r["phase"] == "policy"]
+    pol_a = [r for r in log_a if r["phase"] == "policy"]
+    assert [r["step"] for r in pol_b] == [r["step"] for r in pol_a]
+    for rb, ra in zip(pol_b, pol_a, strict=True):
+        assert rb["train/critic_loss"] == pytest.approx(ra["train/critic_loss"], rel=1e-4, abs=1e-6)

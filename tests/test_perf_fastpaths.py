@@ -1,0 +1,200 @@
+"""Every fast path gives the plain path's losses and updates on fixed inputs (no timing here)."""
+
+import copy
+
+import pytest
+import torch
+
+from plas.algorithm import CVAE, Batch, CVAETrainer, PolicyTrainer, TwinCritic, mlp
+
+S, A = 5, 2
+
+
+def batch(n=16, seed=0, scale=1.0):
+    g = torch.Generator().manual_seed(seed)
+    return Batch(torch.randn(n, S, generator=g) * scale, torch.rand(n, A, generator=g) * 2 - 1,
+                 torch.randn(n, 1, generator=g), torch.randn(n, S, generator=g) * scale,
+                 (torch.rand(n, 1, generator=g) > 0.2).float())
+
+
+def policy_pair(epsilon, lmbda=0.75, max_action=1.0, precision="fp32", hidden=(16, 16)):
+    torch.manual_seed(0)
+    cvae = CVAE(S, A, 2 * A, list(hidden), max_action)
+    if max_action < 1.0:  # saturate the decoder so that decoded + perturbation leaves the box and is clipped
+        with torch.no_grad():
+            cvae.decoder[-1].weight.mul_(20.0)
+    out = []
+    for _ in range(2):
+        torch.manual_seed(1)
+        out.append(PolicyTrainer(cvae, S, A, hidden=list(hidden), perturbation_hidden=list(hidden),
+                                 max_latent_action=2.0, epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3,
+                                 discount=0.99, tau=0.005, lmbda=lmbda, precision=precision))
+    return out
+
+
+def assert_same_modules(m1, m2, atol=1e-6):
+    for (n, a), b in zip(m1.named_parameters(), m2.parameters(), strict=True):
+        assert torch.allclose(a, b, atol=atol, rtol=1e-5), n
+
+
+def optim_moments(opt):
+    return [opt.state[p]["exp_avg"] for g in opt.param_groups for p in g["params"]]
+
+
+def test_twin_critic_is_two_separately_initialised_heads():
+    torch.manual_seed(3)
+    critic = TwinCritic(S, A, [8, 8])
+    torch.manual_seed(3)
+    q1, q2 = mlp(S + A, [8, 8], 1), mlp(S + A, [8, 8], 1)
+    s, a = torch.randn(7, S), torch.randn(7, A)
+    sa = torch.cat([s, a], 1)
+    c1, c2 = critic(s, a)
+    assert torch.allclose(c1, q1(sa), atol=1e-6) and torch.allclose(c2, q2(sa), atol=1e-6)
+    assert torch.allclose(critic.q1(sa), q1(sa), atol=1e-6) and torch.allclose(critic.q2(sa), q2(sa), atol=1e-6)
+    assert not torch.allclose(c1, c2)
+
+
+@pytest.mark.parametrize("clamped", [False, True])
+def test_cvae_fast_step_equals_autograd(clamped):
+    torch.manual_seed(0)
+    c1 = CVAE(S, A, 4, [16, 16], 1.0)
+    if clamped:  # push log_std above its clamp in part of the latent dims: no gradient must pass there
+        with torch.no_grad():
+            c1.log_std.bias[:2] = 30.0
+    c2 = copy.deepcopy(c1)
+    initial = [p.clone() for p in c1.parameters()]
+    fast, ref = CVAETrainer(c1, 1e-3, 0.5), CVAETrainer(c2, 1e-3, 0.5)
+    for i in range(4):
+        torch.manual_seed(10 + i)  # the same reparameterisation noise for both
+        o1 = fast.update(batch(seed=i))
+        torch.manual_seed(10 + i)
+        o2 = ref.update_autograd(batch(seed=i))
+        assert set(o1) == set(o2) == {"train/cvae_loss", "train/recon_loss", "train/kl"}
+        for k in o1:
+            assert o1[k].shape == () and not o1[k].requires_grad
+            assert o1[k].item() == pytest.approx(o2[k].item(), rel=1e-5, abs=1e-6), k
+    assert_same_modules(c1, c2)
+    for m1, m2 in zip(optim_moments(fast.optim), optim_moments(ref.optim), strict=True):
+        assert torch.allclose(m1, m2, atol=1e-7)
+    assert all(not torch.equal(p, q) for p, q in zip(c1.parameters(), initial, strict=True)) == (not clamped)
+    if clamped:  # the clamped dims of log_std got no gradient, the others moved
+        assert torch.equal(c1.log_std.bias[:2], initial[-len(list(c1.decoder.parameters())) - 1][:2])
+        assert not torch.equal(c1.log_std.bias[2:], initial[-len(list(c1.decoder.parameters())) - 1][2:])
+
+
+@pytest.mark.parametrize("epsilon,lmbda,max_action", [(0.0, 0.75, 1.0), (0.0, 1.0, 1.0), (0.1, 0.75, 1.0),
+                                                      (0.3, 0.75, 0.4)])
+def test_policy_fast_step_equals_autograd(epsilon, lmbda, max_action):
+    fast, ref = policy_pair(epsilon, lmbda, max_action)
+    before = [p.clone() for p in fast.policy.parameters()]
+    for i in range(4):
+        b = batch(seed=i, scale=3.0)  # large states saturate some tanh / clamp
+        o1, o2 = fast.update(b), ref.update_autograd(b)
+        for k in o2:
+            assert o1[k].shape == () and o1[k].item() == pytest.approx(o2[k].item(), rel=1e-5, abs=1e-6), k
+    for a, b in ((fast.policy, ref.policy), (fast.policy_target, ref.policy_target), (fast.critic, ref.critic),
+                 (fast.critic_target, ref.critic_target)):
+        assert_same_modules(a, b)
+    for opt1, opt2 in ((fast.actor_optim, ref.actor_optim), (fast.critic_optim, ref.critic_optim)):
+        for m1, m2 in zip(optim_moments(opt1), optim_moments(opt2), strict=True):
+            assert torch.allclose(m1, m2, atol=1e-7)
+    assert all(not torch.equal(p0, p) for p0, p in zip(before, fast.policy.parameters(), strict=True))
+    assert all(p.grad is None for p in fast.cvae.parameters())
+
+
+def test_perturbation_clamp_is_exercised():
+    """The (0.3, max_action 0.4) case above only tests the clip's gradient if the clip is active."""
+    fast, _ = policy_pair(0.3, max_action=0.4)
+    with torch.no_grad():
+        a = fast.policy(batch(seed=0, scale=3.0).state)
+    assert (a.abs() == 0.4).any()
+
+
+def test_fast_and_autograd_paths_can_alternate():
+    fast, ref = policy_pair(0.1)
+    b = batch(seed=5)
+    fast.update_autograd(b)  # sets .grad to autograd's tensors; the fast path must re-attach its buffers
+    ref.update_autograd(b)
+    fast.update(batch(seed=6))
+    ref.update_autograd(batch(seed=6))
+    assert_same_modules(fast.policy, ref.policy)
+
+
+def test_load_state_dict_refreshes_bf16_copies():
+    t1, t2 = policy_pair(0.1, precision="bf16")
+    for i in range(3):
+        t1.update(batch(seed=i))
+    t2.load_state_dict(t1.state_dict())
+    b = batch(seed=9)
+    assert t1.update(b)["train/critic_loss"].item() == pytest.approx(t2.update(b)["train/critic_loss"].item())
+
+
+@pytest.mark.parametrize("phase", ["cvae", "policy"])
+def test_bf16_step_is_close_to_fp32(phase):
+    if phase == "cvae":
+        torch.manual_seed(0)
+        c1 = CVAE(S, A, 4, [64, 64], 1.0)
+        t32, t16 = CVAETrainer(c1, 1e-3, 0.5), CVAETrainer(copy.deepcopy(c1), 1e-3, 0.5, precision="bf16")
+        torch.manual_seed(1)
+        o32 = t32.update(batch(n=64))
+        torch.manual_seed(1)
+        o16 = t16.update(batch(n=64))
+    else:
+        t32, _ = policy_pair(0.1, hidden=(64, 64))
+        t16, _ = policy_pair(0.1, precision="bf16", hidden=(64, 64))
+        o32, o16 = t32.update(batch(n=64)), t16.update(batch(n=64))
+    for k in o32:  # bf16 has 8 mantissa bits: ~0.4 % per product, a few % through the network
+        assert o16[k].item() == pytest.approx(o32[k].item(), rel=0.05, abs=0.02), k
+        assert o16[k].dtype == torch.float32
+
+
+def test_unknown_precision_is_refused():
+    with pytest.raises(ValueError, match="precision"):
+        CVAETrainer(CVAE(S, A, 4, [8], 1.0), 1e-3, 0.5, precision="fp8")
+
+
+# ---- bf16 on a fixed small task: final results within seed-to-seed noise of fp32 --------------------------------
+def _bandit(seed: int, n: int = 2048):
+    """States s; the behaviour policy plays a = tanh(s W) + noise; reward -|a - a*(s)|^2 peaks at the
+    behaviour's mean action, so a good PLAS policy decodes close to it."""
+    g = torch.Generator().manual_seed(1234)  # the task is fixed; only training seeds vary
+    w = torch.randn(S, A, generator=g)
+    s = torch.randn(n, S, generator=g)
+    best = torch.tanh(s @ w) * 0.8
+    a = (best + 0.1 * torch.randn(n, A, generator=g)).clamp(-1, 1)
+    r = -((a - best) ** 2).sum(1, keepdim=True)
+    return s, a, r, best, w
+
+
+def _final_results(precision: str, seed: int, steps: int = 300):
+    s, a, r, _, w = _bandit(seed)
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    cvae = CVAE(S, A, 2 * A, [64, 64], 1.0)
+    ct = CVAETrainer(cvae, 3e-3, 0.5, precision=precision)
+    for _ in range(steps):
+        idx = torch.randint(0, len(s), (64,), generator=g)
+        ct.update(Batch(s[idx], a[idx], r[idx], s[idx], torch.zeros(64, 1)))
+    torch.manual_seed(seed)
+    recon = (cvae.decode(s[:512], torch.zeros(512, 2 * A)) - torch.tanh(s[:512] @ w) * 0.8).pow(2).mean().item()
+    pt = PolicyTrainer(cvae, S, A, hidden=[64, 64], perturbation_hidden=[64, 64], max_latent_action=2.0,
+                       epsilon=0.0, actor_lr=3e-3, critic_lr=3e-3, discount=0.0, tau=0.05, lmbda=1.0,
+                       precision=precision)
+    for _ in range(steps):
+        idx = torch.randint(0, len(s), (64,), generator=g)
+        pt.update(Batch(s[idx], a[idx], r[idx], s[idx], torch.zeros(64, 1)))
+    test = torch.randn(512, S, generator=torch.Generator().manual_seed(99))
+    with torch.no_grad():
+        ret = -((pt.policy(test) - torch.tanh(test @ w) * 0.8) ** 2).sum(1).mean().item()
+    return recon, ret
+
+
+def test_bf16_final_results_within_noise_of_fp32():
+    seeds = (0, 1, 2)
+    fp32 = torch.tensor([_final_results("fp32", s) for s in seeds])
+    bf16 = torch.tensor([_final_results("bf16", s) for s in seeds])
+    noise = fp32.std(0)
+    assert (fp32[:, 1] > -0.2).all()  # the task is learnt (a random policy scores about -1)
+    # the two precisions' means differ by less than 3 standard errors of the seed-to-seed spread, or 0.01
+    assert ((bf16.mean(0) - fp32.mean(0)).abs() <= torch.clamp(3 * noise / len(seeds) ** 0.5, min=0.01)).all(), \
+        (fp32, bf16)
