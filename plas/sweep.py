@@ -210,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     co.add_argument("overrides", nargs="*")
     co.add_argument("--steps", type=int, default=100, help="steps per timing (default 100)")
     co.add_argument("--repeats", type=int, default=3)
+    co.add_argument("--threads", type=int, default=1,
+                    help="torch threads per job (default 1: a sweep runs one job per core)")
     sm = sub.add_parser("summary", help="(re)build and print a multirun directory's summary table")
     sm.add_argument("sweep_dir")
     sm.add_argument("--by", default="dataset,max_latent_action,epsilon",
@@ -230,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
               f"plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
         return 0
     if a.cmd == "cost":
+        import torch
+
+        torch.set_num_threads(a.threads)
         c = compute_cost(a.name, a.overrides, a.steps, a.repeats)
         for k, v in c["rates_steps_per_s"].items():
             print(f"{k:>40s}: {v} steps/s")

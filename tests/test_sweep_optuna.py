@@ -150,3 +150,15 @@ def test_a_dead_workers_trial_goes_stale_and_is_rerun_in_its_own_directory(tmp_p
     run = json.loads((tmp_path / "search" / "trial-0000" / "summary.json").read_text())  # ... in its directory
     assert run["status"] == "completed" and run["max_latent_action"] == pytest.approx(value)
     assert not (tmp_path / "search" / "trial-0001").exists()
+
+
+@pytest.mark.slow
+def test_trials_run_in_parallel_through_the_joblib_launcher(tmp_path, plas_env):
+    cmd = search_cmd(tmp_path, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "hydra.sweeper.n_jobs=2",
+                     "hydra.sweeper.n_trials=2", "hydra/sweeper/pruner=none", "hydra.sweeper.sampler.seed=0")
+    r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "is launching 2 jobs" in r.stderr + r.stdout  # one joblib batch of two trials
+    trials = load(tmp_path).trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
+    assert all(len(t.intermediate_values) == 2 for t in trials)  # reported from the joblib workers
