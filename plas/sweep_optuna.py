@@ -167,12 +167,10 @@ class Search:
         self.space, self.fixed = search_space(sweeper.params, arguments)
         self.sweep_dir = Path(str(cfg.hydra.sweep.dir))
         self.url = storage_url(sweeper.storage, self.sweep_dir)
-        self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
         if int(sweeper.n_trials) < 1 or int(sweeper.n_jobs) < 1:
             raise SearchError("settings 'hydra.sweeper.n_trials' and 'hydra.sweeper.n_jobs' must be >= 1")
         self.sampler = make_sampler(sweeper.sampler, self.space)
         self.pruner = make_pruner(sweeper.pruner)
-        self.storage = make_storage(self.url, sweeper.heartbeat_interval, sweeper.grace_period, sweeper.max_retries)
         self.in_flight: set[int] = set()
         self._stop = threading.Event()
 
@@ -202,6 +200,14 @@ class Search:
 
     def run(self) -> list:
         s = self.s
+        if type(s.launcher).__name__ == "ListLauncher":  # hydra/launcher=list: describe, touch no study
+            print(f"[plas-optuna] would run study '{s.study_name}' in {self.url} up to {s.n_trials} trials, "
+                  f"{s.n_jobs} at a time, searching {', '.join(f'{k}={d}' for k, d in self.space.items())}"
+                  f"{' with ' + ' '.join(self.fixed) if self.fixed else ''}; sampler {s.sampler.name}, pruner "
+                  f"{s.pruner.name}; nothing was run", flush=True)
+            return []
+        self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
+        self.storage = make_storage(self.url, s.heartbeat_interval, s.grace_period, s.max_retries)
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
         study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
                                     pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
