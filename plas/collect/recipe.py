@@ -149,7 +149,10 @@ def collect(cfg: DictConfig) -> Path:
     # medium-expert's parts first: each takes the run's lock itself (flock does not nest)
     parts = [collect(plan.with_level(lvl).cfg) for lvl in ("medium", "expert")] if plan.level == "medium-expert" \
         else []
-    with _lock(plan.work_dir / f"{plan.run_folder.name}.lock"):
+    # SAC levels share their training run: one collection per run at a time; the others lock only their file
+    lock = plan.run_folder.name if plan.level in ("medium", "medium-replay", "expert") else \
+        f"{plan.out.name}-{hashlib.sha256(str(plan.out).encode()).hexdigest()[:8]}"
+    with _lock(plan.work_dir / f"{lock}.lock"):
         if is_complete(plan.out):  # made by another job while this one waited
             return plan.out
         arrays, meta = _make(plan, parts)
