@@ -208,6 +208,19 @@ def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
     assert "making it" not in capsys.readouterr().out
 
 
+def test_generate_for_a_dataset_of_another_env_fails_with_one_line(tmp_path):
+    cfg = OmegaConf.load(recipe.CONFIG_FILE.parent / "dataset" / "quickstart.yaml").dataset
+    cfg.path, cfg.env_id = str(tmp_path / "qs.hdf5"), "Walker2d-v5"
+    with pytest.raises(DatasetError) as err:
+        load_transitions(cfg)
+    msg = str(err.value)
+    assert "\n" not in msg and "Hopper-v5" in msg and "Walker2d-v5" in msg
+    cfg.env_id, cfg.generate.collect.medium.max_steps = "Hopper-v5", -1
+    with pytest.raises(DatasetError, match="dataset.generate.collect: setting 'medium.max_steps'"):
+        load_transitions(cfg)
+    assert not (tmp_path / "qs.hdf5").exists()
+
+
 def test_concatenated_sources_keep_boundaries_and_lengths(tmp_path):
     from conftest import write_d4rl_file
 

@@ -295,14 +295,27 @@ def load_config(overrides: dict | None = None) -> DictConfig:
 def collect_for_dataset(ds: DictConfig, path: Path) -> Path:
     """Make a `plas` dataset's missing file with plas-collect's recipe: conf/collect.yaml merged with the
     dataset's `generate.collect` settings; the SAC run is kept beside the file (a re-run resumes it)."""
+    from importlib.util import find_spec
+
+    from plas.data import DatasetError
+
+    if find_spec("stable_baselines3") is None:
+        raise DatasetError(f"dataset '{ds.name}': making {path} needs stable-baselines3 (pip install -e "
+                           "'.[collect]')")
     gen = ds.generate
     settings = OmegaConf.to_container(gen.collect, resolve=True)
     settings.update(level=str(gen.level), seed=int(gen.get("seed", 0)), out=str(path))
     settings.setdefault("work_dir", str(Path(path).parent / "collect"))
     cfg = load_config(settings)
+    if str(cfg.env) not in cfg.envs:
+        raise DatasetError(f"dataset '{ds.name}': dataset.generate.collect.env '{cfg.env}' is not one of "
+                           f"{', '.join(cfg.envs)}")
     if ds.get("env_id") and str(cfg.envs[str(cfg.env)].env_id) != str(ds.env_id):
-        raise CollectError(f"dataset '{ds.name}': dataset.generate.collect.env '{cfg.env}' is "
+        raise DatasetError(f"dataset '{ds.name}': dataset.generate.collect.env '{cfg.env}' is "
                            f"{cfg.envs[str(cfg.env)].env_id}, but dataset.env_id is {ds.env_id}")
     print(f"[plas] dataset {ds.name}: {path} is missing; making it with plas-collect's recipe "
           f"(SAC in {cfg.envs[str(cfg.env)].env_id}, level {cfg.level})", flush=True)
-    return collect(cfg)
+    try:
+        return collect(cfg)
+    except CollectError as e:  # the plas app reports DatasetErrors as one line
+        raise DatasetError(f"dataset '{ds.name}': dataset.generate.collect: {e}") from None
