@@ -95,7 +95,7 @@ def load(tmp_path: Path, name: str = "mla-hopper-medium-seed0") -> optuna.Study:
     return optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path / 'search' / 'optuna.db'}")
 
 
-def test_sqlite_search_prunes_records_a_failed_trial_goes_on_and_resumes(tmp_path, plas_env):
+def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.Study, optuna.trial.FrozenTrial]:
     # Grid over two values: 0.5 runs and is pruned at its first evaluation (threshold far above any score);
     # -1.0 is an invalid setting: that trial fails, and the search goes on.
     cmd = search_cmd(tmp_path, "hydra/sweeper/sampler=grid", "policy.max_latent_action=choice(0.5,-1.0)",
@@ -114,7 +114,16 @@ def test_sqlite_search_prunes_records_a_failed_trial_goes_on_and_resumes(tmp_pat
     trials_csv = (tmp_path / "search" / "trials.csv").read_text()
     assert "PRUNED" in trials_csv and "FAIL" in trials_csv
     assert "2 jobs: 1 failed, 1 pruned" in (tmp_path / "search" / "summary.md").read_text()
+    return cmd, study, pruned
 
+
+def test_sqlite_search_really_prunes_and_records_a_failed_trial_and_goes_on(tmp_path, plas_env):
+    prune_and_fail(tmp_path, plas_env)
+
+
+@pytest.mark.slow
+def test_sqlite_search_resumes_and_refuses_a_changed_space(tmp_path, plas_env):
+    cmd, study, pruned = prune_and_fail(tmp_path, plas_env)
     # Re-running the same command continues the study: nothing is re-run, and the used-up grid adds nothing.
     first_summary = (tmp_path / "search" / f"trial-{pruned.number:04d}" / "summary.json").read_text()
     r2 = subprocess.run([*cmd[:-1], "hydra.sweeper.n_trials=3"], env=plas_env, capture_output=True, text=True,
