@@ -211,7 +211,11 @@ class Run:
                     raise Diverged(f"{phase} phase diverged at step {step}: {values}")
                 self.log({"phase": phase, "step": step, **values})
                 latest = f"loss={next(iter(values.values())):.4g}"
-            extra = on_step(step) if on_step else None
+            try:
+                extra = on_step(step) if on_step else None
+            except Pruned:
+                bar.close()
+                raise
             if extra:
                 latest = f"{latest} {extra}"
             if step % log_every == 0 or extra:
@@ -261,7 +265,12 @@ class Run:
             score = row["normalized_score"]
             return f"eval={row['return_mean']:.1f}" + (f" ({score:.1f})" if score is not None else "")
 
-        self._train_loop("policy", trainer, buffer, int(pc.batch_size), int(pc.steps), step, save, evaluate)
+        try:
+            self._train_loop("policy", trainer, buffer, int(pc.batch_size), int(pc.steps), step, save, evaluate)
+        except Pruned:
+            if evaluator is not None:  # trials may run one after another in one process: free the envs
+                evaluator.close()
+            raise
         save(int(pc.steps))
         torch.save(trainer.policy.state_dict(), self.run_dir / "checkpoints" / "final_policy.pt")
         if evaluator is not None:
