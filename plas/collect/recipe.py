@@ -258,6 +258,8 @@ def _make(plan: Plan, part_files: list[Path]) -> tuple[dict[str, np.ndarray], di
         policy_copy.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(policy, policy_copy)
         meta["policy_file"] = str(policy_copy)
+    for key in ("infos/qpos", "infos/qvel"):  # one dtype in every file, whichever records it came from
+        arrays[key] = arrays[key].astype(np.float64)
     returns = _finished_returns(arrays, plan.max_episode_steps)
     behaviour = float(np.mean(returns)) if returns else None
     meta.update(episodes=len(returns), behaviour_return_mean=behaviour,
