@@ -96,12 +96,18 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
+# Wall-clock time by default. `--clock cpu` (with --threads 1) times the process's CPU time instead: on a
+# shared machine it leaves out the time the one thread waits for a core, so the rates measure the code.
+CLOCK = {"wall": time.perf_counter, "cpu": time.process_time}
+clock = CLOCK["wall"]
+
+
 def _timed(update, buffer: TensorBuffer, batch_size: int, steps: int) -> float:
-    start = time.perf_counter()
+    start = clock()
     for _ in range(steps):
         update(buffer.sample(batch_size))
     _sync(buffer.device)
-    return steps / (time.perf_counter() - start)
+    return steps / (clock() - start)
 
 
 def round_robin(candidates: dict, steps: int, repeats: int, warmup: int | None = None) -> dict[str, list[float]]:
@@ -146,6 +152,7 @@ from d3rlpy.models.encoders import VectorEncoderFactory
 from d3rlpy.dataset import MDPDataset
 a = json.loads(sys.argv[1])
 torch.set_num_threads(a["threads"])
+clock = time.process_time if a["clock"] == "cpu" else time.perf_counter
 d3rlpy.seed(0)
 rng = np.random.default_rng(0)
 n, sd, ad = a["n"], a["state_dim"], a["action_dim"]
@@ -161,15 +168,15 @@ for name, cls, warmup in (("cvae", PLASConfig, 10**9), ("policy", PLASConfig, 0)
                imitator_encoder_factory=VectorEncoderFactory(a["cvae_hidden"])).create(device="cpu:0")
     algo.build_with_dataset(ds)
     algos[name] = (algo, [ds.sample_transition_batch(a["batch_size"]) for _ in range(64)])
-print(json.dumps({"ready": True, "d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
+print("D3RLPY " + json.dumps({"ready": True, "d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
                   "threads": torch.get_num_threads()}), flush=True)
 for line in sys.stdin:
     cmd, name, steps = line.split()
     algo, batches = algos[name]
-    t = time.perf_counter()
+    t = clock()
     for i in range(int(steps)):
         algo.update(batches[i % 64])
-    print(json.dumps({"rate": int(steps) / (time.perf_counter() - t)}), flush=True)
+    print("D3RLPY " + json.dumps({"rate": int(steps) / (clock() - t)}), flush=True)
 '''
 
 
@@ -188,18 +195,20 @@ def ensure_d3rlpy(python: str | None) -> str:
 
 
 class D3rlpy:
-    def __init__(self, python: str, threads: int, batch_size: int):
-        args = {"threads": threads, "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
+    def __init__(self, python: str, threads: int, batch_size: int, clock_name: str = "wall"):
+        args = {"threads": threads, "clock": clock_name, "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
                 "batch_size": batch_size, "hidden": [400, 300], "cvae_hidden": [750, 750]}
         self.proc = subprocess.Popen([python, "-c", D3RLPY_DRIVER, json.dumps(args)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         self.info = self._read()
 
     def _read(self) -> dict:
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError("the d3rlpy driver exited early (run it by hand to see why)")
-        return json.loads(line)
+        while True:  # d3rlpy logs to stdout too: our replies carry a prefix
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError("the d3rlpy driver exited early (run it by hand to see why)")
+            if line.startswith("D3RLPY "):
+                return json.loads(line[len("D3RLPY "):])
 
     def runner(self, phase: str):
         def run(steps: int) -> float:
@@ -256,19 +265,19 @@ def bench_batched(args, device, buffer) -> dict:
     gens = [torch.Generator(device=device).manual_seed(i) for i in range(k)]
 
     def sequential(n: int) -> float:
-        start = time.perf_counter()
+        start = clock()
         for t in seq:
             for _ in range(n):
                 t.update(buffer.sample(bs))
         _sync(device)
-        return k * n / (time.perf_counter() - start)
+        return k * n / (clock() - start)
 
     def together(n: int) -> float:
-        start = time.perf_counter()
+        start = clock()
         for _ in range(n):
             batched.update(sample_members(buffer, gens, bs))
         _sync(device)
-        return k * n / (time.perf_counter() - start)
+        return k * n / (clock() - start)
 
     steps = max(20, args.steps // 2)
     rates = round_robin({"sequential": sequential, "batched": together}, steps, args.repeats, warmup=10)
@@ -411,19 +420,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sections", default="train,batched,eval,load")
     parser.add_argument("--load-transitions", type=int, default=2_000_000)
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
+    parser.add_argument("--clock", choices=sorted(CLOCK), default="wall",
+                        help="wall time, or the process's CPU time (only with --threads 1; training sections)")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.clock == "cpu" and torch.get_num_threads() != 1:
+        parser.error("--clock cpu needs --threads 1 (with more threads CPU time is not time per step)")
+    global clock
+    clock = CLOCK[args.clock]
     sections = set(args.sections.split(","))
     device = torch.device(args.device)
     print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, batch {args.batch_size}, "
-          f"CVAE (750, 750), actor/critic (400, 300); {_machine()}", flush=True)
-    results: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": _machine()}
+          f"CVAE (750, 750), actor/critic (400, 300); {_machine()}; {args.clock} clock", flush=True)
+    results: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": _machine(),
+                     "clock": args.clock, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")}
     buffer = synthetic_buffer(device)
     if "train" in sections:
         d3 = None
         if not args.no_d3rlpy and device.type == "cpu":
-            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size)
+            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock)
             results["d3rlpy"] = d3.info
         try:
             rows = bench_train(args, device, buffer, d3)
@@ -431,21 +447,25 @@ def main(argv: list[str] | None = None) -> None:
             if d3 is not None:
                 d3.close()
         print(f"\n== training: gradient steps/s, median of {args.repeats} x {args.steps} steps (round-robin)")
+        print("ratios: median over repeats of the per-repeat ratio (a repeat measures all candidates back to back)")
         print(f"{'phase':<22}{'candidate':<36}{'steps/s':>9}{'vs plain':>10}{'vs d3rlpy':>11}")
-        ref = {(ph, nm): r for ph, nm, r, _ in rows}
-        for phase, name, rate, _ in rows:
+        ref = {(ph, nm): rs for ph, nm, _, rs in rows}
+
+        def ratio(rs, other):
+            return statistics.median(a / b for a, b in zip(rs, other, strict=True)) if other else float("nan")
+
+        for phase, name, rate, rs in rows:
             plain = ref.get((phase, "plain loop"))
             d3r = next((r for (ph, nm), r in ref.items() if ph == phase and nm.startswith("d3rlpy")), None)
-            print(f"{phase:<22}{name:<36}{rate:>9.1f}{rate / plain if plain else float('nan'):>10.2f}"
-                  f"{rate / d3r if d3r else float('nan'):>11.2f}")
+            print(f"{phase:<22}{name:<36}{rate:>9.1f}{ratio(rs, plain):>10.2f}{ratio(rs, d3r):>11.2f}")
         results["train"] = [{"phase": ph, "candidate": nm, "median": r, "rates": rs} for ph, nm, r, rs in rows]
     if "batched" in sections:
         b = bench_batched(args, device, buffer)
-        ratio = b["batched"][0] / b["sequential"][0]
+        ratio = statistics.median(x / y for x, y in zip(b["batched"][1], b["sequential"][1], strict=True))
         print("\n== batched policies: 4 members (max latent action 0.5, 1, 2, 3) on one CVAE, summed policy steps/s")
         for name, (rate, _) in b.items():
             print(f"{name:<22}{rate:>9.1f}")
-        print(f"batched / sequential: {ratio:.2f}")
+        print(f"batched / sequential (median of per-repeat ratios): {ratio:.2f}")
         results["batched"] = {name: {"median": r, "rates": rs} for name, (r, rs) in b.items()} | {"ratio": ratio}
     if "eval" in sections:
         e = bench_eval(args, device)
