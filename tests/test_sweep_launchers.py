@@ -87,3 +87,30 @@ def test_full_listing_of_every_appendix_sweep_through_the_list_launcher(tmp_path
                            timeout=600)
         assert r.returncode == 0, r.stderr[-2000:]
         assert f"{n} jobs (0 already completed), {cvaes} distinct CVAEs" in r.stdout
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_mid_run_resumes_its_job_from_the_checkpoint(tmp_path, plas_env):
+    import os
+    import signal
+    import time
+
+    cmd = tiny_sweep(tmp_path, "max_latent_action=mla1", "policy.steps=1000", "checkpoint.every=50",
+                     "eval.every=1000")
+    proc = subprocess.Popen(cmd, env=plas_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    sweep = tmp_path / "sweep"
+    deadline = time.time() + 300
+    while not list(sweep.rglob("checkpoints/policy.pt")) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # as a pre-empted job: no chance to clean up
+    proc.wait()
+    (summary,) = summaries(sweep).values()
+    assert summary["status"] == "running"
+    r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    step = int(r.stdout.split("policy phase: resuming from step ")[1].split()[0])
+    assert 50 <= step < 1000 and step % 50 == 0
+    (summary,) = summaries(sweep).values()
+    assert summary["status"] == "completed" and summary["policy_steps_done"] == 1000
+    assert summary["cvae_reused"] is True  # the CVAE finished before the kill and came from the cache
