@@ -317,7 +317,13 @@ def main(argv: list[str] | None = None) -> None:
     from plas.data import DatasetError
     from plas.settings import SettingError
 
-    cfgs, members = compose_members(args.overrides, args.members)
+    try:
+        cfgs, members = compose_members(args.overrides, args.members)
+    except SystemExit as e:  # our one-line refusals carry their message; exit 2 like `plas`
+        if isinstance(e.code, str):
+            print(e.code, file=sys.stderr)
+            sys.exit(2)
+        raise
     out = Path(args.out)
     dirs = [out / str(k) for k in range(len(cfgs))]
     try:

@@ -112,3 +112,15 @@ def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, m
     assert [r["step"] for r in pol_b] == [r["step"] for r in pol_a]
     for rb, ra in zip(pol_b, pol_a, strict=True):
         assert rb["train/critic_loss"] == pytest.approx(ra["train/critic_loss"], rel=1e-4, abs=1e-6)
+
+
+def test_cli_refuses_members_differing_in_other_settings_with_one_line(tmp_path, capsys):
+    from plas.batched import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--members", "seed=0,1", "--members", "cvae.lr=0.1,0.2", "--out", str(tmp_path / "out"),
+              "experiment=debug"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "may differ only" in err and "cvae.lr" in err
+    assert not (tmp_path / "out").exists()
