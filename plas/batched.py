@@ -162,6 +162,18 @@ def sample_members(buffer: TensorBuffer, generators: list[torch.Generator], batc
     return Batch(*torch.split(rows, buffer._splits, dim=2))
 
 
+def _own_storage(obj):
+    """Tensors cloned: a member's tensors are views into the stacks, and torch.save writes a view's whole
+    storage (every member's weights) otherwise."""
+    if torch.is_tensor(obj):
+        return obj.clone()
+    if isinstance(obj, dict):
+        return {k: _own_storage(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_own_storage(v) for v in obj]
+    return obj
+
+
 # ---- the batched run: several ordinary run directories from one process ------------------------------------
 def _member_overrides(spec: list[str]) -> list[list[str]]:
     """['seed=0,1', 'policy.max_latent_action=1,2'] -> zipped member overrides (lists of equal length, or 1)."""
@@ -294,10 +306,10 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
     for k, r in enumerate(runs):
         t = trainers[k]
         if status[k] == "running":
-            torch.save({"trainer": t.state_dict(), "step": steps, "evals": evals[k],
+            torch.save({"trainer": _own_storage(t.state_dict()), "step": steps, "evals": evals[k],
                         "generator": gens[k].get_state(), "torch_rng": torch.get_rng_state()},
                        r.ckpt_path)
-            torch.save(t.policy.state_dict(), r.run_dir / "checkpoints" / "final_policy.pt")
+            torch.save(_own_storage(t.policy.state_dict()), r.run_dir / "checkpoints" / "final_policy.pt")
             done[k] = steps
             status[k] = "completed"
         summaries.append(r.summary(status[k], evals[k], reused[k], done[k], errors[k], keys[k]))

@@ -102,6 +102,8 @@ def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, m
     s_b = json.loads((dirs[1] / "summary.json").read_text())
     assert s_b["max_latent_action"] == 2.0 and s_b["policy_steps_done"] == 50
     assert s_b["final_return"] == pytest.approx(alone["final_return"], rel=1e-4)
+    sizes = [(d / "checkpoints" / "final_policy.pt").stat().st_size for d in (dirs[1], tmp_path / "alone")]
+    assert sizes[0] < 1.2 * sizes[1]  # only this member's weights, not the whole stack's storage
     pb = torch.load(dirs[1] / "checkpoints" / "final_policy.pt")
     pa = torch.load(Path(tmp_path / "alone" / "checkpoints" / "final_policy.pt"))
     assert pb.keys() == pa.keys() and all(torch.allclose(pb[k], pa[k], atol=1e-5) for k in pa)
