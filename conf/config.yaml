@@ -19,6 +19,7 @@ cvae:
   batch_size: 100
   kl_weight: 0.5
   latent_dim: null      # null = 2 * action_dim
+  precision: fp32       # fp32 | bf16 (opt-in reduced-precision matmuls; BENCHMARKS.md)
 
 policy:
   hidden: ???           # actor and critics; set by the network group
@@ -30,6 +31,7 @@ policy:
   lmbda: 1.0            # 1 = plain clipped double Q (the paper's MuJoCo runs)
   discount: 0.99
   max_latent_action: ???  # set by the max_latent_action group
+  precision: fp32       # fp32 | bf16 (opt-in reduced-precision matmuls; BENCHMARKS.md)
 
 perturbation:
   epsilon: ???          # 0 disables the layer (Latent); > 0 is Latent+P

@@ -260,7 +260,7 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
                                       perturbation_hidden=list(cfg.perturbation.hidden),
                                       max_latent_action=pc.max_latent_action, epsilon=cfg.perturbation.epsilon,
                                       actor_lr=pc.actor_lr, critic_lr=pc.critic_lr, discount=pc.discount,
-                                      tau=pc.tau, lmbda=pc.lmbda, precision=str(pc.get("precision", "fp32"))))
+                                      tau=pc.tau, lmbda=pc.lmbda, precision=str(pc.precision)))
         gens.append(torch.Generator(device=device).manual_seed(seed + 1))
     batched = BatchedPolicyTrainer(trainers)
     evaluators = [Evaluator(str(c.dataset.env_id), int(c.eval.episodes), int(c.seed), device,

@@ -177,7 +177,7 @@ class Run:
                 print(f"[plas] CVAE phase: reusing cached CVAE {path}", flush=True)
                 return cvae, True, key
             trainer = CVAETrainer(cvae, cfg.cvae.lr, cfg.cvae.kl_weight,
-                                  precision=str(cfg.cvae.get("precision", "fp32")))  # opt-in: +cvae.precision=bf16
+                                  precision=str(cfg.cvae.precision))
             step = 0
             if partial.is_file():  # an interrupted CVAE phase resumes where it stopped
                 state = torch.load(partial, map_location=self.device, weights_only=False)
@@ -232,7 +232,7 @@ class Run:
                                 perturbation_hidden=list(cfg.perturbation.hidden),
                                 max_latent_action=pc.max_latent_action, epsilon=cfg.perturbation.epsilon,
                                 actor_lr=pc.actor_lr, critic_lr=pc.critic_lr, discount=pc.discount,
-                                tau=pc.tau, lmbda=pc.lmbda, precision=str(pc.get("precision", "fp32")))
+                                tau=pc.tau, lmbda=pc.lmbda, precision=str(pc.precision))
         step = 0
         if self.ckpt_path.is_file():
             state = torch.load(self.ckpt_path, map_location=self.device, weights_only=False)

@@ -63,6 +63,9 @@ def validate(cfg: DictConfig) -> None:
         raise SettingError(f"setting 'cvae.latent_dim' must be null or a positive integer, got {latent}")
     if cfg.device not in ("auto", "cpu", "cuda") and not str(cfg.device).startswith("cuda:"):
         raise SettingError(f"setting 'device' must be auto, cpu or cuda, got {cfg.device!r}")
+    for key in ("cvae.precision", "policy.precision"):
+        if _num(cfg, key) not in ("fp32", "bf16"):
+            raise SettingError(f"setting '{key}' must be fp32 or bf16, got {_num(cfg, key)!r}")
     if cfg.dataset.transitions not in ("qlearning", "next_observations"):
         raise SettingError("setting 'dataset.transitions' must be qlearning or next_observations, "
                            f"got {cfg.dataset.transitions!r}")
