@@ -4,12 +4,10 @@ evaluation and checkpoints, and the run directory's files (eval.csv, train_log.j
 from __future__ import annotations
 
 import csv
-import fcntl
 import hashlib
 import json
 import math
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +21,14 @@ from plas.datasets import _abs, fingerprint, load_transitions
 from plas.evaluation import Evaluator, env_dims, make_env
 from plas.scores import reference_scores
 from plas.settings import SettingError, validate
-from plas.utils import atomic_torch_save, atomic_write_bytes, atomic_write_json, resolve_device, set_seed
+from plas.utils import (
+    atomic_torch_save,
+    atomic_write_bytes,
+    atomic_write_json,
+    file_lock,
+    resolve_device,
+    set_seed,
+)
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "normalized_score", "episodes", "wall_seconds")
 
@@ -86,19 +91,6 @@ def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action
     spec = {"data": fp, "cvae": OmegaConf.to_container(cfg.cvae, resolve=True), "seed": int(cfg.seed),
             "obs_dim": obs_dim, "action_dim": action_dim, "max_action": max_action}
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]
-
-
-@contextmanager
-def file_lock(path: Path):
-    """An exclusive advisory lock (flock) held for the block: parallel jobs on one machine or a shared file
-    system with flock support take turns."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def _floats(metrics: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from plas.runner import file_lock
+from plas.utils import file_lock
 
 TABLE_COLUMNS = ("job", "overrides", "dataset", "seed", "max_latent_action", "epsilon", "status",
                  "final_normalized_score", "last_k_normalized_score", "final_return", "cvae_reused",

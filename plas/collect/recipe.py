@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import shutil
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -18,6 +16,7 @@ from plas.collect.record import concat, cut, rollout
 from plas.d4rl_format import write_d4rl_hdf5
 from plas.data import read_hdf5
 from plas.scores import reference_scores
+from plas.utils import file_lock
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 CONFIG_FILE = Path(__file__).resolve().parent.parent.parent / "conf" / "collect.yaml"
@@ -103,18 +102,6 @@ class Plan:
                            c.checkpoint.every, self.max_episode_steps, self.medium_target)
 
 
-@contextmanager
-def _lock(path: Path):
-    """One collection per SAC run at a time (parallel `plas` jobs making the same dataset take turns)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-
-
 def is_complete(path: Path) -> bool:
     if not path.is_file():
         return False
@@ -152,7 +139,7 @@ def collect(cfg: DictConfig) -> Path:
     # SAC levels share their training run: one collection per run at a time; the others lock only their file
     lock = plan.run_folder.name if plan.level in ("medium", "medium-replay", "expert") else \
         f"{plan.out.name}-{hashlib.sha256(str(plan.out).encode()).hexdigest()[:8]}"
-    with _lock(plan.work_dir / f"{lock}.lock"):
+    with file_lock(plan.work_dir / f"{lock}.lock"):
         if is_complete(plan.out):  # made by another job while this one waited
             return plan.out
         arrays, meta = _make(plan, parts)
