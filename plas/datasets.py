@@ -6,19 +6,14 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
-from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
 from plas.data import DatasetError, Transitions, locate, read_hdf5, to_transitions
+from plas.utils import resolve_path
 
 
 def _abs(path: str | None) -> str | None:
-    if not path:
-        return None
-    try:
-        return to_absolute_path(str(path))
-    except ValueError:  # outside a Hydra app (tests, scripts): relative to the current directory
-        return str(Path(path).expanduser().resolve())
+    return str(resolve_path(path)) if path else None
 
 
 def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
@@ -119,7 +114,7 @@ def check_env(ds: DictConfig, name: str, path: Path) -> None:
 
 def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
     """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry none)."""
-    from plas.scores import reference_scores
+    from plas.runner import reference_returns  # the runner's own choice of references
 
     try:
         values = [file_metadata(Path(f)).get("behaviour_return_mean") for f in files]
@@ -128,12 +123,7 @@ def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
     values = [float(v) for v in values if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)]
     if len(values) != len(files) or not values:
         return None
-    ref = (ds.ref_min_score, ds.ref_max_score) if ds.get("ref_min_score") is not None else None
-    if ref is None:
-        try:
-            ref = reference_scores(str(ds.name))
-        except KeyError:
-            ref = None
+    ref = reference_returns(ds)
     rets = ", ".join(f"{v:.1f}" for v in values)
     score = f" (normalised {', '.join(f'{100.0 * (v - ref[0]) / (ref[1] - ref[0]):.1f}' for v in values)})" \
         if ref else ""

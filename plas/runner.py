@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from plas.algorithm import CVAE, CVAETrainer, PolicyTrainer
 from plas.data import DatasetError, TensorBuffer, Transitions
-from plas.datasets import _abs, fingerprint, load_transitions
+from plas.datasets import fingerprint, load_transitions
 from plas.evaluation import Evaluator, env_dims, make_env
 from plas.scores import reference_scores
 from plas.settings import SettingError, validate
@@ -27,10 +27,29 @@ from plas.utils import (
     atomic_write_json,
     file_lock,
     resolve_device,
+    resolve_path,
     set_seed,
 )
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "normalized_score", "episodes", "wall_seconds")
+
+
+def reference_returns(ds: DictConfig, announce: bool = False) -> tuple[float, float] | None:
+    """(REF_MIN, REF_MAX) for a dataset config: explicit dataset.ref_*, else a Minari dataset's metadata, else
+    D4RL's by name; None when there are none (runs then report no normalised score)."""
+    if ds.ref_min_score is not None:
+        return float(ds.ref_min_score), float(ds.ref_max_score)
+    if ds.get("minari_id") and not ds.get("path"):  # the Minari dataset's metadata, else D4RL's by name
+        from plas.minari_source import references
+
+        found = references(ds)
+        if found is not None and announce:
+            print(f"[plas] reference returns {found[0]} from the {found[1]}", flush=True)
+        return found[0] if found else None
+    try:
+        return reference_scores(str(ds.name))
+    except KeyError:
+        return None
 
 
 class Prepared:
@@ -42,7 +61,7 @@ class Prepared:
         ds = cfg.dataset
         self.data, self.files = load_transitions(ds)
         self.max_action = float(ds.max_action)
-        self.ref = self._references(ds)
+        self.ref = reference_returns(ds, announce=True)
         if ds.env_id and cfg.eval.episodes > 0:
             try:
                 env = make_env(str(ds.env_id), ds.get("max_episode_steps"))
@@ -61,22 +80,6 @@ class Prepared:
         else:
             self.evaluate = False
         self.fingerprint = fingerprint(self.data)
-
-    @staticmethod
-    def _references(ds: DictConfig) -> tuple[float, float] | None:
-        if ds.ref_min_score is not None:
-            return float(ds.ref_min_score), float(ds.ref_max_score)
-        if ds.get("minari_id") and not ds.get("path"):  # the Minari dataset's metadata, else D4RL's by name
-            from plas.minari_source import references
-
-            found = references(ds)
-            if found is not None:
-                print(f"[plas] reference returns {found[0]} from the {found[1]}", flush=True)
-            return found[0] if found else None
-        try:
-            return reference_scores(str(ds.name))
-        except KeyError:
-            return None
 
     def normalize(self, raw: float) -> float | None:
         if self.ref is None:
@@ -159,7 +162,7 @@ class Run:
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
         cfg, d = self.cfg, self.p.data
         key = cvae_key(self.p.fingerprint, cfg, d.obs_dim, d.action_dim, self.p.max_action)
-        cache_dir = Path(_abs(str(cfg.cvae_cache_dir)))
+        cache_dir = resolve_path(cfg.cvae_cache_dir)
         path, partial = cache_dir / f"cvae-{key}.pt", cache_dir / f"cvae-{key}.partial.pt"
         cvae = CVAE(d.obs_dim, d.action_dim, self.latent_dim, list(cfg.cvae.hidden), self.p.max_action)
         cvae.to(self.device)

@@ -14,6 +14,17 @@ import numpy as np
 import torch
 
 
+def resolve_path(path) -> Path:
+    """A path from the settings: relative ones are taken from the directory the command was launched in (Hydra's
+    original cwd inside an app, the current directory elsewhere)."""
+    try:
+        from hydra.utils import to_absolute_path
+
+        return Path(to_absolute_path(str(path)))
+    except ValueError:  # outside a Hydra app (tests, scripts)
+        return Path(str(path)).expanduser().resolve()
+
+
 def set_seed(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)

@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from plas.data import DatasetError
 from plas.datasets import load_transitions
 from plas.minari_source import d4rl_name, episodes_to_transitions, make_random_dataset
-from plas.runner import Prepared
+from plas.runner import reference_returns
 
 BOX = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
 
@@ -107,16 +107,16 @@ def test_a_datacollector_dataset_loads_to_the_right_transitions(tmp_path, monkey
             np.testing.assert_array_equal(data.terminals[i:i + n], e.terminations[:n].astype(np.float32))
             i += n
         assert i == len(data)
-    assert Prepared._references(cfg.dataset) == (-20.0, 3000.0)  # the dataset's metadata
+    assert reference_returns(cfg.dataset) == (-20.0, 3000.0)  # the dataset's metadata
 
 
 def test_references_without_metadata_come_from_d4rl_by_the_id(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     make_random_dataset("mujoco/hopper/medium-v0", "Hopper-v5", episodes=1, max_episode_steps=5)
     cfg = compose_minari(["dataset.minari_id=mujoco/hopper/medium-v0"])
-    assert Prepared._references(cfg.dataset) == (-20.272305, 3234.3)
+    assert reference_returns(cfg.dataset) == (-20.272305, 3234.3)
     cfg.dataset.ref_min_score, cfg.dataset.ref_max_score = 1.0, 2.0  # explicit settings win
-    assert Prepared._references(cfg.dataset) == (1.0, 2.0)
+    assert reference_returns(cfg.dataset) == (1.0, 2.0)
 
 
 def test_sources_can_mix_minari_datasets_and_keep_episode_boundaries(tmp_path, monkeypatch):

@@ -16,7 +16,7 @@ from plas.collect.record import concat, cut, rollout
 from plas.d4rl_format import write_d4rl_hdf5
 from plas.data import read_hdf5
 from plas.scores import reference_scores
-from plas.utils import file_lock
+from plas.utils import file_lock, resolve_path
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 CONFIG_FILE = Path(__file__).resolve().parent.parent.parent / "conf" / "collect.yaml"
@@ -24,14 +24,6 @@ CONFIG_FILE = Path(__file__).resolve().parent.parent.parent / "conf" / "collect.
 
 class CollectError(ValueError):
     """A bad collection setting, reported as one line before anything is trained or written."""
-
-
-def _abs(path) -> Path:
-    try:
-        from hydra.utils import to_absolute_path
-        return Path(to_absolute_path(str(path)))
-    except ValueError:  # outside a Hydra app
-        return Path(str(path)).expanduser().resolve()
 
 
 class Plan:
@@ -74,8 +66,8 @@ class Plan:
         self.expert_target = float(cfg.expert.target_return if cfg.expert.target_return is not None
                                    else self.ref_max)
         self.name = f"{env}-{level}" + ("-small" if size != "full" and level != "medium-replay" else "")
-        self.out = _abs(cfg.out) if cfg.out else _abs(cfg.data_dir) / f"{self.name}.hdf5"
-        self.work_dir = _abs(cfg.work_dir)
+        self.out = resolve_path(cfg.out) if cfg.out else resolve_path(cfg.data_dir) / f"{self.name}.hdf5"
+        self.work_dir = resolve_path(cfg.work_dir)
         agent = OmegaConf.to_container(cfg.agent, resolve=True)
         spec = {"env_id": self.env_id, "seed": self.seed, "agent": agent, "eval": OmegaConf.to_container(cfg.eval),
                 "max_episode_steps": self.max_episode_steps, "medium_target": self.medium_target}
