@@ -42,6 +42,57 @@ def make_adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr)
 
 
+class AdamStep:
+    """`optim.step()` of a one-group fused Adam, without torch.optim's per-call Python.
+
+    `torch.optim.Adam.step` regroups the tensors by device and dtype, checks its hooks and options and reads
+    the state dict on every call: about 0.2 ms here, 4-5% of a paper-size step. This calls the same kernels
+    (`_foreach_add_` on the step counters, then `_fused_adam_`) on lists built once, so the update is the
+    same to the bit (tested). The optimiser stays the owner of the state: its state_dict / load_state_dict
+    are unchanged, and the lists are rebuilt whenever its state tensors or the parameters' `.grad` tensors
+    are replaced. Anything else (the first step, which creates the state; options this does not handle;
+    no fused kernel) falls back to `optim.step()`.
+    """
+
+    def __init__(self, optim: torch.optim.Optimizer):
+        self.optim = optim
+        self._key: tuple | None = None
+        self._lists: tuple | None = None
+
+    def _plain(self) -> bool:
+        groups = self.optim.param_groups
+        if len(groups) != 1 or not isinstance(self.optim, torch.optim.Adam):
+            return False
+        g = groups[0]
+        return bool(g.get("fused")) and not (g["amsgrad"] or g["weight_decay"] or g["maximize"]
+                                             or g.get("capturable") or g.get("differentiable")
+                                             or g.get("decoupled_weight_decay")
+                                             or isinstance(g["lr"], torch.Tensor))
+
+    def __call__(self) -> None:
+        optim = self.optim
+        params = optim.param_groups[0]["params"]
+        first = optim.state.get(params[0]) if params else None
+        if first is None or not self._plain():
+            optim.step()
+            return
+        key = (id(first["exp_avg"]), id(first["step"]), id(params[0].grad), id(params[-1].grad))
+        if key != self._key:
+            states = [optim.state[p] for p in params]
+            if any("exp_avg" not in st or p.grad is None for st, p in zip(states, params, strict=True)):
+                optim.step()
+                return
+            self._lists = ([p.detach() for p in params], [p.grad for p in params],
+                           [st["exp_avg"] for st in states], [st["exp_avg_sq"] for st in states],
+                           [st["step"] for st in states])
+            self._key = key
+        g = optim.param_groups[0]
+        ps, grads, m, v, steps = self._lists
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(ps, grads, m, v, [], steps, lr=g["lr"], beta1=g["betas"][0], beta2=g["betas"][1],
+                           weight_decay=0.0, eps=g["eps"], amsgrad=False, maximize=False)
+
+
 # ---- hand-written forward/backward of ReLU MLPs ------------------------------------------------------
 # The fast paths below run the networks as explicit matmuls and write the gradients straight into
 # preallocated `.grad` buffers, in the layouts the BLAS is fastest at. Profiling the autograd version at the
@@ -333,6 +384,7 @@ class CVAETrainer:
         self.kl_weight = float(kl_weight)
         self.params = list(cvae.parameters())
         self.optim = make_adam(self.params, lr)
+        self._adam_step = AdamStep(self.optim)
         self.fast, self.precision = bool(fast), precision
         layers = linear_layers(cvae.encoder) + [(cvae.mean.weight, cvae.mean.bias),
                                                 (cvae.log_std.weight, cvae.log_std.bias)] + linear_layers(cvae.decoder)
@@ -383,7 +435,7 @@ class CVAETrainer:
         dh = _input_grad(torch.cat([d_mean, d_raw], dim=1), w_heads)
         _mlp_backward(enc_acts, enc, dh, g_enc, need_input_grad=False, relu_last=True)
         _attach(self.params, self._grads)
-        self.optim.step()
+        self._adam_step()
         self._shadow.refresh()
         return loss, recon_loss, kl
 
@@ -440,6 +492,7 @@ class PolicyKernel:
         self.max_action, self.mla, self.eps = float(max_action), max_latent_action, epsilon
         self.discount, self.lmbda, self.tau = float(discount), float(lmbda), float(tau)
         self.actor_optim, self.critic_optim = actor_optim, critic_optim
+        self.actor_step, self.critic_step = AdamStep(actor_optim), AdamStep(critic_optim)
         # the optimisers' parameters and the gradient tensors to attach to them (same order and shapes)
         self.actor_params, self.actor_grad_buffers = list(actor_params), list(actor_param_grads)
         self.critic_params, self.critic_grad_buffers = list(critic_params), list(critic_param_grads)
@@ -468,7 +521,17 @@ class PolicyKernel:
         t_actor, t_pert = t_layers[:self.n_actor], t_layers[self.n_actor:self.n_actor + self.n_pert]
         t_critic = t_layers[self.n_actor + self.n_pert:]
         zt = self.mla * torch.tanh(_mlp_forward(ns, t_actor)[-1].float())
-        at = ma * torch.tanh(_mlp_forward(torch.cat([ns, zt], -1), dec)[-1].float())
+        # The actor's forward pass does not depend on the critic update, so it runs here, and the frozen
+        # decoder decodes the target's and the actor's latents in one pass of 2B rows per member (one
+        # product per layer instead of two: the decoder's 750x750 layer is a third of the step's arithmetic).
+        actor, pert = self._split_actor(self.sh_actor)
+        u_acts = _mlp_forward(s, actor)
+        tu = torch.tanh(u_acts[-1].float())
+        both = torch.cat([torch.cat([ns, zt], -1), torch.cat([s, self.mla * tu], -1)], dim=1)
+        dec_acts = _mlp_forward(both, dec)
+        t_dec = torch.tanh(dec_acts[-1].float())
+        at, tv = ma * t_dec[:, :b], t_dec[:, b:]
+        d_acts = [x[:, b:] for x in dec_acts]  # the actor's half, for the backward through the decoder
         if self.has_pert:
             xi = self.eps * torch.tanh(_mlp_forward(torch.cat([ns, at], -1), t_pert)[-1].float())
             at = (at + xi).clamp(-ma, ma)
@@ -482,14 +545,9 @@ class PolicyKernel:
         critic_loss = (diff * diff).mean(dim=(2, 3)).sum(dim=1)
         _mlp_backward(c_acts, critic, (diff * (2.0 / b)).view(2 * k, b, 1), self.critic_g, need_input_grad=False)
         _attach(self.critic_params, self.critic_grad_buffers)
-        self.critic_optim.step()
+        self.critic_step()
         self.sh_critic.refresh()
         # ---- actor: -Q1(s, pi(s)) with the updated critic, through the frozen decoder
-        actor, pert = self._split_actor(self.sh_actor)
-        u_acts = _mlp_forward(s, actor)
-        tu = torch.tanh(u_acts[-1].float())
-        d_acts = _mlp_forward(torch.cat([s, self.mla * tu], -1), dec)
-        tv = torch.tanh(d_acts[-1].float())
         act = ma * tv
         if self.has_pert:
             p_acts = _mlp_forward(torch.cat([s, act], -1), pert)
@@ -510,7 +568,7 @@ class PolicyKernel:
         d_u = _aten.tanh_backward(d_z * self.mla, tu)
         _mlp_backward(u_acts, actor, d_u, self.actor_g, need_input_grad=False)
         _attach(self.actor_params, self.actor_grad_buffers)
-        self.actor_optim.step()
+        self.actor_step()
         self.sh_actor.refresh()
         # ---- targets
         torch._foreach_lerp_(self.targets, self.sources, self.tau)

@@ -198,3 +198,39 @@ def test_bf16_final_results_within_noise_of_fp32():
     # the two precisions' means differ by less than 3 standard errors of the seed-to-seed spread, or 0.01
     assert ((bf16.mean(0) - fp32.mean(0)).abs() <= torch.clamp(3 * noise / len(seeds) ** 0.5, min=0.01)).all(), \
         (fp32, bf16)
+
+
+def _adam_pair(fused=True):
+    torch.manual_seed(0)
+    params = [torch.nn.Parameter(torch.randn(7, 5)), torch.nn.Parameter(torch.randn(5))]
+    twins = [torch.nn.Parameter(p.detach().clone()) for p in params]
+    kw = {"fused": True} if fused else {"foreach": False}
+    return params, torch.optim.Adam(params, lr=3e-3, **kw), twins, torch.optim.Adam(twins, lr=3e-3, **kw)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_adam_step_is_optim_step_to_the_bit(fused):
+    from plas.algorithm import AdamStep
+
+    params, opt, twins, ref = _adam_pair(fused)
+    step = AdamStep(opt)
+    g = torch.Generator().manual_seed(1)
+    grads = [torch.zeros_like(p) for p in params]  # persistent buffers, as the fast paths use
+    for i in range(6):
+        new = [torch.randn(p.shape, generator=g) for p in params]
+        for buf, p, t, n in zip(grads, params, twins, new, strict=True):
+            buf.copy_(n)
+            p.grad = buf
+            t.grad = n.clone()
+        if i == 3:  # replaced optimiser state (a resumed run): the cached lists must follow it
+            state = ref.state_dict()
+            opt.load_state_dict(copy.deepcopy(state))  # separate copies: Adam may keep the step tensors
+            ref.load_state_dict(copy.deepcopy(state))
+        if i == 4:
+            opt.param_groups[0]["lr"] = ref.param_groups[0]["lr"] = 1e-3  # a changed learning rate is read
+        step()
+        ref.step()
+        for p, t in zip(params, twins, strict=True):
+            assert torch.equal(p, t)
+            assert torch.equal(opt.state[p]["exp_avg_sq"], ref.state[t]["exp_avg_sq"])
+            assert opt.state[p]["step"].item() == ref.state[t]["step"].item() == i + 1
