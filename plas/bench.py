@@ -2,7 +2,7 @@
 side by side with d3rlpy 2.8.1 and a plain loop in the original code's style, as ratios from one run.
 
     python -m plas.bench [--steps 200] [--repeats 5] [--threads N] [--d3rlpy-python PATH | --no-d3rlpy]
-                         [--sections train,batched,eval,load]
+                         [--sections train,bounds,denormals,batched,eval,load]
 
 Training rates are gradient steps/s on synthetic Hopper-sized data (11-dim states, 3-dim actions, batch 100,
 CVAE (750, 750), actor/critic (400, 300)), medians over repeats. The candidates are measured round-robin
@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from plas.algorithm import CVAE, Batch, CVAETrainer, PolicyTrainer, cvae_loss
 from plas.data import TensorBuffer
+from plas.utils import flush_denormals
 
 STATE_DIM, ACTION_DIM, N = 11, 3, 200_000
 D3RLPY_VENV = Path(os.environ.get("PLAS_D3RLPY_VENV", "/work/d3rlpy-venv"))
@@ -151,6 +152,8 @@ from d3rlpy.algos import PLASConfig, PLASWithPerturbationConfig
 from d3rlpy.models.encoders import VectorEncoderFactory
 from d3rlpy.dataset import MDPDataset
 a = json.loads(sys.argv[1])
+if a["flush_denormals"]:
+    torch.set_flush_denormal(True)  # before torch's thread pool exists, so its threads inherit the mode
 torch.set_num_threads(a["threads"])
 clock = time.process_time if a["clock"] == "cpu" else time.perf_counter
 d3rlpy.seed(0)
@@ -195,8 +198,10 @@ def ensure_d3rlpy(python: str | None) -> str:
 
 
 class D3rlpy:
-    def __init__(self, python: str, threads: int, batch_size: int, clock_name: str = "wall"):
-        args = {"threads": threads, "clock": clock_name, "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
+    def __init__(self, python: str, threads: int, batch_size: int, clock_name: str = "wall",
+                 flush_denormals: bool = False):
+        args = {"threads": threads, "clock": clock_name, "flush_denormals": flush_denormals,
+                "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
                 "batch_size": batch_size, "hidden": [400, 300], "cvae_hidden": [750, 750]}
         self.proc = subprocess.Popen([python, "-c", D3RLPY_DRIVER, json.dumps(args)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -249,6 +254,89 @@ def bench_train(args, device, buffer, d3) -> list[tuple[str, str, float, list[fl
         cands[("policy+perturbation", "d3rlpy 2.8.1 PLASWithPerturbation")] = d3.runner("policy_perturbation")
     rates = round_robin(cands, args.steps, args.repeats)
     return [(phase, name, statistics.median(r), r) for (phase, name), r in rates.items()]
+
+
+_PRODUCTS = {torch.mm, torch.addmm, torch.bmm, torch.baddbmm, torch.matmul, F.linear}
+_OPTIMISER = {torch._fused_adam_, torch._foreach_add_, torch._foreach_lerp_, torch._foreach_copy_}
+
+
+class _Recorder(torch.overrides.TorchFunctionMode):
+    """Records the matrix products and optimiser kernels one training step calls, with their real arguments,
+    so that `bench_bounds` can replay each kind alone."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls: dict[str, list] = {"products": [], "optimiser": []}
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        kind = "products" if func in _PRODUCTS else "optimiser" if func in _OPTIMISER else None
+        if kind is not None:
+            self.calls[kind].append((func, args, kwargs))
+        return func(*args, **kwargs)
+
+
+def bench_bounds(args, device, buffer) -> list[dict]:
+    """Where a step's time goes: the full step against replays of only its matrix products, and of only its
+    optimiser kernels (Adam, Polyak averaging, bf16 weight copies), with the same tensors, shapes and
+    layouts as in the step (recorded from one real step). products + optimiser is a bound no rewrite of the
+    rest (elementwise kernels, small products' overheads, Python) can beat."""
+    bs, rows = args.batch_size, []
+    for precision in ("fp32", "bf16"):
+        cvae_t, pol_t = make_trainers(device, precision=precision)
+        for phase, trainer in (("cvae", cvae_t), ("policy", pol_t)):
+            for _ in range(20):
+                trainer.update(buffer.sample(bs))
+            rec = _Recorder()
+            with rec:
+                trainer.update(buffer.sample(bs))
+            products, optimiser = rec.calls["products"], rec.calls["optimiser"]
+
+            def replay(calls):
+                def run(n: int) -> float:
+                    start = clock()
+                    for _ in range(n):
+                        for func, a, kw in calls:
+                            func(*a, **kw)
+                    _sync(device)
+                    return n / (clock() - start)
+                return run
+
+            rates = round_robin({"step": lambda n, t=trainer: _timed(t.update, buffer, bs, n),
+                                 "products": replay(products), "optimiser": replay(optimiser)},
+                                args.steps, args.repeats)
+            ms = {k: 1000.0 / statistics.median(v) for k, v in rates.items()}
+            rows.append({"phase": phase, "precision": precision, "n_products": len(products),
+                         "step_ms": ms["step"], "products_ms": ms["products"], "optimiser_ms": ms["optimiser"],
+                         "rest_ms": ms["step"] - ms["products"] - ms["optimiser"],
+                         "bound_steps_per_s": 1000.0 / (ms["products"] + ms["optimiser"]),
+                         "steps_per_s": 1000.0 / ms["step"]})
+    return rows
+
+
+def bench_denormals(args, device, buffer) -> dict:
+    """Two identical trainers per phase, one with subnormals flushed (FTZ/DAZ) and one without, trained in
+    alternating chunks of 250 steps (so both see the same machine), each from its first step, for
+    --denormal-steps steps: steps/s per stretch of 1,000 steps. Subnormals appear in Adam's moment estimates
+    after several hundred steps and accumulate, so the gap grows along a run."""
+    bs, total, chunk = args.batch_size, args.denormal_steps, 250
+    out = {}
+    for phase in ("cvae", "policy"):
+        pair = {mode: make_trainers(device, seed=0)[0 if phase == "cvae" else 1] for mode in ("flushed", "not flushed")}
+        elapsed = {mode: [] for mode in pair}
+        for _ in range(total // chunk):
+            for mode, trainer in pair.items():
+                flush_denormals(mode == "flushed")
+                start = clock()
+                for _ in range(chunk):
+                    trainer.update(buffer.sample(bs))
+                _sync(device)
+                elapsed[mode].append(clock() - start)
+        per = 1000 // chunk
+        out[phase] = {mode: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
+                      for mode, ts in elapsed.items()}
+    flush_denormals(not args.no_flush_denormals)
+    return out
 
 
 def bench_batched(args, device, buffer) -> dict:
@@ -417,14 +505,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--d3rlpy-python", default=None,
                         help=f"interpreter with d3rlpy 2.8.1 (default: {D3RLPY_VENV}/bin/python, made if missing)")
     parser.add_argument("--no-d3rlpy", action="store_true")
-    parser.add_argument("--sections", default="train,batched,eval,load")
+    parser.add_argument("--no-flush-denormals", action="store_true",
+                        help="leave subnormal floats on (this project flushes them by default: flush_denormals)")
+    parser.add_argument("--d3rlpy-flush-denormals", action="store_true",
+                        help="give d3rlpy FTZ/DAZ too (it does not set it itself)")
+    parser.add_argument("--sections", default="train,bounds,denormals,batched,eval,load")
     parser.add_argument("--load-transitions", type=int, default=2_000_000)
+    parser.add_argument("--denormal-steps", type=int, default=4000,
+                        help="steps per trainer in the denormals section (a multiple of 1000)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     parser.add_argument("--clock", choices=sorted(CLOCK), default="wall",
                         help="wall time, or the process's CPU time (only with --threads 1; training sections)")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    flushed = False if args.no_flush_denormals else flush_denormals(True)
     if args.clock == "cpu" and torch.get_num_threads() != 1:
         parser.error("--clock cpu needs --threads 1 (with more threads CPU time is not time per step)")
     global clock
@@ -432,14 +527,17 @@ def main(argv: list[str] | None = None) -> None:
     sections = set(args.sections.split(","))
     device = torch.device(args.device)
     print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, batch {args.batch_size}, "
-          f"CVAE (750, 750), actor/critic (400, 300); {_machine()}; {args.clock} clock", flush=True)
+          f"CVAE (750, 750), actor/critic (400, 300); {_machine()}; {args.clock} clock; subnormals flushed: "
+          f"plas {flushed}, d3rlpy {args.d3rlpy_flush_denormals}", flush=True)
     results: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": _machine(),
-                     "clock": args.clock, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")}
+                     "clock": args.clock, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+                     "flush_denormals": flushed, "d3rlpy_flush_denormals": args.d3rlpy_flush_denormals}
     buffer = synthetic_buffer(device)
     if "train" in sections:
         d3 = None
         if not args.no_d3rlpy and device.type == "cpu":
-            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock)
+            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock,
+                        args.d3rlpy_flush_denormals)
             results["d3rlpy"] = d3.info
         try:
             rows = bench_train(args, device, buffer, d3)
@@ -459,6 +557,28 @@ def main(argv: list[str] | None = None) -> None:
             d3r = next((r for (ph, nm), r in ref.items() if ph == phase and nm.startswith("d3rlpy")), None)
             print(f"{phase:<22}{name:<36}{rate:>9.1f}{ratio(rs, plain):>10.2f}{ratio(rs, d3r):>11.2f}")
         results["train"] = [{"phase": ph, "candidate": nm, "median": r, "rates": rs} for ph, nm, r, rs in rows]
+    if "bounds" in sections:
+        rows = bench_bounds(args, device, buffer)
+        print(f"\n== where a step's time goes: ms per step, median of {args.repeats} x {args.steps} "
+              "(replays of the step's own products / optimiser kernels)")
+        print(f"{'phase':<8}{'precision':<11}{'step':>7}{'products':>10}{'optimiser':>11}{'rest':>7}"
+              f"{'steps/s':>9}{'bound':>8}")
+        for r in rows:
+            print(f"{r['phase']:<8}{r['precision']:<11}{r['step_ms']:>7.2f}{r['products_ms']:>10.2f}"
+                  f"{r['optimiser_ms']:>11.2f}{r['rest_ms']:>7.2f}{r['steps_per_s']:>9.1f}"
+                  f"{r['bound_steps_per_s']:>8.1f}")
+        print("bound = 1000 / (products + optimiser): the rate if everything else took no time")
+        results["bounds"] = rows
+    if "denormals" in sections:
+        dn = bench_denormals(args, device, buffer)
+        print(f"\n== subnormal floats: steps/s per 1,000 steps along the first {args.denormal_steps} steps of a "
+              "run, flushed (FTZ/DAZ) vs not")
+        for phase, modes in dn.items():
+            for mode, rates in modes.items():
+                print(f"{phase:<8}{mode:<13}" + "".join(f"{r:>8.1f}" for r in rates))
+            ratios = [a / b for a, b in zip(modes["flushed"], modes["not flushed"], strict=True)]
+            print(f"{phase:<8}{'ratio':<13}" + "".join(f"{r:>8.2f}" for r in ratios))
+        results["denormals"] = dn
     if "batched" in sections:
         b = bench_batched(args, device, buffer)
         ratio = statistics.median(x / y for x, y in zip(b["batched"][1], b["sequential"][1], strict=True))

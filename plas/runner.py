@@ -26,6 +26,7 @@ from plas.utils import (
     atomic_write_bytes,
     atomic_write_json,
     file_lock,
+    flush_denormals,
     resolve_device,
     resolve_path,
     set_seed,
@@ -118,6 +119,8 @@ class Run:
         self.cfg, self.run_dir, self.p = cfg, Path(run_dir), prepared
         self.on_eval = on_eval  # called as on_eval(step, eval_row, evaluation_index); may raise Pruned
         self.device = resolve_device(str(cfg.device))
+        if cfg.flush_denormals:
+            flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
         self.start = time.time()
         self.log_path = self.run_dir / "train_log.jsonl"
         self.ckpt_path = self.run_dir / "checkpoints" / "policy.pt"

@@ -63,6 +63,8 @@ def validate(cfg: DictConfig) -> None:
         raise SettingError(f"setting 'cvae.latent_dim' must be null or a positive integer, got {latent}")
     if cfg.device not in ("auto", "cpu", "cuda") and not str(cfg.device).startswith("cuda:"):
         raise SettingError(f"setting 'device' must be auto, cpu or cuda, got {cfg.device!r}")
+    if not isinstance(cfg.flush_denormals, bool):
+        raise SettingError(f"setting 'flush_denormals' must be true or false, got {cfg.flush_denormals!r}")
     for key in ("cvae.precision", "policy.precision"):
         if _num(cfg, key) not in ("fp32", "bf16"):
             raise SettingError(f"setting '{key}' must be fp32 or bf16, got {_num(cfg, key)!r}")

@@ -113,6 +113,7 @@ def test_robot_experiment_matches_appendix():
     ("dataset.transitions=sarsa", "dataset.transitions"),
     ("policy.steps=1.5", "policy.steps"),
     ("cvae.latent_dim=0", "cvae.latent_dim"),
+    ("flush_denormals=sometimes", "flush_denormals"),
 ])
 def test_invalid_settings_name_the_key(override, key):
     with pytest.raises(SettingError) as e:

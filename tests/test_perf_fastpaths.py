@@ -234,3 +234,24 @@ def test_adam_step_is_optim_step_to_the_bit(fused):
             assert torch.equal(p, t)
             assert torch.equal(opt.state[p]["exp_avg_sq"], ref.state[t]["exp_avg_sq"])
             assert opt.state[p]["step"].item() == ref.state[t]["step"].item() == i + 1
+
+
+def test_flush_denormals_reaches_every_thread_of_an_existing_pool():
+    """torch.set_flush_denormal sets the calling thread only; plas.utils.flush_denormals must also reach the
+    OpenMP threads that already exist (the runner calls it after torch has run parallel kernels)."""
+    from plas.utils import _denormals_flushed_everywhere, flush_denormals
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert flush_denormals(False)
+        tiny = torch.ones(1 << 20, dtype=torch.int32).view(torch.float32)  # the smallest subnormal float32
+        assert (tiny * 2.0).view(torch.int32).all()  # a parallel op: the pool exists, and nothing is flushed
+        torch.set_flush_denormal(True)  # the calling thread only
+        assert not _denormals_flushed_everywhere()
+        assert flush_denormals(True)
+        assert _denormals_flushed_everywhere()
+        assert not (tiny * 2.0).view(torch.int32).any()
+    finally:
+        flush_denormals(True)  # what every run does
+        torch.set_num_threads(threads)
