@@ -260,27 +260,32 @@ _PRODUCTS = {torch.mm, torch.addmm, torch.bmm, torch.baddbmm, torch.matmul, F.li
 _OPTIMISER = {torch._fused_adam_, torch._foreach_add_, torch._foreach_lerp_, torch._foreach_copy_}
 
 
+_METADATA = {"__get__", "dim", "numel", "size", "_set_grad_enabled"}  # attribute reads, not kernels
+
+
 class _Recorder(torch.overrides.TorchFunctionMode):
-    """Records the matrix products and optimiser kernels one training step calls, with their real arguments,
-    so that `bench_bounds` can replay each kind alone."""
+    """Records every torch call one training step makes, with its real arguments, sorted into matrix products,
+    optimiser kernels and other kernels (elementwise, reductions, concatenations, views, sampling), so that
+    `bench_bounds` can replay each kind alone."""
 
     def __init__(self):
         super().__init__()
-        self.calls: dict[str, list] = {"products": [], "optimiser": []}
+        self.calls: dict[str, list] = {"products": [], "optimiser": [], "other": []}
 
     def __torch_function__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
-        kind = "products" if func in _PRODUCTS else "optimiser" if func in _OPTIMISER else None
-        if kind is not None:
+        kind = "products" if func in _PRODUCTS else "optimiser" if func in _OPTIMISER else "other"
+        if kind != "other" or getattr(func, "__name__", "") not in _METADATA:
             self.calls[kind].append((func, args, kwargs))
         return func(*args, **kwargs)
 
 
 def bench_bounds(args, device, buffer) -> list[dict]:
-    """Where a step's time goes: the full step against replays of only its matrix products, and of only its
-    optimiser kernels (Adam, Polyak averaging, bf16 weight copies), with the same tensors, shapes and
-    layouts as in the step (recorded from one real step). products + optimiser is a bound no rewrite of the
-    rest (elementwise kernels, small products' overheads, Python) can beat."""
+    """Where a step's time goes: the full step against replays of only its matrix products, only its
+    optimiser kernels (Adam, Polyak averaging, bf16 weight copies) and only its other torch calls, with the
+    same tensors, shapes and layouts as in the step (recorded from one real step). What is left is the step's
+    own Python. 1000 / (products + optimiser) is a rate no rewrite of the rest can beat; 1000 / (all three)
+    is the rate of these same kernels with no Python at all."""
     bs, rows = args.batch_size, []
     for precision in ("fp32", "bf16"):
         cvae_t, pol_t = make_trainers(device, precision=precision)
@@ -290,7 +295,7 @@ def bench_bounds(args, device, buffer) -> list[dict]:
             rec = _Recorder()
             with rec:
                 trainer.update(buffer.sample(bs))
-            products, optimiser = rec.calls["products"], rec.calls["optimiser"]
+            products, optimiser, other = rec.calls["products"], rec.calls["optimiser"], rec.calls["other"]
 
             def replay(calls):
                 def run(n: int) -> float:
@@ -303,14 +308,17 @@ def bench_bounds(args, device, buffer) -> list[dict]:
                 return run
 
             rates = round_robin({"step": lambda n, t=trainer: _timed(t.update, buffer, bs, n),
-                                 "products": replay(products), "optimiser": replay(optimiser)},
+                                 "products": replay(products), "optimiser": replay(optimiser),
+                                 "other": replay(other)},
                                 args.steps, args.repeats)
             ms = {k: 1000.0 / statistics.median(v) for k, v in rates.items()}
+            kernels = ms["products"] + ms["optimiser"] + ms["other"]
             rows.append({"phase": phase, "precision": precision, "n_products": len(products),
-                         "step_ms": ms["step"], "products_ms": ms["products"], "optimiser_ms": ms["optimiser"],
-                         "rest_ms": ms["step"] - ms["products"] - ms["optimiser"],
+                         "n_other": len(other), "step_ms": ms["step"], "products_ms": ms["products"],
+                         "optimiser_ms": ms["optimiser"], "other_ms": ms["other"],
+                         "python_ms": ms["step"] - kernels,
                          "bound_steps_per_s": 1000.0 / (ms["products"] + ms["optimiser"]),
-                         "steps_per_s": 1000.0 / ms["step"]})
+                         "kernels_steps_per_s": 1000.0 / kernels, "steps_per_s": 1000.0 / ms["step"]})
     return rows
 
 
@@ -561,13 +569,16 @@ def main(argv: list[str] | None = None) -> None:
         rows = bench_bounds(args, device, buffer)
         print(f"\n== where a step's time goes: ms per step, median of {args.repeats} x {args.steps} "
               "(replays of the step's own products / optimiser kernels)")
-        print(f"{'phase':<8}{'precision':<11}{'step':>7}{'products':>10}{'optimiser':>11}{'rest':>7}"
-              f"{'steps/s':>9}{'bound':>8}")
+        print(f"{'phase':<8}{'precision':<11}{'step':>7}{'products':>10}{'optimiser':>11}{'other':>7}"
+              f"{'python':>8}{'steps/s':>9}{'kernels':>9}{'bound':>8}")
         for r in rows:
             print(f"{r['phase']:<8}{r['precision']:<11}{r['step_ms']:>7.2f}{r['products_ms']:>10.2f}"
-                  f"{r['optimiser_ms']:>11.2f}{r['rest_ms']:>7.2f}{r['steps_per_s']:>9.1f}"
-                  f"{r['bound_steps_per_s']:>8.1f}")
-        print("bound = 1000 / (products + optimiser): the rate if everything else took no time")
+                  f"{r['optimiser_ms']:>11.2f}{r['other_ms']:>7.2f}{r['python_ms']:>8.2f}{r['steps_per_s']:>9.1f}"
+                  f"{r['kernels_steps_per_s']:>9.1f}{r['bound_steps_per_s']:>8.1f}")
+        print("other: every other torch call of the step (elementwise, reductions, cat, views, sampling), replayed; "
+              "python = step - the three")
+        print("kernels = 1000 / (products + optimiser + other): these kernels with no Python; "
+              "bound = 1000 / (products + optimiser)")
         results["bounds"] = rows
     if "denormals" in sections:
         dn = bench_denormals(args, device, buffer)
