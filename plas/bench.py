@@ -327,7 +327,9 @@ def bench_denormals(args, device, buffer) -> dict:
     alternating chunks of 250 steps (so both see the same machine), each from its first step, for
     --denormal-steps steps: steps/s per stretch of 1,000 steps. Subnormals appear in Adam's moment estimates
     after several hundred steps and accumulate, so the gap grows along a run."""
-    bs, total, chunk = args.batch_size, args.denormal_steps, 250
+    bs, total = args.batch_size, args.denormal_steps
+    chunk = min(250, total)
+    per = max(1, min(1000, total) // chunk)  # chunks per reported stretch
     out = {}
     for phase in ("cvae", "policy"):
         pair = {mode: make_trainers(device, seed=0)[0 if phase == "cvae" else 1] for mode in ("flushed", "not flushed")}
@@ -340,7 +342,6 @@ def bench_denormals(args, device, buffer) -> dict:
                     trainer.update(buffer.sample(bs))
                 _sync(device)
                 elapsed[mode].append(clock() - start)
-        per = 1000 // chunk
         out[phase] = {mode: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
                       for mode, ts in elapsed.items()}
     flush_denormals(not args.no_flush_denormals)
@@ -520,7 +521,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sections", default="train,bounds,denormals,batched,eval,load")
     parser.add_argument("--load-transitions", type=int, default=2_000_000)
     parser.add_argument("--denormal-steps", type=int, default=4000,
-                        help="steps per trainer in the denormals section (a multiple of 1000)")
+                        help="steps per trainer in the denormals section (a multiple of 1000; less for a smoke test)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     parser.add_argument("--clock", choices=sorted(CLOCK), default="wall",
                         help="wall time, or the process's CPU time (only with --threads 1; training sections)")
@@ -582,7 +583,8 @@ def main(argv: list[str] | None = None) -> None:
         results["bounds"] = rows
     if "denormals" in sections:
         dn = bench_denormals(args, device, buffer)
-        print(f"\n== subnormal floats: steps/s per 1,000 steps along the first {args.denormal_steps} steps of a "
+        print(f"\n== subnormal floats: steps/s per {min(1000, args.denormal_steps)} steps along the first "
+              f"{args.denormal_steps} steps of a "
               "run, flushed (FTZ/DAZ) vs not")
         for phase, modes in dn.items():
             for mode, rates in modes.items():
