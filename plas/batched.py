@@ -229,9 +229,11 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
     interrupted batched policy phase: it starts again; the CVAE phase resumes/reuses through the cache)."""
     from plas.evaluation import Evaluator
     from plas.runner import Diverged, Prepared, Run, _floats
-    from plas.utils import set_seed
+    from plas.utils import flush_denormals, set_seed
 
     prepared = Prepared(cfgs[0])  # validates member 0; the others differ only in seed / mla / epsilon
+    if cfgs[0].flush_denormals:
+        flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
     runs = []
     for k, (cfg, d) in enumerate(zip(cfgs, run_dirs, strict=True)):
         d = Path(d)

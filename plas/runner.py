@@ -119,8 +119,6 @@ class Run:
         self.cfg, self.run_dir, self.p = cfg, Path(run_dir), prepared
         self.on_eval = on_eval  # called as on_eval(step, eval_row, evaluation_index); may raise Pruned
         self.device = resolve_device(str(cfg.device))
-        if cfg.flush_denormals:
-            flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
         self.start = time.time()
         self.log_path = self.run_dir / "train_log.jsonl"
         self.ckpt_path = self.run_dir / "checkpoints" / "policy.pt"
@@ -328,6 +326,8 @@ def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
         print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
         return done
     prepared = Prepared(cfg)
+    if cfg.flush_denormals:
+        flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
     return Run(cfg, run_dir, prepared, on_eval).execute()
 
 
