@@ -133,9 +133,20 @@ def make_trainers(device: torch.device, epsilon: float = 0.0, precision: str = "
     return cvae_trainer, policy_trainer
 
 
+def tiny_trainers(device: torch.device, precision: str = "fp32"):
+    """The same two trainers with 8-unit networks: their kernels are nearly free, so a step's time is the
+    Python and dispatch cost of the step."""
+    torch.manual_seed(0)
+    cvae = CVAETrainer(CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (8, 8), 1.0).to(device), lr=1e-4, kl_weight=0.5,
+                       precision=precision)
+    policy = make_policy(CVAE(STATE_DIM, ACTION_DIM, 2 * ACTION_DIM, (8, 8), 1.0).to(device), precision=precision,
+                         hidden=(8, 8))
+    return cvae, policy
+
+
 def make_policy(cvae: CVAE, epsilon: float = 0.0, precision: str = "fp32", fast: bool = True,
-                max_latent_action: float = 2.0) -> PolicyTrainer:
-    return PolicyTrainer(cvae, STATE_DIM, ACTION_DIM, hidden=(400, 300), perturbation_hidden=(400, 300),
+                max_latent_action: float = 2.0, hidden=(400, 300)) -> PolicyTrainer:
+    return PolicyTrainer(cvae, STATE_DIM, ACTION_DIM, hidden=hidden, perturbation_hidden=hidden,
                          max_latent_action=max_latent_action, epsilon=epsilon, actor_lr=1e-4, critic_lr=1e-3,
                          discount=0.99, tau=0.005, lmbda=1.0, precision=precision, fast=fast)
 
@@ -289,9 +300,11 @@ def bench_bounds(args, device, buffer) -> list[dict]:
     bs, rows = args.batch_size, []
     for precision in ("fp32", "bf16"):
         cvae_t, pol_t = make_trainers(device, precision=precision)
+        tiny = dict(zip(("cvae", "policy"), tiny_trainers(device, precision), strict=True))
         for phase, trainer in (("cvae", cvae_t), ("policy", pol_t)):
             for _ in range(20):
                 trainer.update(buffer.sample(bs))
+                tiny[phase].update(buffer.sample(bs))
             rec = _Recorder()
             with rec:
                 trainer.update(buffer.sample(bs))
@@ -309,14 +322,15 @@ def bench_bounds(args, device, buffer) -> list[dict]:
 
             rates = round_robin({"step": lambda n, t=trainer: _timed(t.update, buffer, bs, n),
                                  "products": replay(products), "optimiser": replay(optimiser),
-                                 "other": replay(other)},
+                                 "other": replay(other),
+                                 "tiny": lambda n, t=tiny[phase]: _timed(t.update, buffer, bs, n)},
                                 args.steps, args.repeats)
             ms = {k: 1000.0 / statistics.median(v) for k, v in rates.items()}
             kernels = ms["products"] + ms["optimiser"] + ms["other"]
             rows.append({"phase": phase, "precision": precision, "n_products": len(products),
                          "n_other": len(other), "step_ms": ms["step"], "products_ms": ms["products"],
                          "optimiser_ms": ms["optimiser"], "other_ms": ms["other"],
-                         "python_ms": ms["step"] - kernels,
+                         "python_ms": ms["step"] - kernels, "tiny_step_ms": ms["tiny"],
                          "bound_steps_per_s": 1000.0 / (ms["products"] + ms["optimiser"]),
                          "kernels_steps_per_s": 1000.0 / kernels, "steps_per_s": 1000.0 / ms["step"]})
     return rows
@@ -571,13 +585,13 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\n== where a step's time goes: ms per step, median of {args.repeats} x {args.steps} "
               "(replays of the step's own products / optimiser kernels)")
         print(f"{'phase':<8}{'precision':<11}{'step':>7}{'products':>10}{'optimiser':>11}{'other':>7}"
-              f"{'python':>8}{'steps/s':>9}{'kernels':>9}{'bound':>8}")
+              f"{'python':>8}{'8-unit':>8}{'steps/s':>9}{'kernels':>9}{'bound':>8}")
         for r in rows:
             print(f"{r['phase']:<8}{r['precision']:<11}{r['step_ms']:>7.2f}{r['products_ms']:>10.2f}"
-                  f"{r['optimiser_ms']:>11.2f}{r['other_ms']:>7.2f}{r['python_ms']:>8.2f}{r['steps_per_s']:>9.1f}"
-                  f"{r['kernels_steps_per_s']:>9.1f}{r['bound_steps_per_s']:>8.1f}")
+                  f"{r['optimiser_ms']:>11.2f}{r['other_ms']:>7.2f}{r['python_ms']:>8.2f}{r['tiny_step_ms']:>8.2f}"
+                  f"{r['steps_per_s']:>9.1f}{r['kernels_steps_per_s']:>9.1f}{r['bound_steps_per_s']:>8.1f}")
         print("other: every other torch call of the step (elementwise, reductions, cat, views, sampling), replayed; "
-              "python = step - the three")
+              "python = step - the three; 8-unit: the same step with 8-unit networks (Python and dispatch)")
         print("kernels = 1000 / (products + optimiser + other): these kernels with no Python; "
               "bound = 1000 / (products + optimiser)")
         results["bounds"] = rows

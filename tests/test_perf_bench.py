@@ -27,6 +27,7 @@ def test_bench_sections_run_and_report(tmp_path, capsys):
     for r in rows.values():
         assert r["products_ms"] > 0 and r["optimiser_ms"] > 0 and r["other_ms"] > 0
         assert r["bound_steps_per_s"] > r["kernels_steps_per_s"]  # the bound leaves out the other kernels
+        assert r["tiny_step_ms"] > 0
     for phase in ("cvae", "policy"):
         assert set(res["denormals"][phase]) == {"flushed", "not flushed"}
         assert all(len(v) == 1 and v[0] > 0 for v in res["denormals"][phase].values())
