@@ -50,15 +50,19 @@ def _denormals_flushed_everywhere() -> bool:
 
 
 def _on_every_pool_thread(fn) -> bool:
-    """Run fn() once on each thread of the OpenMP pool that torch (and MKL) use, via libgomp's GOMP_parallel.
-    False where that is not possible (another OpenMP runtime, no libgomp loaded)."""
+    """Run fn() once on each thread of the OpenMP pool that torch (and MKL) use, via GOMP_parallel (GNU
+    libgomp's entry point, which LLVM's libomp and Intel's libiomp5 also provide). False where that is not
+    possible (no /proc/self/maps, no OpenMP runtime loaded)."""
     import ctypes
 
+    names = ("libgomp", "libiomp5", "libomp")
     try:
         with open("/proc/self/maps") as maps:
-            lib = next(line.split()[-1] for line in maps if "libgomp" in line and line.strip().endswith(".so.1"))
+            lib = next(path for path in (line.split()[-1] for line in maps if "/" in line)
+                       if any(Path(path).name.startswith(n + ".so") for n in names))
         gomp = ctypes.CDLL(lib)
-    except (OSError, StopIteration):
+        gomp.GOMP_parallel  # noqa: B018 - raises AttributeError where the runtime lacks it
+    except (OSError, StopIteration, AttributeError):
         return False
     callback = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(lambda _data: fn())
     gomp.GOMP_parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
