@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     metric = R.Metric(args.metric.replace("last-k", "last_k"), args.k)
     runs, missing = R.load_runs(args.paths, metric)
     runs, filtered = _filter(runs, args)
-    print(R.report(runs, missing, metric))
+    print(R.report(runs, missing, metric, R.sweep_gaps(args.paths)))
     if filtered:
         print(f"  {filtered}")
     R.runs_frame(runs).to_csv(out / "runs.csv", index=False)

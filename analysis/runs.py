@@ -175,6 +175,68 @@ def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[Run], list[
     return [load_run(d, metric) for d in dirs], missing
 
 
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+
+
+@dataclass
+class SweepGap:
+    """The jobs a grid multirun was asked for (its multirun.yaml) that have no job directory under it."""
+
+    root: Path
+    expected: int
+    missing: list[list[str]]  # each missing job as its override strings, in the sweep's order
+    note: str = ""            # why the grid could not be checked, when it could not
+
+
+def _job_grid(multirun: dict) -> list[list[str]]:
+    """Every job of a basic-sweeper multirun, as Hydra's BasicSweeper expands it: hydra.sweeper.params then the
+    command line's overrides (hydra.overrides.task), the later setting of a key winning."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    hydra = multirun.get("hydra") or {}
+    params = (hydra.get("sweeper") or {}).get("params") or {}
+    arguments = [f"{k}={v}" for k, v in params.items()] + list((hydra.get("overrides") or {}).get("task") or [])
+    overrides = OverridesParser.create().parse_overrides(arguments)
+    return BasicSweeper.split_arguments(overrides, None)[0]
+
+
+def sweep_gaps(paths: list[str | Path]) -> list[SweepGap]:
+    """For every grid multirun under the paths (a multirun.yaml of Hydra's basic sweeper), the jobs that have no
+    job directory (.hydra/overrides.yaml) below it: not launched yet (an interrupted sweep), refused before
+    training (a bad setting leaves no directory), or deleted. Other sweepers (Optuna) have no fixed grid and
+    are not checked."""
+    gaps = []
+    for p in map(Path, paths):
+        if not p.exists():
+            continue
+        for root, dirs, files in os.walk(p):
+            dirs[:] = sorted(d for d in dirs if d not in _SKIP)
+            if "multirun.yaml" not in files:
+                continue
+            here = Path(root)
+            try:
+                multirun = yaml.safe_load((here / "multirun.yaml").read_text()) or {}
+                if ((multirun.get("hydra") or {}).get("sweeper") or {}).get("_target_") != BASIC_SWEEPER:
+                    continue
+                grid = _job_grid(multirun)
+            except Exception as e:  # noqa: BLE001 - a sweep whose grid cannot be expanded is reported, not fatal
+                gaps.append(SweepGap(here, 0, [], f"grid not checked ({type(e).__name__}: {e})".splitlines()[0]))
+                continue
+            launched = set()
+            for sub, subdirs, _ in os.walk(here):
+                subdirs[:] = [d for d in subdirs if d not in _SKIP]
+                f = Path(sub) / ".hydra" / "overrides.yaml"
+                if Path(sub) != here and f.is_file():
+                    try:
+                        launched.add(frozenset(map(str, yaml.safe_load(f.read_text()) or [])))
+                    except (yaml.YAMLError, UnicodeDecodeError):
+                        pass
+            missing = [job for job in grid if frozenset(job) not in launched]
+            gaps.append(SweepGap(here, len(grid), missing))
+    return gaps
+
+
 def runs_frame(runs: list[Run]) -> pd.DataFrame:
     """One row per run directory found: its settings, status, whether it counts and its numbers."""
     cols = ["path", "dataset", "paper_row", "seed", "max_latent_action", "epsilon", "setting", "status",
@@ -186,14 +248,26 @@ def runs_frame(runs: list[Run]) -> pd.DataFrame:
                         columns=cols)
 
 
-def report(runs: list[Run], missing: list[str], metric: Metric) -> str:
-    """The lines every command prints: what was found, which number counts, what was left out and why."""
+def report(runs: list[Run], missing: list[str], metric: Metric, gaps: list[SweepGap] | None = None,
+           show: int = 10) -> str:
+    """The lines every command prints: what was found, which number counts, what was left out and why, and
+    which jobs of a grid sweep have no directory at all."""
     used = sum(r.included for r in runs)
     lines = [f"runs: {len(runs)} run directories found, {used} used; number per run: {metric.describe()}"]
     lines += [f"  not found: {m}" for m in missing]
     for r in runs:
         if not r.included:
             lines.append(f"  left out: {r.path} [{r.dataset} seed {r.seed}] {r.reason}")
+    for g in gaps or []:
+        if g.note:
+            lines.append(f"  sweep {g.root}: {g.note}")
+        elif g.missing:
+            lines.append(f"  missing: {len(g.missing)} of the {g.expected} jobs of the sweep in {g.root} have no "
+                         "run directory (not launched yet, refused before training, or deleted):")
+            for job in g.missing[:show]:
+                lines.append("    " + " ".join(o for o in job if not o.startswith(("+sweep=", "sweep="))))
+            if len(g.missing) > show:
+                lines.append(f"    ... and {len(g.missing) - show} more")
     seen: dict[tuple, list[str]] = {}
     for r in runs:
         if r.included:

@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from omegaconf import OmegaConf
 
 from analysis.__main__ import main
@@ -187,3 +188,38 @@ def test_paper_row_names():
     assert paper_row("hopper_medium_expert-v2") == "hopper-medium-expert(a)"
     assert paper_row("walker2d-medium-replay-local") == "walker2d-medium-replay"
     assert paper_row("hopper-random-small") == "hopper-random"
+
+
+def test_jobs_a_grid_sweep_asked_for_but_never_ran_are_listed(tmp_path, capsys):
+    from analysis.runs import BASIC_SWEEPER, sweep_gaps
+
+    root = tmp_path / "sweep"
+    root.mkdir()
+    # multirun.yaml as Hydra's BasicSweeper saves it: the sweep's params, then the command line's overrides
+    # (which narrow dataset to two values and fix the seed list)
+    (root / "multirun.yaml").write_text(yaml.safe_dump({"hydra": {
+        "sweeper": {"_target_": BASIC_SWEEPER, "max_batch_size": None,
+                    "params": {"dataset": "hopper-medium,walker2d-medium,halfcheetah-medium",
+                               "max_latent_action": "mla0.5,mla2", "seed": "0,1,2"}},
+        "overrides": {"task": ["+sweep=figure6", "dataset=hopper-medium,walker2d-medium", "seed=0,1"]}}}))
+    done = [("hopper-medium", "mla0.5", 0), ("hopper-medium", "mla2", 0), ("hopper-medium", "mla0.5", 1),
+            ("walker2d-medium", "mla2", 1)]
+    for ds, mla, seed in done:
+        run = write_run(root / ds / f"max_latent_action={mla}" / f"seed={seed}", ds, seed, [10.0, 20.0],
+                        mla=float(mla[3:]))
+        (run / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(
+            ["+sweep=figure6", f"dataset={ds}", f"max_latent_action={mla}", f"seed={seed}"]))
+    [gap] = sweep_gaps([tmp_path])
+    assert gap.expected == 2 * 2 * 2 and not gap.note
+    jobs = [dict(o.split("=", 1) for o in job) for job in gap.missing]
+    assert all(j["+sweep"] == "figure6" for j in jobs)
+    missing = {(j["dataset"], j["max_latent_action"], j["seed"]) for j in jobs}
+    assert missing == {("hopper-medium", "mla2", "1"), ("walker2d-medium", "mla0.5", "0"),
+                       ("walker2d-medium", "mla2", "0"), ("walker2d-medium", "mla0.5", "1")}
+    assert main(["tables", str(root), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "missing: 4 of the 8 jobs of the sweep in" in out
+    assert "    dataset=walker2d-medium max_latent_action=mla0.5 seed=0" in out
+    # a search sweeper's multirun (no fixed grid) is not checked
+    (root / "multirun.yaml").write_text(yaml.safe_dump({"hydra": {"sweeper": {"_target_": "plas.optuna"}}}))
+    assert sweep_gaps([tmp_path]) == []

@@ -49,6 +49,12 @@ def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_
     failed = next(r for r in rows if r["status"] == "failed")
     assert "policy.max_latent_action" in failed["error"] and "-1.0" in failed["overrides"]
     assert "4 jobs: 3 completed, 1 failed" in (sweep / "summary.md").read_text()
+    # the analysis reads Hydra's own multirun.yaml: the refused job is the one of the 4 with no run directory
+    from analysis.runs import sweep_gaps
+
+    [gap] = sweep_gaps([sweep])
+    assert gap.expected == 4 and not gap.note
+    assert [o for job in gap.missing for o in job if o.startswith("policy.")] == ["policy.max_latent_action=-1.0"]
 
     # An interrupted job (summary says running, checkpoint kept) resumes; completed ones are skipped.
     interrupted = next(p for p in sweep.rglob("summary.json") if "policy.max_latent_action=1.0" in str(p))
