@@ -11,7 +11,7 @@ defaults:
 
 seed: 0
 device: auto            # auto | cpu | cuda (auto = cuda when available)
-flush_denormals: true   # CPU kernels treat subnormal floats (< 1.2e-38) as 0: up to 12% (CVAE) and 23% (policy) faster (BENCHMARKS.md)
+flush_denormals: true   # CPU kernels treat subnormal floats (< 1.2e-38) as 0: CVAE 1.6x, policy 1.2x faster by step 20k (BENCHMARKS.md)
 
 cvae:
   hidden: ???           # set by the network group

@@ -77,8 +77,8 @@ def flush_denormals(on: bool = True) -> bool:
     that never fire, decay geometrically (x 0.9 and x 0.999 per step) through the subnormal range (below
     1.2e-38), and x86 cores take a microcode assist on every vector instruction that meets one. Measured in a
     paper-size run on synthetic data: after 4,000 steps 27% of the critic's Adam states were subnormal, and
-    past the first thousand steps the CVAE phase ran up to 12% and the policy phase up to 23% slower than
-    with FTZ/DAZ (`python -m plas.bench --sections denormals`, BENCHMARKS.md). Such values are below any
+    without FTZ/DAZ the CVAE phase slowed steadily to 1.5-1.7x the time per step by step 20,000, the policy
+    phase to 1.1-1.2x (`python -m plas.bench --sections denormals`, BENCHMARKS.md). Such values are below any
     precision these updates carry: a moment of 1e-38 moves a weight by ~1e-34 (eps is 1e-8).
 
     `torch.set_flush_denormal` sets the mode of the calling thread only; threads created later inherit it, but
