@@ -181,7 +181,7 @@ for name, cls, warmup in (("cvae", PLASConfig, 10**9), ("policy", PLASConfig, 0)
                critic_encoder_factory=VectorEncoderFactory(a["hidden"]),
                imitator_encoder_factory=VectorEncoderFactory(a["cvae_hidden"])).create(device="cpu:0")
     algo.build_with_dataset(ds)
-    algos[name] = (algo, [ds.sample_transition_batch(a["batch_size"]) for _ in range(64)])
+    algos[name] = (algo, [ds.sample_transition_batch(a["batch_size"]) for _ in range(a["n_batches"])])
 print("D3RLPY " + json.dumps({"ready": True, "d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
                   "threads": torch.get_num_threads()}), flush=True)
 for line in sys.stdin:
@@ -189,7 +189,7 @@ for line in sys.stdin:
     algo, batches = algos[name]
     t = clock()
     for i in range(int(steps)):
-        algo.update(batches[i % 64])
+        algo.update(batches[i % len(batches)])
     print("D3RLPY " + json.dumps({"rate": int(steps) / (clock() - t)}), flush=True)
 '''
 
@@ -210,8 +210,8 @@ def ensure_d3rlpy(python: str | None) -> str:
 
 class D3rlpy:
     def __init__(self, python: str, threads: int, batch_size: int, clock_name: str = "wall",
-                 flush_denormals: bool = False):
-        args = {"threads": threads, "clock": clock_name, "flush_denormals": flush_denormals,
+                 flush_denormals: bool = False, n_batches: int = 64):
+        args = {"threads": threads, "clock": clock_name, "flush_denormals": flush_denormals, "n_batches": n_batches,
                 "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
                 "batch_size": batch_size, "hidden": [400, 300], "cvae_hidden": [750, 750]}
         self.proc = subprocess.Popen([python, "-c", D3RLPY_DRIVER, json.dumps(args)], stdin=subprocess.PIPE,
@@ -359,6 +359,29 @@ def bench_denormals(args, device, buffer) -> dict:
         out[phase] = {mode: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
                       for mode, ts in elapsed.items()}
     flush_denormals(not args.no_flush_denormals)
+    return out
+
+
+def bench_long(args, device, buffer, d3) -> dict:
+    """Along the first --long-steps steps of each phase: this project (as configured: subnormals flushed unless
+    --no-flush-denormals) against d3rlpy as shipped, in alternating chunks of 500 steps, each trainer from its
+    first step; steps/s per stretch of 1,000 steps. The train section's ~1,000 steps per candidate end before
+    subnormal floats build up; a real run is 500,000 steps per phase."""
+    bs, total = args.batch_size, args.long_steps
+    chunk = min(500, total)
+    per = max(1, min(1000, total) // chunk)
+    out = {}
+    for phase in ("cvae", "policy"):
+        ours = make_trainers(device, seed=0)[0 if phase == "cvae" else 1]
+        runs = {"plas fp32": lambda n, t=ours: _timed(t.update, buffer, bs, n)}
+        if d3 is not None:
+            runs["d3rlpy 2.8.1"] = d3.runner(phase)
+        elapsed = {name: [] for name in runs}
+        for _ in range(total // chunk):
+            for name, run in runs.items():
+                elapsed[name].append(chunk / run(chunk))
+        out[phase] = {name: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
+                      for name, ts in elapsed.items()}
     return out
 
 
@@ -534,6 +557,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="give d3rlpy FTZ/DAZ too (it does not set it itself)")
     parser.add_argument("--sections", default="train,bounds,denormals,batched,eval,load")
     parser.add_argument("--load-transitions", type=int, default=2_000_000)
+    parser.add_argument("--long-steps", type=int, default=20000,
+                        help="steps per phase and candidate in the long section (a multiple of 1000)")
     parser.add_argument("--denormal-steps", type=int, default=4000,
                         help="steps per trainer in the denormals section (a multiple of 1000; less for a smoke test)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
@@ -595,6 +620,26 @@ def main(argv: list[str] | None = None) -> None:
         print("kernels = 1000 / (products + optimiser + other): these kernels with no Python; "
               "bound = 1000 / (products + optimiser)")
         results["bounds"] = rows
+    if "long" in sections:
+        d3 = None
+        if not args.no_d3rlpy and device.type == "cpu":
+            # fresh batches for a long run: 1,000 pre-sampled ones, cycled (d3rlpy's own sampling left out)
+            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock,
+                        args.d3rlpy_flush_denormals, n_batches=1000)
+        try:
+            lg = bench_long(args, device, buffer, d3)
+        finally:
+            if d3 is not None:
+                d3.close()
+        print(f"\n== along a run: steps/s per {min(1000, args.long_steps)} steps over the first {args.long_steps} "
+              "steps of each phase (alternating chunks of 500)")
+        for phase, cands in lg.items():
+            for name, rates in cands.items():
+                print(f"{phase:<8}{name:<14}" + "".join(f"{r:>8.1f}" for r in rates))
+            if len(cands) == 2:
+                a, b = cands.values()
+                print(f"{phase:<8}{'ratio':<14}" + "".join(f"{x / y:>8.2f}" for x, y in zip(a, b, strict=True)))
+        results["long"] = lg
     if "denormals" in sections:
         dn = bench_denormals(args, device, buffer)
         print(f"\n== subnormal floats: steps/s per {min(1000, args.denormal_steps)} steps along the first "
