@@ -11,8 +11,8 @@ def test_bench_sections_run_and_report(tmp_path, capsys):
     out = tmp_path / "bench.json"
     threads = torch.get_num_threads()
     try:
-        bench.main(["--sections", "train,bounds,denormals", "--steps", "2", "--repeats", "1", "--no-d3rlpy",
-                    "--denormal-steps", "4", "--threads", "1", "--json", str(out)])
+        bench.main(["--sections", "train,bounds,denormals,long", "--steps", "2", "--repeats", "1", "--no-d3rlpy",
+                    "--denormal-steps", "4", "--long-steps", "3", "--threads", "1", "--json", str(out)])
     finally:
         torch.set_num_threads(threads)
     res = json.loads(out.read_text())
@@ -31,5 +31,7 @@ def test_bench_sections_run_and_report(tmp_path, capsys):
     for phase in ("cvae", "policy"):
         assert set(res["denormals"][phase]) == {"flushed", "not flushed"}
         assert all(len(v) == 1 and v[0] > 0 for v in res["denormals"][phase].values())
+    assert {p: list(v) for p, v in res["long"].items()} == {"cvae": ["plas fp32"], "policy": ["plas fp32"]}
+    assert all(len(r) == 1 and r[0] > 0 for v in res["long"].values() for r in v.values())
     printed = capsys.readouterr().out
     assert "where a step's time goes" in printed and "subnormal floats" in printed
