@@ -13,6 +13,7 @@ environment that waits for each of its turns, so a busy shared machine slows the
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -237,6 +238,21 @@ class D3rlpy:
         self.proc.stdin.close()
         self.proc.wait(timeout=60)
 
+    def __enter__(self) -> D3rlpy:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def d3rlpy_for(args, device: torch.device, n_batches: int = 64):
+    """The d3rlpy driver for this benchmark run as a context (closed on exit), or a null context yielding None
+    with --no-d3rlpy or off the CPU."""
+    if args.no_d3rlpy or device.type != "cpu":
+        return contextlib.nullcontext()
+    return D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock,
+                  args.d3rlpy_flush_denormals, n_batches=n_batches)
+
 
 # ---- sections ------------------------------------------------------------------------------------------------
 def bench_train(args, device, buffer, d3) -> list[tuple[str, str, float, list[float]]]:
@@ -336,28 +352,35 @@ def bench_bounds(args, device, buffer) -> list[dict]:
     return rows
 
 
+def alternating(runs: dict, total: int, chunk: int, stretch: int = 1000) -> dict[str, list[float]]:
+    """runs: name -> run(n_steps) returning steps/s. Chunks of `chunk` steps of each candidate in turn (so all see
+    the same machine), `total` steps each, from their first step; steps/s per stretch of `stretch` steps."""
+    chunk = min(chunk, total)
+    per = max(1, min(stretch, total) // chunk)  # chunks per reported stretch
+    elapsed: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(total // chunk):
+        for name, run in runs.items():
+            elapsed[name].append(chunk / run(chunk))
+    return {name: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
+            for name, ts in elapsed.items()}
+
+
 def bench_denormals(args, device, buffer) -> dict:
     """Two identical trainers per phase, one with subnormals flushed (FTZ/DAZ) and one without, trained in
     alternating chunks of 250 steps (so both see the same machine), each from its first step, for
     --denormal-steps steps: steps/s per stretch of 1,000 steps. Subnormals appear in Adam's moment estimates
     after several hundred steps and accumulate, so the gap grows along a run."""
-    bs, total = args.batch_size, args.denormal_steps
-    chunk = min(250, total)
-    per = max(1, min(1000, total) // chunk)  # chunks per reported stretch
+    def run_with(trainer, flushed: bool):
+        def run(n: int) -> float:
+            flush_denormals(flushed)
+            return _timed(trainer.update, buffer, args.batch_size, n)
+        return run
+
     out = {}
     for phase in ("cvae", "policy"):
-        pair = {mode: make_trainers(device, seed=0)[0 if phase == "cvae" else 1] for mode in ("flushed", "not flushed")}
-        elapsed = {mode: [] for mode in pair}
-        for _ in range(total // chunk):
-            for mode, trainer in pair.items():
-                flush_denormals(mode == "flushed")
-                start = clock()
-                for _ in range(chunk):
-                    trainer.update(buffer.sample(bs))
-                _sync(device)
-                elapsed[mode].append(clock() - start)
-        out[phase] = {mode: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
-                      for mode, ts in elapsed.items()}
+        runs = {mode: run_with(make_trainers(device, seed=0)[0 if phase == "cvae" else 1], mode == "flushed")
+                for mode in ("flushed", "not flushed")}
+        out[phase] = alternating(runs, args.denormal_steps, 250)
     flush_denormals(not args.no_flush_denormals)
     return out
 
@@ -367,22 +390,24 @@ def bench_long(args, device, buffer, d3) -> dict:
     --no-flush-denormals) against d3rlpy as shipped, in alternating chunks of 500 steps, each trainer from its
     first step; steps/s per stretch of 1,000 steps. The train section's ~1,000 steps per candidate end before
     subnormal floats build up; a real run is 500,000 steps per phase."""
-    bs, total = args.batch_size, args.long_steps
-    chunk = min(500, total)
-    per = max(1, min(1000, total) // chunk)
     out = {}
     for phase in ("cvae", "policy"):
         ours = make_trainers(device, seed=0)[0 if phase == "cvae" else 1]
-        runs = {"plas fp32": lambda n, t=ours: _timed(t.update, buffer, bs, n)}
+        runs = {"plas fp32": lambda n, t=ours: _timed(t.update, buffer, args.batch_size, n)}
         if d3 is not None:
             runs["d3rlpy 2.8.1"] = d3.runner(phase)
-        elapsed = {name: [] for name in runs}
-        for _ in range(total // chunk):
-            for name, run in runs.items():
-                elapsed[name].append(chunk / run(chunk))
-        out[phase] = {name: [per * chunk / sum(ts[i:i + per]) for i in range(0, len(ts) - per + 1, per)]
-                      for name, ts in elapsed.items()}
+        out[phase] = alternating(runs, args.long_steps, 500)
     return out
+
+
+def _print_stretches(series: dict[str, dict[str, list[float]]], width: int) -> None:
+    """Per phase, a row of rates per candidate, then the ratio of the first two candidates."""
+    for phase, cands in series.items():
+        for name, rates in cands.items():
+            print(f"{phase:<8}{name:<{width}}" + "".join(f"{r:>8.1f}" for r in rates))
+        if len(cands) == 2:
+            first, second = cands.values()
+            print(f"{phase:<8}{'ratio':<{width}}" + "".join(f"{x / y:>8.2f}" for x, y in zip(first, second, strict=True)))
 
 
 def bench_batched(args, device, buffer) -> dict:
@@ -582,16 +607,10 @@ def main(argv: list[str] | None = None) -> None:
                      "flush_denormals": flushed, "d3rlpy_flush_denormals": args.d3rlpy_flush_denormals}
     buffer = synthetic_buffer(device)
     if "train" in sections:
-        d3 = None
-        if not args.no_d3rlpy and device.type == "cpu":
-            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock,
-                        args.d3rlpy_flush_denormals)
-            results["d3rlpy"] = d3.info
-        try:
-            rows = bench_train(args, device, buffer, d3)
-        finally:
+        with d3rlpy_for(args, device) as d3:
             if d3 is not None:
-                d3.close()
+                results["d3rlpy"] = d3.info
+            rows = bench_train(args, device, buffer, d3)
         print(f"\n== training: gradient steps/s, median of {args.repeats} x {args.steps} steps (round-robin)")
         print("ratios: median over repeats of the per-repeat ratio (a repeat measures all candidates back to back)")
         print(f"{'phase':<22}{'candidate':<36}{'steps/s':>9}{'vs plain':>10}{'vs d3rlpy':>11}")
@@ -621,35 +640,19 @@ def main(argv: list[str] | None = None) -> None:
               "bound = 1000 / (products + optimiser)")
         results["bounds"] = rows
     if "long" in sections:
-        d3 = None
-        if not args.no_d3rlpy and device.type == "cpu":
-            # fresh batches for a long run: 1,000 pre-sampled ones, cycled (d3rlpy's own sampling left out)
-            d3 = D3rlpy(ensure_d3rlpy(args.d3rlpy_python), torch.get_num_threads(), args.batch_size, args.clock,
-                        args.d3rlpy_flush_denormals, n_batches=1000)
-        try:
+        # fresh batches for a long run: 1,000 pre-sampled ones, cycled (d3rlpy's own sampling left out)
+        with d3rlpy_for(args, device, n_batches=1000) as d3:
             lg = bench_long(args, device, buffer, d3)
-        finally:
-            if d3 is not None:
-                d3.close()
         print(f"\n== along a run: steps/s per {min(1000, args.long_steps)} steps over the first {args.long_steps} "
               "steps of each phase (alternating chunks of 500)")
-        for phase, cands in lg.items():
-            for name, rates in cands.items():
-                print(f"{phase:<8}{name:<14}" + "".join(f"{r:>8.1f}" for r in rates))
-            if len(cands) == 2:
-                a, b = cands.values()
-                print(f"{phase:<8}{'ratio':<14}" + "".join(f"{x / y:>8.2f}" for x, y in zip(a, b, strict=True)))
+        _print_stretches(lg, 14)
         results["long"] = lg
     if "denormals" in sections:
         dn = bench_denormals(args, device, buffer)
         print(f"\n== subnormal floats: steps/s per {min(1000, args.denormal_steps)} steps along the first "
               f"{args.denormal_steps} steps of a "
               "run, flushed (FTZ/DAZ) vs not")
-        for phase, modes in dn.items():
-            for mode, rates in modes.items():
-                print(f"{phase:<8}{mode:<13}" + "".join(f"{r:>8.1f}" for r in rates))
-            ratios = [a / b for a, b in zip(modes["flushed"], modes["not flushed"], strict=True)]
-            print(f"{phase:<8}{'ratio':<13}" + "".join(f"{r:>8.2f}" for r in ratios))
+        _print_stretches(dn, 13)
         results["denormals"] = dn
     if "batched" in sections:
         b = bench_batched(args, device, buffer)
