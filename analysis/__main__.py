@@ -103,8 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     metric = R.Metric(args.metric.replace("last-k", "last_k"), args.k)
     runs, missing = R.load_runs(args.paths, metric)
+    gaps = R.sweep_gaps(args.paths, [r.path for r in runs])
     runs, filtered = _filter(runs, args)
-    print(R.report(runs, missing, metric, R.sweep_gaps(args.paths)))
+    print(R.report(runs, missing, metric, gaps))
     if filtered:
         print(f"  {filtered}")
     R.runs_frame(runs).to_csv(out / "runs.csv", index=False)

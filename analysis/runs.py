@@ -91,20 +91,21 @@ def _is_plas_job(config: Path) -> bool:
     return isinstance(cfg, dict) and "policy" in cfg and "dataset" in cfg
 
 
+def _walk(paths: list[str | Path]):
+    """(directory, its file names) for every directory below the existing paths, minus the _SKIP folders."""
+    for p in map(Path, paths):
+        if p.exists():
+            for root, dirs, files in os.walk(p):
+                dirs[:] = sorted(d for d in dirs if d not in _SKIP)
+                yield Path(root), files
+
+
 def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
     """Every directory below the paths that is a run directory (has summary.json or Hydra's .hydra/); and
     the given paths that do not exist."""
-    found, missing = [], []
-    for p in map(Path, paths):
-        if not p.exists():
-            missing.append(str(p))
-            continue
-        for root, dirs, files in os.walk(p):
-            here = Path(root)
-            if "summary.json" in files or _is_plas_job(here / ".hydra" / "config.yaml"):
-                found.append(here)
-            dirs[:] = sorted(d for d in dirs if d not in _SKIP)
-    return sorted(set(found)), missing
+    found = [here for here, files in _walk(paths)
+             if "summary.json" in files or _is_plas_job(here / ".hydra" / "config.yaml")]
+    return sorted(set(found)), [str(p) for p in paths if not Path(p).exists()]
 
 
 def _read_evals(path: Path) -> pd.DataFrame | None:
@@ -201,39 +202,34 @@ def _job_grid(multirun: dict) -> list[list[str]]:
     return BasicSweeper.split_arguments(overrides, None)[0]
 
 
-def sweep_gaps(paths: list[str | Path]) -> list[SweepGap]:
+def sweep_gaps(paths: list[str | Path], run_dirs: list[Path] | None = None) -> list[SweepGap]:
     """For every grid multirun under the paths (a multirun.yaml of Hydra's basic sweeper), the jobs that have no
     job directory (.hydra/overrides.yaml) below it: not launched yet (an interrupted sweep), refused before
     training (a bad setting leaves no directory), or deleted. Other sweepers (Optuna) have no fixed grid and
-    are not checked."""
+    are not checked. run_dirs: the run directories already found under the paths (find_run_dirs)."""
+    if run_dirs is None:
+        run_dirs = find_run_dirs(paths)[0]
+    launched: dict[Path, frozenset[str]] = {}
+    for d in run_dirs:
+        try:
+            launched[Path(d)] = frozenset(map(str, yaml.safe_load((Path(d) / ".hydra" / "overrides.yaml").read_text())
+                                              or []))
+        except (OSError, yaml.YAMLError, UnicodeDecodeError):
+            pass
     gaps = []
-    for p in map(Path, paths):
-        if not p.exists():
+    for here, files in _walk(paths):
+        if "multirun.yaml" not in files:
             continue
-        for root, dirs, files in os.walk(p):
-            dirs[:] = sorted(d for d in dirs if d not in _SKIP)
-            if "multirun.yaml" not in files:
+        try:
+            multirun = yaml.safe_load((here / "multirun.yaml").read_text()) or {}
+            if ((multirun.get("hydra") or {}).get("sweeper") or {}).get("_target_") != BASIC_SWEEPER:
                 continue
-            here = Path(root)
-            try:
-                multirun = yaml.safe_load((here / "multirun.yaml").read_text()) or {}
-                if ((multirun.get("hydra") or {}).get("sweeper") or {}).get("_target_") != BASIC_SWEEPER:
-                    continue
-                grid = _job_grid(multirun)
-            except Exception as e:  # noqa: BLE001 - a sweep whose grid cannot be expanded is reported, not fatal
-                gaps.append(SweepGap(here, 0, [], f"grid not checked ({type(e).__name__}: {e})".splitlines()[0]))
-                continue
-            launched = set()
-            for sub, subdirs, _ in os.walk(here):
-                subdirs[:] = [d for d in subdirs if d not in _SKIP]
-                f = Path(sub) / ".hydra" / "overrides.yaml"
-                if Path(sub) != here and f.is_file():
-                    try:
-                        launched.add(frozenset(map(str, yaml.safe_load(f.read_text()) or [])))
-                    except (yaml.YAMLError, UnicodeDecodeError):
-                        pass
-            missing = [job for job in grid if frozenset(job) not in launched]
-            gaps.append(SweepGap(here, len(grid), missing))
+            grid = _job_grid(multirun)
+        except Exception as e:  # noqa: BLE001 - a sweep whose grid cannot be expanded is reported, not fatal
+            gaps.append(SweepGap(here, 0, [], f"grid not checked ({type(e).__name__}: {e})".splitlines()[0]))
+            continue
+        below = {jobs for d, jobs in launched.items() if here in d.parents}
+        gaps.append(SweepGap(here, len(grid), [job for job in grid if frozenset(job) not in below]))
     return gaps
 
 
