@@ -7,8 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
-
-from plas.scores import reference_scores
+from plas.data.scores import reference_scores
 
 DATA_DIR = Path(__file__).resolve().parent
 # Table 3 is Table 2 normalised, Table 5 is Table 4 normalised.

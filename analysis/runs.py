@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 import yaml
-
-from plas.scores import canonical_name
+from plas.data.scores import canonical_name
 
 # Directories never searched: a run's own sub-folders hold no runs and checkpoints can be large.
 _SKIP = {"checkpoints", ".hydra", ".git", "__pycache__", ".venv", "cvae_cache", "datasets"}

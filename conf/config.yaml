@@ -21,6 +21,7 @@ cvae:
   kl_weight: 0.5
   latent_dim: null      # null = 2 * action_dim
   precision: fp32       # fp32 | bf16 (opt-in reduced-precision matmuls; BENCHMARKS.md)
+  impl: fast            # fast (hand-written, plas.algo.fast) | reference (the readable plas.algo.plas)
 
 policy:
   hidden: ???           # actor and critics; set by the network group
@@ -33,6 +34,7 @@ policy:
   discount: 0.99
   max_latent_action: ???  # set by the max_latent_action group
   precision: fp32       # fp32 | bf16 (opt-in reduced-precision matmuls; BENCHMARKS.md)
+  impl: fast            # fast (hand-written, plas.algo.fast) | reference (the readable plas.algo.plas)
 
 perturbation:
   epsilon: ???          # 0 disables the layer (Latent); > 0 is Latent+P

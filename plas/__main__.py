@@ -1,5 +1,5 @@
-"""`python -m plas` is the `plas` command."""
+"""`python -m plas ...` is the `plas` command."""
 
-from plas.app import main
+from plas.cli.train import main
 
 main()

@@ -17,6 +17,27 @@ torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parent.parent
 
 
+def cvae_trainer(cvae, lr: float, kl_weight: float, precision: str = "fp32", impl: str = "fast"):
+    """A CVAE trainer with these settings (the rest are the schema's defaults)."""
+    from plas.algo import make_cvae_trainer
+    from plas.config import CVAEConfig
+
+    return make_cvae_trainer(cvae, CVAEConfig(lr=lr, kl_weight=kl_weight, precision=precision, impl=impl))
+
+
+def policy_trainer(cvae, state_dim: int, action_dim: int, *, hidden, perturbation_hidden, max_latent_action: float,
+                   epsilon: float, actor_lr: float, critic_lr: float, discount: float, tau: float, lmbda: float,
+                   precision: str = "fp32", impl: str = "fast"):
+    """A policy trainer with these settings, spelled as keywords for the tests' readability."""
+    from plas.algo import make_policy_trainer
+    from plas.config import PerturbationConfig, PolicyConfig
+
+    policy = PolicyConfig(hidden=list(hidden), actor_lr=actor_lr, critic_lr=critic_lr, discount=discount, tau=tau,
+                          lmbda=lmbda, max_latent_action=max_latent_action, precision=precision, impl=impl)
+    return make_policy_trainer(cvae, state_dim, action_dim, policy,
+                               PerturbationConfig(epsilon=epsilon, hidden=list(perturbation_hidden)))
+
+
 def write_d4rl_file(path: Path, n: int = 300, obs_dim: int = 11, act_dim: int = 3, episode_len: int = 50,
                     *, timeouts: bool = True, next_obs: bool = True, column_shape: bool = False,
                     dtype=np.float32, terminal_every: int | None = None, seed: int = 0) -> Path:

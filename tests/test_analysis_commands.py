@@ -14,7 +14,7 @@ from conftest import PLAS
 from test_analysis_tables import write_run
 
 from analysis.__main__ import main
-from plas.scores import normalized_score, reference_scores
+from plas.data.scores import normalized_score, reference_scores
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from analysis import paper
-from plas.scores import normalized_score
+from plas.data.scores import normalized_score
 
 # The paper's own inconsistencies (found by check_consistency, verified by hand):
 KNOWN = {

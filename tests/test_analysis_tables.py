@@ -16,8 +16,8 @@ from omegaconf import OmegaConf
 
 from analysis.__main__ import main
 from analysis.runs import Metric, load_runs, paper_row
-from plas.runner import Run as RunnerRun
-from plas.scores import normalized_score
+from plas.data.scores import normalized_score
+from plas.train.runner import Run as RunnerRun
 
 
 class _Data:
@@ -49,9 +49,9 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
               "normalized_score": normalized_score(dataset, r) if ref else None, "episodes": 2,
               "wall_seconds": 1.0 + i} for i, r in enumerate(returns)]
     if evals:
-        run.write_eval_csv(evals)
+        run.dir.write_evals(evals)
     for e in evals:
-        run.log({"phase": "policy", "step": e["step"], "train/critic_loss": 0.5, "train/actor_loss": -1.0})
+        run.dir.log({"phase": "policy", "step": e["step"], "train/critic_loss": 0.5, "train/actor_loss": -1.0})
     run.summary(status, evals, False, evals[-1]["step"] if evals else 0, error, "abc")
     return path
 

@@ -14,10 +14,11 @@ from omegaconf import OmegaConf
 
 pytest.importorskip("stable_baselines3")
 
-from plas.collect import recipe  # noqa: E402
-from plas.collect.recipe import CollectError, collect, load_config  # noqa: E402
-from plas.data import DatasetError, read_hdf5  # noqa: E402
-from plas.datasets import behaviour_line, load_transitions  # noqa: E402
+from plas.data.collect import recipe  # noqa: E402
+from plas.data.collect.recipe import CollectError, collect, load_config  # noqa: E402
+from plas.data.d4rl import read_hdf5
+from plas.data.sources import behaviour_line, load_transitions  # noqa: E402
+from plas.data.transitions import DatasetError  # noqa: E402
 
 LIMIT = 40  # episode limit of the tiny collections: short enough that episodes time out
 KEYS = {"observations": (np.float32, 11), "actions": (np.float32, 3), "rewards": (np.float32, None),
@@ -130,7 +131,7 @@ def test_time_outs_and_terminals_are_where_they_belong(replay_file):
 def test_interrupted_collection_resumes_and_completes(tmp_path, monkeypatch, capsys):
     cfg = tiny(tmp_path, level="medium", medium={"max_steps": 500})
     out = tmp_path / "data" / "hopper-medium-small.hdf5"
-    from plas.collect import sac
+    from plas.data.collect import sac
 
     real_evaluate, calls = sac.evaluate, []
 
@@ -295,7 +296,7 @@ def test_medium_not_reached_fails_with_one_line(tmp_path):
 def test_hydra_config_composes_and_random_level(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from plas.app import CONFIG_DIR
+    from plas.config import CONFIG_DIR
 
     out = tmp_path / "r.hdf5"
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
@@ -310,7 +311,7 @@ def test_hydra_config_composes_and_random_level(tmp_path):
 
 
 def test_console_script_bad_env_is_one_line(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "plas.collect.app", "env=nowhere", f"work_dir={tmp_path / 'w'}"],
+    bad = subprocess.run([sys.executable, "-m", "plas.cli.collect", "env=nowhere", f"work_dir={tmp_path / 'w'}"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "unknown env 'nowhere'" in bad.stderr
@@ -324,7 +325,7 @@ def test_killed_collection_leaves_no_file_and_resumes(tmp_path):
     import time
 
     out = tmp_path / "killed.hdf5"
-    args = [sys.executable, "-m", "plas.collect.app", "env=hopper", "level=medium-replay", f"out={out}",
+    args = [sys.executable, "-m", "plas.cli.collect", "env=hopper", "level=medium-replay", f"out={out}",
             f"work_dir={tmp_path / 'work'}", "progress=false", "agent.net_arch=[16,16]",
             "agent.learning_starts=50", "agent.batch_size=32", "agent.buffer_size=5000", "eval.every=500",
             "eval.episodes=1", "checkpoint.every=100", "medium.target_return=1e9", "medium.at_budget=use",

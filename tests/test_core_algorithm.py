@@ -5,18 +5,11 @@ import math
 
 import pytest
 import torch
+from conftest import cvae_trainer, policy_trainer
 
-from plas.algorithm import (
-    CVAE,
-    Batch,
-    CVAETrainer,
-    LatentActor,
-    Perturbation,
-    PolicyTrainer,
-    critic_target,
-    cvae_loss,
-    polyak_update,
-)
+from plas.algo.networks import CVAE, LatentActor, Perturbation
+from plas.algo.plas import critic_target, cvae_loss, polyak_update
+from plas.data.batch import Batch
 
 S, A = 5, 2
 
@@ -31,7 +24,7 @@ def batch(n=16, seed=0):
 def trainer(epsilon=0.0, mla=2.0, lmbda=0.75, seed=0):
     torch.manual_seed(seed)
     cvae = CVAE(S, A, 2 * A, [16, 16], 1.0)
-    return PolicyTrainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
+    return policy_trainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
                          epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=lmbda)
 
 
@@ -177,7 +170,7 @@ def test_update_changes_actor_critic_and_moves_targets_by_tau():
 def test_cvae_trainer_reduces_loss_on_fixed_data():
     torch.manual_seed(0)
     cvae = CVAE(S, A, 2 * A, [32, 32], 1.0)
-    tr = CVAETrainer(cvae, lr=1e-3, kl_weight=0.5)
+    tr = cvae_trainer(cvae, lr=1e-3, kl_weight=0.5)
     b = batch(n=64)
     first = tr.update(b)["train/cvae_loss"].item()
     for _ in range(200):

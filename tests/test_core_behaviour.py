@@ -10,9 +10,11 @@ centre (encoding the position inside the mode costs more KL than it saves MSE), 
 """
 
 import torch
+from conftest import cvae_trainer, policy_trainer
 
-from plas.algorithm import CVAE, CVAETrainer, PolicyTrainer, make_adam, mlp
-from plas.data import TensorBuffer
+from plas.algo.networks import CVAE, mlp
+from plas.algo.plas import make_adam
+from plas.data.batch import TensorBuffer
 
 S, A, N = 1, 1, 4000
 
@@ -35,10 +37,10 @@ def test_latent_policy_stays_in_support_near_its_best_edge():
     torch.manual_seed(0)
     buf = bimodal_buffer()
     cvae = CVAE(S, A, 2 * A, [64, 64], max_action=1.0)
-    cvae_trainer = CVAETrainer(cvae, lr=3e-3, kl_weight=0.1)
+    cvae_phase = cvae_trainer(cvae, lr=3e-3, kl_weight=0.1)
     for _ in range(2000):
-        cvae_trainer.update(buf.sample(256))
-    t = PolicyTrainer(cvae, S, A, hidden=[64, 64], perturbation_hidden=[64, 64], max_latent_action=2.0,
+        cvae_phase.update(buf.sample(256))
+    t = policy_trainer(cvae, S, A, hidden=[64, 64], perturbation_hidden=[64, 64], max_latent_action=2.0,
                       epsilon=0.0, actor_lr=3e-3, critic_lr=3e-3, discount=0.99, tau=0.05, lmbda=0.75)
     for _ in range(500):
         t.update(buf.sample(256))

@@ -7,7 +7,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from plas.settings import SettingError, validate
+from plas.config import SettingError, validate
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 LOCOMOTION = [f"{env}-{level}" for env in ("hopper", "halfcheetah", "walker2d")

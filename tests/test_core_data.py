@@ -7,16 +7,10 @@ import torch
 from conftest import write_d4rl_file
 from omegaconf import OmegaConf
 
-from plas.data import (
-    DatasetError,
-    TensorBuffer,
-    d4rl_file_name,
-    locate,
-    qlearning_transitions,
-    read_hdf5,
-    to_transitions,
-)
-from plas.datasets import load_transitions
+from plas.data.batch import TensorBuffer
+from plas.data.d4rl import d4rl_file_name, locate, qlearning_transitions, read_hdf5, to_transitions
+from plas.data.sources import load_transitions
+from plas.data.transitions import DatasetError
 
 
 def reference_qlearning(data, max_episode_steps=1000):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from plas.scores import canonical_name, normalized_score, reference_scores
+from plas.data.scores import canonical_name, normalized_score, reference_scores
 
 TABLE2_5 = (
     [f"{e}-{lv}" for e in ("hopper", "halfcheetah", "walker2d")

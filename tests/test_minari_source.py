@@ -14,10 +14,9 @@ from conftest import PLAS, REPO
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from plas.data import DatasetError
-from plas.datasets import load_transitions
-from plas.minari_source import d4rl_name, episodes_to_transitions, make_random_dataset
-from plas.runner import reference_returns
+from plas.data.minari import d4rl_name, episodes_to_transitions, make_random_dataset
+from plas.data.sources import load_transitions, reference_returns
+from plas.data.transitions import DatasetError
 
 BOX = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
 

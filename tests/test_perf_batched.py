@@ -5,11 +5,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import write_d4rl_file
+from conftest import policy_trainer, write_d4rl_file
 
-from plas.algorithm import CVAE, PolicyTrainer
-from plas.batched import BatchedPolicyTrainer, _member_overrides, compose_members, run_batched, sample_members
-from plas.data import TensorBuffer
+from plas.algo.fast.batched import BatchedPolicyTrainer
+from plas.algo.networks import CVAE
+from plas.data.batch import TensorBuffer
+from plas.train.batched import compose_members, run_batched
+from plas.train.batched import member_overrides as _member_overrides
 
 S, A = 5, 2
 
@@ -23,7 +25,7 @@ def buffer(seed=0):
 
 def member(cvae, mla, seed, epsilon, actor_lr=1e-3):
     torch.manual_seed(seed)
-    return PolicyTrainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
+    return policy_trainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
                          epsilon=epsilon, actor_lr=actor_lr, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=0.75)
 
 
@@ -43,7 +45,7 @@ def test_batched_members_equal_separate_runs(epsilon, shared):
         for t, g in zip(separate, gens_sep, strict=True):
             buf.generator = g
             outs.append(t.update(buf.sample(32)))
-        out_b = batched.update(sample_members(buf, gens_bat, 32))
+        out_b = batched.update(buf.sample_members(gens_bat, 32))
         for k, o in enumerate(outs):
             for key, v in o.items():
                 assert out_b[key].shape == (3,)
@@ -84,7 +86,7 @@ def test_member_overrides_zip_and_refuse_other_keys():
 
 
 def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, monkeypatch):
-    from plas.runner import run
+    from plas.train.runner import run
 
     monkeypatch.setenv("PLAS_CVAE_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("PLAS_DATA_DIR", str(tmp_path / "datasets"))
@@ -117,7 +119,7 @@ def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, m
 
 
 def test_cli_refuses_members_differing_in_other_settings_with_one_line(tmp_path, capsys):
-    from plas.batched import main
+    from plas.cli.batched import main
 
     with pytest.raises(SystemExit) as e:
         main(["--members", "seed=0,1", "--members", "cvae.lr=0.1,0.2", "--out", str(tmp_path / "out"),

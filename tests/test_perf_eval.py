@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from plas.evaluation import EVAL_SEED_OFFSET, Evaluator, inference_threads, make_env
+from plas.envs.evaluator import EVAL_SEED_OFFSET, Evaluator, inference_threads, make_env
 
 
 def test_batched_evaluation_equals_one_episode_after_another():

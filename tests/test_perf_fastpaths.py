@@ -4,8 +4,10 @@ import copy
 
 import pytest
 import torch
+from conftest import cvae_trainer, policy_trainer
 
-from plas.algorithm import CVAE, Batch, CVAETrainer, PolicyTrainer, TwinCritic, mlp
+from plas.algo.networks import CVAE, TwinCritic, mlp
+from plas.data.batch import Batch
 
 S, A = 5, 2
 
@@ -17,18 +19,20 @@ def batch(n=16, seed=0, scale=1.0):
                  (torch.rand(n, 1, generator=g) > 0.2).float())
 
 
-def policy_pair(epsilon, lmbda=0.75, max_action=1.0, precision="fp32", hidden=(16, 16)):
+def policy_pair(epsilon, lmbda=0.75, max_action=1.0, precision="fp32", hidden=(16, 16), impls=("fast", "fast")):
+    """Two trainers built from the same draws: by default both fast; impls=("fast", "reference") for a pair to
+    compare."""
     torch.manual_seed(0)
     cvae = CVAE(S, A, 2 * A, list(hidden), max_action)
     if max_action < 1.0:  # saturate the decoder so that decoded + perturbation leaves the box and is clipped
         with torch.no_grad():
             cvae.decoder[-1].weight.mul_(20.0)
     out = []
-    for _ in range(2):
+    for impl in impls:
         torch.manual_seed(1)
-        out.append(PolicyTrainer(cvae, S, A, hidden=list(hidden), perturbation_hidden=list(hidden),
-                                 max_latent_action=2.0, epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3,
-                                 discount=0.99, tau=0.005, lmbda=lmbda, precision=precision))
+        out.append(policy_trainer(cvae, S, A, hidden=list(hidden), perturbation_hidden=list(hidden),
+                                  max_latent_action=2.0, epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3,
+                                  discount=0.99, tau=0.005, lmbda=lmbda, precision=precision, impl=impl))
     return out
 
 
@@ -63,12 +67,12 @@ def test_cvae_fast_step_equals_autograd(clamped):
             c1.log_std.bias[:2] = 30.0
     c2 = copy.deepcopy(c1)
     initial = [p.clone() for p in c1.parameters()]
-    fast, ref = CVAETrainer(c1, 1e-3, 0.5), CVAETrainer(c2, 1e-3, 0.5)
+    fast, ref = cvae_trainer(c1, 1e-3, 0.5), cvae_trainer(c2, 1e-3, 0.5, impl="reference")
     for i in range(4):
         torch.manual_seed(10 + i)  # the same reparameterisation noise for both
         o1 = fast.update(batch(seed=i))
         torch.manual_seed(10 + i)
-        o2 = ref.update_autograd(batch(seed=i))
+        o2 = ref.update(batch(seed=i))
         assert set(o1) == set(o2) == {"train/cvae_loss", "train/recon_loss", "train/kl"}
         for k in o1:
             assert o1[k].shape == () and not o1[k].requires_grad
@@ -85,11 +89,11 @@ def test_cvae_fast_step_equals_autograd(clamped):
 @pytest.mark.parametrize("epsilon,lmbda,max_action", [(0.0, 0.75, 1.0), (0.0, 1.0, 1.0), (0.1, 0.75, 1.0),
                                                       (0.3, 0.75, 0.4)])
 def test_policy_fast_step_equals_autograd(epsilon, lmbda, max_action):
-    fast, ref = policy_pair(epsilon, lmbda, max_action)
+    fast, ref = policy_pair(epsilon, lmbda, max_action, impls=("fast", "reference"))
     before = [p.clone() for p in fast.policy.parameters()]
     for i in range(4):
         b = batch(seed=i, scale=3.0)  # large states saturate some tanh / clamp
-        o1, o2 = fast.update(b), ref.update_autograd(b)
+        o1, o2 = fast.update(b), ref.update(b)
         for k in o2:
             assert o1[k].shape == () and o1[k].item() == pytest.approx(o2[k].item(), rel=1e-5, abs=1e-6), k
     for a, b in ((fast.policy, ref.policy), (fast.policy_target, ref.policy_target), (fast.critic, ref.critic),
@@ -111,12 +115,12 @@ def test_perturbation_clamp_is_exercised():
 
 
 def test_fast_and_autograd_paths_can_alternate():
-    fast, ref = policy_pair(0.1)
+    fast, ref = policy_pair(0.1, impls=("fast", "reference"))
     b = batch(seed=5)
-    fast.update_autograd(b)  # sets .grad to autograd's tensors; the fast path must re-attach its buffers
-    ref.update_autograd(b)
+    fast.reference_update(b)  # sets .grad to autograd's tensors; the fast path must re-attach its buffers
+    ref.update(b)
     fast.update(batch(seed=6))
-    ref.update_autograd(batch(seed=6))
+    ref.update(batch(seed=6))
     assert_same_modules(fast.policy, ref.policy)
 
 
@@ -134,7 +138,7 @@ def test_bf16_step_is_close_to_fp32(phase):
     if phase == "cvae":
         torch.manual_seed(0)
         c1 = CVAE(S, A, 4, [64, 64], 1.0)
-        t32, t16 = CVAETrainer(c1, 1e-3, 0.5), CVAETrainer(copy.deepcopy(c1), 1e-3, 0.5, precision="bf16")
+        t32, t16 = cvae_trainer(c1, 1e-3, 0.5), cvae_trainer(copy.deepcopy(c1), 1e-3, 0.5, precision="bf16")
         torch.manual_seed(1)
         o32 = t32.update(batch(n=64))
         torch.manual_seed(1)
@@ -150,7 +154,7 @@ def test_bf16_step_is_close_to_fp32(phase):
 
 def test_unknown_precision_is_refused():
     with pytest.raises(ValueError, match="precision"):
-        CVAETrainer(CVAE(S, A, 4, [8], 1.0), 1e-3, 0.5, precision="fp8")
+        cvae_trainer(CVAE(S, A, 4, [8], 1.0), 1e-3, 0.5, precision="fp8")
 
 
 # ---- bf16 on a fixed small task: final results within seed-to-seed noise of fp32 --------------------------------
@@ -171,13 +175,13 @@ def _final_results(precision: str, seed: int, steps: int = 300):
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
     cvae = CVAE(S, A, 2 * A, [64, 64], 1.0)
-    ct = CVAETrainer(cvae, 3e-3, 0.5, precision=precision)
+    ct = cvae_trainer(cvae, 3e-3, 0.5, precision=precision)
     for _ in range(steps):
         idx = torch.randint(0, len(s), (64,), generator=g)
         ct.update(Batch(s[idx], a[idx], r[idx], s[idx], torch.zeros(64, 1)))
     torch.manual_seed(seed)
     recon = (cvae.decode(s[:512], torch.zeros(512, 2 * A)) - torch.tanh(s[:512] @ w) * 0.8).pow(2).mean().item()
-    pt = PolicyTrainer(cvae, S, A, hidden=[64, 64], perturbation_hidden=[64, 64], max_latent_action=2.0,
+    pt = policy_trainer(cvae, S, A, hidden=[64, 64], perturbation_hidden=[64, 64], max_latent_action=2.0,
                        epsilon=0.0, actor_lr=3e-3, critic_lr=3e-3, discount=0.0, tau=0.05, lmbda=1.0,
                        precision=precision)
     for _ in range(steps):
@@ -210,7 +214,7 @@ def _adam_pair(fused=True):
 
 @pytest.mark.parametrize("fused", [True, False])
 def test_adam_step_is_optim_step_to_the_bit(fused):
-    from plas.algorithm import AdamStep
+    from plas.algo.fast.kernels import AdamStep
 
     params, opt, twins, ref = _adam_pair(fused)
     step = AdamStep(opt)

@@ -15,12 +15,13 @@ import pytest
 from conftest import REPO, write_d4rl_file
 from hydra import compose, initialize_config_dir
 
-from plas.data import DatasetError
-from plas.datasets import load_transitions
-from plas.envs import PLAS_ENVS, flatten_batch, make, obs_layout, register_robotics
-from plas.evaluation import env_dims
-from plas.minari_source import make_random_dataset
-from plas.runner import run
+from plas.data.minari import make_random_dataset
+from plas.data.sources import load_transitions
+from plas.data.transitions import DatasetError
+from plas.envs.evaluator import env_dims
+from plas.envs.registry import PLAS_ENVS, make, register_robotics
+from plas.envs.spaces import flatten_batch, obs_layout
+from plas.train.runner import run
 
 TABLE_4 = ["maze2d-umaze", "maze2d-medium", "maze2d-large", "antmaze-umaze", "antmaze-umaze-diverse",
            "antmaze-medium-play", "antmaze-medium-diverse", "antmaze-large-play", "antmaze-large-diverse"] + [

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from plas.sweep import expand_sweep, resolve_jobs
+from plas.sweeps.grid import expand_sweep, resolve_jobs
 
 REPO = Path(__file__).resolve().parent.parent
 MUJOCO12 = {f"{env}-{level}" for env in ("halfcheetah", "hopper", "walker2d")

@@ -14,8 +14,7 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
-from plas.runner import Pruned
-from plas.sweep_optuna import (
+from plas.sweeps.search import (
     ERROR_ATTR,
     SWEEPER_TARGET,
     SearchError,
@@ -25,6 +24,7 @@ from plas.sweep_optuna import (
     search_space,
     trial_hook,
 )
+from plas.train.loop import Pruned
 
 
 def test_search_space_from_hydra_sweep_syntax():

@@ -16,7 +16,7 @@ import pytest
 from conftest import PLAS, write_d4rl_file
 from optuna.trial import TrialState
 
-from plas.sweep_optuna import ERROR_ATTR, counts_towards_budget
+from plas.sweeps.search import ERROR_ATTR, counts_towards_budget
 
 GRID = (0.5, 1.0, -1.0)  # -1.0 is an invalid max latent action: that trial fails
 

@@ -8,7 +8,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from plas.sweep import FAILED_DIR, best_per_dataset, collect, compute_cost, grouped, main, write_table
+from plas.cli.sweep import main
+from plas.sweeps.cost import compute_cost
+from plas.sweeps.summary import FAILED_DIR, best_per_dataset, grouped, write_table
+from plas.sweeps.summary import sweep_rows as collect
 
 
 def job(sweep: Path, dataset: str, mla: float, seed: int, score: float | None, status: str = "completed") -> None:

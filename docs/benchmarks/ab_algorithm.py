@@ -10,9 +10,9 @@ import statistics
 import sys
 import time
 
+import plas.algorithm as new
 import torch
 
-import plas.algorithm as new
 from plas import bench
 
 spec = importlib.util.spec_from_file_location("old_algorithm", sys.argv[1])

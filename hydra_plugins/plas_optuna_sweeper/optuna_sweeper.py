@@ -77,6 +77,6 @@ class PlasOptunaSweeper(Sweeper):
             hydra_context=hydra_context, task_function=task_function, config=config)
 
     def sweep(self, arguments: List[str]) -> Any:
-        from plas.sweep_optuna import Search
+        from plas.sweeps.search import Search
 
         return Search(self, arguments).run()

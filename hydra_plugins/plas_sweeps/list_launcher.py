@@ -33,7 +33,7 @@ ConfigStore.instance().store(group="hydra/launcher", name="list", node=ListLaunc
 def job_settings(cfg: DictConfig) -> dict:
     """The settings the appendix varies, as the composed job config resolves them (dataset files may set
     their own max latent action or network)."""
-    from plas.runner import already_completed
+    from plas.train.run_dir import already_completed
 
     run_dir = Path(str(cfg.hydra.sweep.dir)) / str(cfg.hydra.sweep.subdir)
     return {

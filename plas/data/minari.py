@@ -1,16 +1,17 @@
 """Local Minari datasets (no download) as plas Transitions: episodes to transitions, dict observations flattened
-as the eval env's (plas.envs), and reference returns from the dataset's metadata."""
+as the eval env's (plas.envs.spaces), and reference returns from the dataset's metadata."""
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 
-from plas.data import DatasetError, Transitions
-from plas.envs import ROBOTICS_HINT, flatten_batch, obs_layout
+from plas.data.scores import reference_scores
+from plas.data.transitions import DatasetError, Transitions
+from plas.envs.registry import ROBOTICS_HINT, make, minari_datasets_root
+from plas.envs.spaces import flatten_batch, obs_layout
 
 
 def _minari():
@@ -22,8 +23,7 @@ def _minari():
 
 
 def datasets_root() -> Path:
-    """Minari's own rule: $MINARI_DATASETS_PATH, else ~/.minari/datasets."""
-    return Path(os.environ.get("MINARI_DATASETS_PATH", Path.home() / ".minari" / "datasets")).expanduser()
+    return minari_datasets_root()
 
 
 def dataset_dir(minari_id: str, name: str) -> Path:
@@ -91,8 +91,6 @@ def check_layout(name: str, minari_id: str, data_space, env_id: str | None) -> N
     mean different things even where their sizes agree."""
     if not env_id:
         return
-    from plas.envs import make
-
     try:
         env = make(str(env_id), flatten=False)
     except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
@@ -140,8 +138,6 @@ def d4rl_name(minari_id: str) -> str | None:
 def references(ds) -> tuple[tuple[float, float], str] | None:
     """Reference returns for a Minari-backed dataset: the dataset's metadata, else D4RL's for the dataset's name,
     else D4RL's for the D4RL dataset the id re-creates. Returns ((min, max), where they came from)."""
-    from plas.scores import reference_scores
-
     minari_id = str(ds.minari_id)
     meta = metadata_references(minari_id)
     if meta is not None:
@@ -159,8 +155,6 @@ def make_random_dataset(minari_id: str, env_id: str, episodes: int, max_episode_
                         **create_kwargs):
     """A small local Minari dataset of uniform-random episodes in `env_id` (any id plas.envs.make knows), made
     with Minari's own DataCollector: for smoke tests of a dataset config without its real data."""
-    from plas.envs import make
-
     collector = _minari().DataCollector(make(env_id, max_episode_steps, flatten=False))
     collector.action_space.seed(seed)
     for ep in range(episodes):

@@ -1,8 +1,90 @@
-"""Checks of the composed settings before anything is trained or written; each failure is one clear line."""
+"""The settings: where the config tree lives, composing it outside an app, and the checks of a composed config
+before anything is trained or written (each failure is one clear line)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+@dataclass
+class CVAEConfig:
+    """Phase 1: the conditional VAE of the behaviour policy."""
+
+    hidden: list[int] = field(default_factory=lambda: [750, 750])
+    """hidden layer sizes of the encoder and of the decoder (set by the network group)"""
+    lr: float = 1e-4
+    """Adam learning rate"""
+    steps: int = 500_000
+    """gradient steps"""
+    batch_size: int = 100
+    """transitions per gradient step"""
+    kl_weight: float = 0.5
+    """weight of KL(q(z | s, a) || N(0, I)) against the reconstruction MSE"""
+    latent_dim: int | None = None
+    """latent size; null = 2 x the action size (the BCQ/PLAS choice)"""
+    precision: str = "fp32"
+    """fp32 | bf16 (opt-in bf16 matmuls with fp32 weights, optimiser states and losses)"""
+    impl: str = "fast"
+    """fast (hand-written forward/backward, plas.algo.fast) | reference (the readable plas.algo.plas)"""
+
+
+@dataclass
+class PolicyConfig:
+    """Phase 2: the latent actor and the twin critics."""
+
+    hidden: list[int] = field(default_factory=lambda: [400, 300])
+    """hidden layer sizes of the actor and of each critic (set by the network group)"""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor (and the perturbation layer)"""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critics"""
+    steps: int = 500_000
+    """gradient steps"""
+    batch_size: int = 100
+    """transitions per gradient step"""
+    tau: float = 0.005
+    """Polyak rate of the target networks"""
+    lmbda: float = 1.0
+    """weight of min(Q1', Q2') against max in the critic target; 1 = clipped double Q (the paper's MuJoCo runs)"""
+    discount: float = 0.99
+    """discount factor"""
+    max_latent_action: float = 2.0
+    """bound of the latent action: z = max_latent_action * tanh(MLP(s)) (set by the max_latent_action group)"""
+    precision: str = "fp32"
+    """fp32 | bf16 (opt-in bf16 matmuls with fp32 weights, optimiser states and losses)"""
+    impl: str = "fast"
+    """fast (hand-written forward/backward, plas.algo.fast) | reference (the readable plas.algo.plas)"""
+
+
+@dataclass
+class PerturbationConfig:
+    """The optional perturbation layer (Latent+P): xi = epsilon * tanh(MLP(s, a))."""
+
+    epsilon: float = 0.0
+    """bound of the perturbation; 0 = no perturbation layer (Latent) (set by the perturbation group)"""
+    hidden: list[int] = field(default_factory=lambda: [400, 300])
+    """hidden layer sizes (set by the network group)"""
+
+
+def config_context():
+    """Hydra initialised on conf/ for a block of several `compose` calls outside an app."""
+    return initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3")
+
+
+def compose(overrides: list[str] = (), config_name: str = "config", return_hydra_config: bool = False) -> DictConfig:
+    """The config `plas OVERRIDES` would run with, composed outside a Hydra app (tests, plas-batched, sweeps)."""
+    if GlobalHydra.instance().is_initialized():  # inside an app or another initialize: reuse its search path
+        return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
+    with config_context():
+        return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
 
 
 class SettingError(ValueError):

@@ -23,6 +23,8 @@ from omegaconf import DictConfig, OmegaConf
 from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from plas.train.loop import Pruned
+
 log = logging.getLogger(__name__)
 # Heartbeats, retries and Trial(study, trial_id) are marked experimental; they are what multi-worker needs.
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
@@ -305,12 +307,10 @@ class Search:
 # ---- the job's side ----------------------------------------------------------------------------------
 def trial_hook(hc: DictConfig) -> Callable[[int, dict, int], None] | None:
     """For a job launched by the Optuna sweeper: a callback for each evaluation that reports it to the job's
-    trial and raises plas.runner.Pruned when the pruner says stop. None for any other job."""
+    trial and raises plas.train.loop.Pruned when the pruner says stop. None for any other job."""
     sw = hc.sweeper
     if sw.get("_target_") != SWEEPER_TARGET or sw.get("trial_id") is None:
         return None
-    from plas.runner import Pruned
-
     # The same pruner as the sweeper's: a study loaded without one silently gets Optuna's default MedianPruner.
     study = optuna.load_study(study_name=str(sw.study_name), storage=make_storage(str(sw.storage)),
                               pruner=make_pruner(sw.pruner))

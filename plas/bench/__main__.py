@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-
 from plas.algorithm import CVAE, Batch, CVAETrainer, PolicyTrainer, cvae_loss
+
 from plas.data import TensorBuffer
 from plas.utils import flush_denormals
 
@@ -448,7 +448,6 @@ def bench_eval(args, device) -> dict:
     with a paper-size policy: the batched Evaluator vs one episode after another (batch-1 policy calls)."""
     import gymnasium as gym
     import numpy as np
-
     from plas.evaluation import Evaluator, inference_threads
 
     episodes, length = 10, 1000

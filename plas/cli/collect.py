@@ -7,28 +7,26 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from plas.app import CONFIG_DIR
+from plas.cli import fail
+from plas.config import CONFIG_DIR
+from plas.data.collect.recipe import CollectError, collect
+from plas.data.transitions import DatasetError
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="collect")
 def main(cfg: DictConfig) -> str:
-    from plas.collect.recipe import CollectError, collect
-    from plas.data import DatasetError
-
     try:
         return str(collect(cfg))
     except ModuleNotFoundError as e:
         if e.name != "stable_baselines3":
             raise
-        print("plas-collect: error: SAC needs stable-baselines3: pip install -e '.[collect]'", file=sys.stderr)
-        sys.exit(2)
+        fail("plas-collect", "SAC needs stable-baselines3: pip install -e '.[collect]'")
     except KeyboardInterrupt:
         print("plas-collect: interrupted; run the same command again to resume from the last checkpoint",
               file=sys.stderr)
         sys.exit(130)
     except (CollectError, DatasetError) as e:
-        print(f"plas-collect: error: {e}", file=sys.stderr)
-        sys.exit(2)
+        fail("plas-collect", str(e))
 
 
 if __name__ == "__main__":

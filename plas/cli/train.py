@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import sys
 from pathlib import Path
 
 import hydra
@@ -11,8 +10,13 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-OURS = ("summary.json", "eval.csv", "train_log.jsonl", "checkpoints")
+from plas.cli import fail
+from plas.config import CONFIG_DIR, SettingError
+from plas.data.sources import behaviour_line
+from plas.data.transitions import DatasetError
+from plas.sweeps.job import multirun_job
+from plas.train.run_dir import OUR_FILES
+from plas.train.runner import run
 
 
 class UserError(Exception):
@@ -22,15 +26,11 @@ class UserError(Exception):
 def _discard_if_fresh(run_dir: Path) -> None:
     """Hydra creates the run directory before the job starts; if the job is refused before writing anything
     of its own, remove what Hydra put there so a bad command leaves nothing behind."""
-    if run_dir.is_dir() and not any((run_dir / name).exists() for name in OURS):
+    if run_dir.is_dir() and not any((run_dir / name).exists() for name in OUR_FILES):
         shutil.rmtree(run_dir, ignore_errors=True)
 
 
 def task(cfg: DictConfig, on_eval=None) -> dict:
-    from plas.data import DatasetError
-    from plas.runner import run
-    from plas.settings import SettingError
-
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     try:
@@ -41,13 +41,11 @@ def task(cfg: DictConfig, on_eval=None) -> dict:
         _discard_if_fresh(run_dir)
         if hc.mode == RunMode.MULTIRUN:
             raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
-        print(f"plas: error: {e}", file=sys.stderr)
-        sys.exit(2)
+        fail("plas", str(e))
     score = summary.get("final_normalized_score")
     print(f"[plas] {summary['status']}: dataset {summary['dataset']}, final return {summary['final_return']}, "
           f"normalized score {score if score is None else round(score, 2)}; results in {run_dir}", flush=True)
-    from plas.datasets import behaviour_line  # the data's own level, from the files' metadata, to compare
-
+    # the data's own level, from the files' metadata, to compare with
     if line := behaviour_line(cfg.dataset, summary.get("dataset_files") or []):
         print(f"[plas] {line}", flush=True)
     return summary
@@ -56,9 +54,7 @@ def task(cfg: DictConfig, on_eval=None) -> dict:
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig):
     if HydraConfig.get().mode == RunMode.MULTIRUN:
-        from plas.sweep import multirun_job  # Optuna reporting and the sweep's summary table
-
-        return multirun_job(cfg, task)
+        return multirun_job(cfg, task)  # Optuna reporting and the sweep's summary table
     return task(cfg)
 
 

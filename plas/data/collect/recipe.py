@@ -12,14 +12,16 @@ import h5py
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from plas.collect.record import concat, cut, rollout
-from plas.d4rl_format import write_d4rl_hdf5
-from plas.data import read_hdf5
-from plas.scores import reference_scores
+from plas.config import CONFIG_DIR
+from plas.data.collect.record import concat, cut, rollout
+from plas.data.d4rl import read_hdf5
+from plas.data.d4rl_write import write_d4rl_hdf5
+from plas.data.scores import reference_scores
+from plas.data.transitions import DatasetError
 from plas.utils import file_lock, resolve_path
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
-CONFIG_FILE = Path(__file__).resolve().parent.parent.parent / "conf" / "collect.yaml"
+CONFIG_FILE = Path(CONFIG_DIR) / "collect.yaml"
 
 
 class CollectError(ValueError):
@@ -87,7 +89,7 @@ class Plan:
         return 100.0 * (value - self.ref_min) / (self.ref_max - self.ref_min)
 
     def training(self):
-        from plas.collect.sac import TrainingRun
+        from plas.data.collect.sac import TrainingRun
 
         c = self.cfg
         return TrainingRun(self.run_folder, self.env_id, self.seed, self.agent, c.eval.every, c.eval.episodes,
@@ -278,7 +280,6 @@ def collect_for_dataset(ds: DictConfig, path: Path) -> Path:
     dataset's `generate.collect` settings; the SAC run is kept beside the file (a re-run resumes it)."""
     from importlib.util import find_spec
 
-    from plas.data import DatasetError
 
     if find_spec("stable_baselines3") is None:
         raise DatasetError(f"dataset '{ds.name}': making {path} needs stable-baselines3 (pip install -e "

@@ -1,4 +1,4 @@
-"""Offline data: read and validate D4RL-layout HDF5 files, turn them into transitions, keep them on the device.
+"""D4RL-layout HDF5 files: find them, read and validate their arrays, turn them into transitions.
 
 Two transition semantics are offered (`dataset.transitions`):
 - `qlearning` (default, what the original PLAS code trained on): D4RL's `qlearning_dataset` exactly.
@@ -10,45 +10,14 @@ Two transition semantics are offered (`dataset.transitions`):
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
-import torch
 
-from plas.algorithm import Batch
+from plas.data.transitions import DatasetError, Transitions
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
-
-
-class DatasetError(ValueError):
-    """A dataset problem found before training; the message is one line naming the file and the key."""
-
-
-@dataclass
-class Transitions:
-    observations: np.ndarray  # (N, obs_dim) float32
-    actions: np.ndarray  # (N, act_dim) float32
-    rewards: np.ndarray  # (N,) float32
-    next_observations: np.ndarray  # (N, obs_dim) float32
-    terminals: np.ndarray  # (N,) float32, 1.0 where the episode really ended (not a time-out)
-
-    def __len__(self) -> int:
-        return len(self.observations)
-
-    @property
-    def obs_dim(self) -> int:
-        return self.observations.shape[1]
-
-    @property
-    def action_dim(self) -> int:
-        return self.actions.shape[1]
-
-    @staticmethod
-    def concatenate(parts: list[Transitions]) -> Transitions:
-        return Transitions(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                             ("observations", "actions", "rewards", "next_observations", "terminals")))
 
 
 def d4rl_dirs() -> list[Path]:
@@ -172,35 +141,3 @@ def to_transitions(data: dict[str, np.ndarray], mode: str, max_episode_steps: in
     if mode == "next_observations":
         return stored_next_transitions(data, where)
     raise DatasetError(f"dataset.transitions must be 'qlearning' or 'next_observations', got '{mode}'")
-
-
-class TensorBuffer:
-    """The whole dataset as one (N, width) tensor on the training device; a batch is one index draw."""
-
-    def __init__(self, table: torch.Tensor, obs_dim: int, action_dim: int, seed: int):
-        self.table = table
-        self.obs_dim, self.action_dim = obs_dim, action_dim
-        self.device = table.device
-        self.generator = torch.Generator(device=table.device).manual_seed(seed)
-        o, a = obs_dim, action_dim
-        self._splits = (o, a, 1, o, 1)
-
-    @classmethod
-    def from_arrays(cls, obs, actions, rewards, next_obs, terminals, *, device, seed: int) -> TensorBuffer:
-        cols = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x, dtype=torch.float32)
-                for x in (obs, actions, rewards, next_obs, terminals)]
-        cols[2], cols[4] = cols[2].reshape(-1, 1), 1.0 - cols[4].reshape(-1, 1)  # store not_done
-        table = torch.cat(cols, dim=1).to(device)
-        return cls(table, cols[0].shape[1], cols[1].shape[1], seed)
-
-    @classmethod
-    def from_transitions(cls, t: Transitions, *, device, seed: int) -> TensorBuffer:
-        return cls.from_arrays(t.observations, t.actions, t.rewards, t.next_observations, t.terminals,
-                               device=device, seed=seed)
-
-    def __len__(self) -> int:
-        return self.table.shape[0]
-
-    def sample(self, batch_size: int) -> Batch:
-        idx = torch.randint(0, self.table.shape[0], (batch_size,), device=self.device, generator=self.generator)
-        return Batch(*torch.split(self.table.index_select(0, idx), self._splits, dim=1))

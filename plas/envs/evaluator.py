@@ -14,12 +14,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from plas.envs.registry import make
+
 EVAL_SEED_OFFSET = 10_000  # evaluation resets are seeded apart from training's seed
 
 
 def make_env(env_id: str, max_episode_steps: int | None = None) -> gym.Env:
-    from plas.envs import make  # gymnasium-robotics ids and dict observations, flattened as the data's
-
+    """The env to evaluate in (gymnasium-robotics ids and dict observations, flattened as the data's)."""
     return make(env_id, max_episode_steps)
 
 

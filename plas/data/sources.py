@@ -5,11 +5,34 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import h5py
 import numpy as np
 from omegaconf import DictConfig
 
-from plas.data import DatasetError, Transitions, locate, read_hdf5, to_transitions
+from plas.data import minari
+from plas.data.collect.recipe import collect_for_dataset
+from plas.data.d4rl import locate, read_hdf5, to_transitions
+from plas.data.d4rl_write import make_random_dataset
+from plas.data.scores import reference_scores
+from plas.data.transitions import DatasetError, Transitions
 from plas.utils import resolve_path
+
+
+def reference_returns(ds: DictConfig, announce: bool = False) -> tuple[float, float] | None:
+    """(REF_MIN, REF_MAX) for a dataset config: explicit dataset.ref_*, else a Minari dataset's metadata, else
+    D4RL's by name; None when there are none (runs then report no normalised score)."""
+    if ds.ref_min_score is not None:
+        return float(ds.ref_min_score), float(ds.ref_max_score)
+    if ds.get("minari_id") and not ds.get("path"):  # the Minari dataset's metadata, else D4RL's by name
+        found = minari.references(ds)
+        if found is not None and announce:
+            print(f"[plas] reference returns {found[0]} from the {found[1]}", flush=True)
+        return found[0] if found else None
+    try:
+        return reference_scores(str(ds.name))
+    except KeyError:
+        return None
+
 
 
 def _abs(path: str | None) -> str | None:
@@ -37,16 +60,12 @@ def _minari_dir(src: DictConfig) -> tuple[str, Path] | None:
     """(name, folder) of a local Minari dataset where the source names a `minari_id` and no `path`."""
     if not src.get("minari_id") or src.get("path"):
         return None
-    from plas.minari_source import dataset_dir
-
-    return str(src.name), dataset_dir(str(src.minari_id), str(src.name))
+    return str(src.name), minari.dataset_dir(str(src.minari_id), str(src.name))
 
 
 def generate(ds: DictConfig, path: Path) -> None:
     gen = ds.generate
     if gen.get("collect") is not None:  # D4RL's recipe with a SAC behaviour agent (plas-collect's settings)
-        from plas.collect.recipe import collect_for_dataset
-
         collect_for_dataset(ds, path)
         return
     if gen.level != "random":
@@ -54,8 +73,6 @@ def generate(ds: DictConfig, path: Path) -> None:
                            "here (only 'random')")
     if not ds.env_id:
         raise DatasetError(f"dataset '{ds.name}': dataset.generate needs dataset.env_id")
-    from plas.d4rl_format import make_random_dataset
-
     print(f"[plas] dataset {ds.name}: {path} is missing; making it ({gen.transitions} transitions, {gen.level} "
           f"actions in {ds.env_id})", flush=True)
     make_random_dataset(path, str(ds.env_id), int(gen.transitions), int(gen.seed), int(ds.max_episode_steps))
@@ -67,9 +84,7 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
     parts, files = [], []
     for (name, path), src in zip(source_files(ds), ds.sources or [ds], strict=True):
         if _minari_dir(src):
-            from plas.minari_source import load as load_minari
-
-            parts.append(load_minari(ds, src))
+            parts.append(minari.load(ds, src))
         else:
             raw = read_hdf5(path)
             check_env(ds, name, path)
@@ -92,8 +107,6 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
 
 def file_metadata(path: Path) -> dict:
     """The file's `metadata/*` scalars (plas-collect writes env_id, level, behaviour returns, ...)."""
-    import h5py
-
     out = {}
     with h5py.File(path, "r") as f:
         group = f.get("metadata")
@@ -114,8 +127,6 @@ def check_env(ds: DictConfig, name: str, path: Path) -> None:
 
 def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
     """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry none)."""
-    from plas.runner import reference_returns  # the runner's own choice of references
-
     try:
         values = [file_metadata(Path(f)).get("behaviour_return_mean") for f in files]
     except OSError:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from plas.collect.record import (
+from plas.data.collect.record import (
     COLUMNS,
     ChunkStore,
     Recorder,

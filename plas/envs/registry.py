@@ -1,12 +1,18 @@
-"""Evaluation envs, including gymnasium-robotics ones, and the one flattening of dict observations used for both
-the data and the env (so a policy trained on a Minari dataset sees exactly the vector the env gives it)."""
+"""Evaluation envs by id: Gymnasium's, gymnasium-robotics' (with D4RL's tasks registered on top), and the env a
+local Minari dataset records for evaluation (`minari:<dataset id>`); dict observations flattened as the data's."""
 
 from __future__ import annotations
 
 import functools
+import os
+import sys
+import time
+from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
+import numpy as np  # noqa: F401
+
+from plas.envs.spaces import FlattenDict
 
 ROBOTICS_HINT = "install the robotics extra: pip install -e '.[robotics]'"
 
@@ -136,58 +142,23 @@ def register_robotics() -> None:
                          max_episode_steps=steps)
 
 
-# ---- one flattening for data and env -------------------------------------------------------------------------
-def obs_layout(space: gym.Space, prefix: str = "") -> list[tuple[str, tuple[int, ...]]]:
-    """(key path, shape) of every leaf, in the order they are flattened: a Dict space's own key order (Gymnasium
-    sorts the keys of a Dict built from a plain dict, e.g. achieved_goal, desired_goal, observation)."""
-    if isinstance(space, gym.spaces.Dict):
-        return [leaf for key, sub in space.spaces.items() for leaf in obs_layout(sub, f"{prefix}{key}/")]
-    if isinstance(space, gym.spaces.Box):
-        return [(prefix.rstrip("/") or "obs", tuple(space.shape))]
-    raise ValueError(f"observation space {space} is not a Box or a Dict of Boxes")
-
-
-def flatten_batch(space: gym.Space, obs) -> np.ndarray:
-    """(n, dim) float32 from n observations: an array (n, *shape) for a Box, a dict of such for a Dict space."""
-    if isinstance(space, gym.spaces.Dict):
-        missing = [k for k in space.spaces if k not in obs]
-        if missing:
-            raise ValueError(f"observation lacks key(s) {missing} of its space")
-        return np.concatenate([flatten_batch(sub, obs[key]) for key, sub in space.spaces.items()], axis=1)
-    arr = np.asarray(obs, dtype=np.float32)
-    return arr.reshape(len(arr), -1)
-
-
-def flat_dim(space: gym.Space) -> int:
-    return int(sum(np.prod(shape, dtype=int) for _, shape in obs_layout(space)))
-
-
-class FlattenDict(gym.ObservationWrapper):
-    """A Dict observation as the one vector `flatten_batch` makes of the same dict in the data."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        self._source = env.observation_space
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (flat_dim(self._source),), np.float32)
-
-    def observation(self, observation):
-        return flatten_batch(self._source, _add_batch_axis(observation))[0]
-
-
-def _add_batch_axis(obs):
-    if isinstance(obs, dict):
-        return {k: _add_batch_axis(v) for k, v in obs.items()}
-    return np.asarray(obs)[None]
-
-
 MINARI_PREFIX = "minari:"
+
+
+def minari_datasets_root() -> Path:
+    """Minari's own rule: $MINARI_DATASETS_PATH, else ~/.minari/datasets."""
+    return Path(os.environ.get("MINARI_DATASETS_PATH", Path.home() / ".minari" / "datasets")).expanduser()
 
 
 @functools.cache
 def _minari_eval_spec(minari_id: str, root: str) -> gym.envs.registration.EnvSpec:
-    from plas.minari_source import open_dataset
-
-    dataset = open_dataset(minari_id, minari_id)
+    try:
+        import minari
+    except ImportError:
+        raise RuntimeError(f"Minari datasets need the `minari` package ({ROBOTICS_HINT})") from None
+    if not (Path(root) / minari_id / "data").is_dir():
+        raise FileNotFoundError(f"Minari dataset '{minari_id}' not found at {Path(root) / minari_id}")
+    dataset = minari.load_dataset(minari_id, download=False)
     # Minari keeps the env meant for evaluation apart from the one that collected the data, when they differ
     return dataset._eval_env_spec or dataset.spec.env_spec
 
@@ -198,9 +169,7 @@ def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True
     observations flattened as the data's."""
     kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
     if env_id.startswith(MINARI_PREFIX):
-        from plas.minari_source import datasets_root
-
-        spec = _minari_eval_spec(env_id[len(MINARI_PREFIX):], str(datasets_root()))
+        spec = _minari_eval_spec(env_id[len(MINARI_PREFIX):], str(minari_datasets_root()))
         _ensure_registered(spec.id)
         env = gym.make(spec, **kwargs)
     else:
@@ -211,13 +180,10 @@ def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True
     return env
 
 
-__all__ = ["make", "flatten_batch", "obs_layout", "flat_dim", "FlattenDict", "PLAS_ENVS", "register_robotics"]
 
 
 def steps_per_second(env_id: str, steps: int = 2000, seed: int = 0) -> float:
     """Random-action steps per second of the env as plas evaluates in it (flattened observations)."""
-    import time
-
     env = make(env_id, None)
     env.action_space.seed(seed)
     env.reset(seed=seed)
@@ -230,9 +196,7 @@ def steps_per_second(env_id: str, steps: int = 2000, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
-if __name__ == "__main__":  # python -m plas.envs [ENV_ID ...]: how fast each eval env steps here
-    import sys
-
+if __name__ == "__main__":  # python -m plas.envs.registry [ENV_ID ...]: how fast each eval env steps here
     for name in sys.argv[1:] or ["plas/PointMaze_UMaze_D4RL-v3", "plas/AntMaze_UMaze_D4RL-v4", "AdroitHandDoor-v1",
                                  "plas/FrankaKitchen_MicrowaveKettleBottomBurnerLight-v1"]:
         print(f"{name}: {steps_per_second(name):.0f} random steps/s", flush=True)

@@ -1,0 +1,145 @@
+"""Several policy-phase runs trained as one stacked model (Figure 6's max latent actions on one CVAE, seeds).
+
+Every member runs exactly the computation of a separate run (same initialisation, same batches, same updates up
+to floating-point order): the members' parameters are stacked along a leading dimension and the step runs as
+batched matmuls (`PolicyStepKernel`), with one (K*B)-row pass through a decoder the members share.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from plas.algo.fast.kernels import flatten_layers, grad_buffers, pairs
+from plas.algo.fast.policy import FastPolicyTrainer, PolicyStepKernel
+from plas.algo.networks import linear_layers
+from plas.algo.plas import make_adam
+from plas.data.batch import Batch
+
+
+class BatchedPolicyTrainer:
+    """K FastPolicyTrainers trained as one: their parameters become views into stacked (K, ...) tensors (so each
+    member's modules, evaluation and state_dict keep working), one optimiser per role updates the stack.
+
+    Members must be freshly built (no optimiser steps yet) and agree on sizes, learning rates, discount,
+    tau, lmbda, max_action, precision and whether a perturbation layer exists.
+    """
+
+    def __init__(self, members: list[FastPolicyTrainer]):
+        if not members:
+            raise ValueError("BatchedPolicyTrainer needs at least one member")
+        self.members = members
+        m0 = members[0]
+        for i, m in enumerate(members):
+            if m.actor_optim.state or m.critic_optim.state:
+                raise ValueError(f"member {i} has already been trained; batch members must be fresh")
+            for attr in ("discount", "tau", "lmbda", "precision"):
+                if getattr(m, attr) != getattr(m0, attr):
+                    raise ValueError(f"member {i} has {attr}={getattr(m, attr)}, member 0 has {getattr(m0, attr)}")
+            if (m.policy.perturbation is None) != (m0.policy.perturbation is None):
+                raise ValueError(f"member {i}: either all members have a perturbation layer (epsilon > 0) or none")
+            if m.cvae.max_action != m0.cvae.max_action:
+                raise ValueError(f"member {i} has max_action {m.cvae.max_action}, member 0 {m0.cvae.max_action}")
+            for name, a, b in (("actor", m.actor_optim, m0.actor_optim), ("critic", m.critic_optim, m0.critic_optim)):
+                if a.param_groups[0]["lr"] != b.param_groups[0]["lr"]:
+                    raise ValueError(f"member {i} has another {name} learning rate than member 0")
+        self.k = len(members)
+        # from here on the members' tensors are views into the stacks; their own update() is rebuilt on them
+        device = next(m0.critic.parameters()).device
+        has_pert = m0.policy.perturbation is not None
+
+        def stack(per_member: list[list[torch.Tensor]], twin: bool = False, param: bool = True):
+            """Layer-ordered tensors of every member -> stacked tensors; members' tensors become views."""
+            out = []
+            for i in range(len(per_member[0])):
+                parts = [pm[i] for pm in per_member]
+                if any(p.shape != parts[0].shape for p in parts):
+                    raise ValueError(f"members' networks differ in size ({[tuple(p.shape) for p in parts]})")
+                s = (torch.cat if twin else torch.stack)([p.detach() for p in parts]).contiguous()
+                s = torch.nn.Parameter(s) if param else s
+                for k, p in enumerate(parts):
+                    p.data = s.data[2 * k:2 * k + 2] if twin else s.data[k]
+                out.append(s)
+            return out
+
+        actor = stack([flatten_layers(linear_layers(m.policy.actor)) for m in members])
+        t_actor = stack([flatten_layers(linear_layers(m.policy_target.actor)) for m in members], param=False)
+        pert = stack([flatten_layers(linear_layers(m.policy.perturbation)) for m in members]) if has_pert else []
+        t_pert = (stack([flatten_layers(linear_layers(m.policy_target.perturbation)) for m in members], param=False)
+                  if has_pert else [])
+        critic = stack([flatten_layers(m.critic.layers()) for m in members], twin=True)
+        t_critic = stack([flatten_layers(m.critic_target.layers()) for m in members], twin=True, param=False)
+        # One CVAE object shared by all members (the usual case: same data, CVAE settings and seed): one
+        # (K*B)-row matmul per decoder layer. Otherwise the decoders are stacked too (frozen: plain copies).
+        self.shared_decoder = all(m.cvae is m0.cvae for m in members)
+        if self.shared_decoder:
+            decoder = linear_layers(m0.cvae.decoder)
+        else:
+            decoder = pairs([torch.stack(ts).contiguous() for ts in
+                              zip(*[flatten_layers(linear_layers(m.cvae.decoder)) for m in members], strict=True)])
+        self.actor_params, self.critic_params = actor + pert, critic
+        a_grads, c_grads = grad_buffers(self.actor_params), grad_buffers(critic)
+        self.actor_optim = make_adam(self.actor_params, m0.actor_optim.param_groups[0]["lr"])
+        self.critic_optim = make_adam(critic, m0.critic_optim.param_groups[0]["lr"])
+        n_actor = len(actor) // 2
+
+        def per_member(values):
+            return torch.tensor(values, dtype=torch.float32, device=device).view(-1, 1, 1)
+
+        self.kernel = PolicyStepKernel(
+            actor=pairs(actor), actor_grads=pairs(a_grads)[:n_actor],
+            perturbation=pairs(pert) if has_pert else None,
+            perturbation_grads=pairs(a_grads)[n_actor:] if has_pert else None,
+            critic=pairs(critic), critic_grads=pairs(c_grads),
+            actor_target=pairs(t_actor), perturbation_target=pairs(t_pert) if has_pert else None,
+            critic_target_=pairs(t_critic), decoder=decoder, max_action=m0.cvae.max_action,
+            max_latent_action=per_member([m.policy.actor.max_latent_action for m in members]),
+            epsilon=per_member([m.policy.perturbation.epsilon for m in members]) if has_pert else 0.0,
+            discount=m0.discount, lmbda=m0.lmbda, tau=m0.tau, actor_optim=self.actor_optim,
+            critic_optim=self.critic_optim, actor_params=self.actor_params, actor_param_grads=a_grads,
+            critic_params=critic, critic_param_grads=c_grads, precision=m0.precision)
+        for m in members:  # their single-member kernels point at the old storage: rebuild them on the views
+            m.kernel = m._make_kernel()
+
+    @staticmethod
+    def stack_batches(batches: list[Batch]) -> Batch:
+        return Batch(*(torch.stack(xs) for xs in zip(*batches, strict=True)))
+
+    def update(self, batch: Batch | list[Batch]) -> dict[str, torch.Tensor]:
+        """One step for every member; `batch` holds (K, B, dim) tensors (or is a list of K Batches).
+        Returns (K,) tensors: member k's losses are those its own run would log."""
+        if isinstance(batch, list):
+            batch = self.stack_batches(batch)
+        with torch.no_grad():
+            c, a, q = self.kernel.step(*batch)
+        return {"train/critic_loss": c, "train/actor_loss": a, "train/q1_mean": q}
+
+    def sync_optimizers(self) -> None:
+        """Copy the stacked Adam states into each member's own optimiser, so `member.state_dict()` is the
+        checkpoint a separate run would have written."""
+        for stacked_optim, role in ((self.actor_optim, "actor"), (self.critic_optim, "critic")):
+            twin = role == "critic"
+            stacked = self.actor_params if role == "actor" else self.critic_params
+            for k, m in enumerate(self.members):
+                params = (flatten_layers(linear_layers(m.policy.actor)) +
+                          (flatten_layers(linear_layers(m.policy.perturbation)) if m.policy.perturbation is not None else [])
+                          if role == "actor" else flatten_layers(m.critic.layers()))
+                optim = m.actor_optim if role == "actor" else m.critic_optim
+                for sp, p in zip(stacked, params, strict=True):
+                    st = stacked_optim.state.get(sp)
+                    if not st:
+                        continue
+                    sl = slice(2 * k, 2 * k + 2) if twin else k
+                    optim.state[p] = {"step": st["step"].clone(), "exp_avg": st["exp_avg"][sl].clone(),
+                                      "exp_avg_sq": st["exp_avg_sq"][sl].clone()}
+
+
+def own_storage(obj):
+    """Tensors cloned: a member's tensors are views into the stacks, and torch.save writes a view's whole
+    storage (every member's weights) otherwise."""
+    if torch.is_tensor(obj):
+        return obj.clone()
+    if isinstance(obj, dict):
+        return {k: own_storage(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [own_storage(v) for v in obj]
+    return obj

@@ -1,0 +1,166 @@
+"""PLAS, the maths: the CVAE loss, the critic target, the actor loss, Polyak averaging, and one update per phase.
+
+This is the readable reference (`cvae.impl=reference`, `policy.impl=reference`). The default fast trainers in
+`plas.algo.fast` compute the same losses and updates by hand and are tested against these.
+
+Phase 1 fits a conditional VAE to the dataset's (s, a) pairs and is then frozen. Phase 2 learns a deterministic
+policy in its latent space: z = max_latent_action * tanh(MLP(s)), decoded into an action by the frozen decoder,
+optionally nudged by a perturbation layer (epsilon > 0, "Latent+P"), and trained against twin critics as in
+TD3/BCQ. Names follow the paper and the BCQ/PLAS code (`lmbda`, `not_done`, `max_latent_action`, `phi` ->
+epsilon). Updates take a batch and return a dict of detached scalar tensors: no I/O and no host sync here, so
+the training loop decides when to turn them into floats.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import TYPE_CHECKING
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from plas.algo.networks import CVAE, LatentActor, LatentPolicy, Perturbation, TwinCritic, freeze
+from plas.data.batch import Batch
+
+if TYPE_CHECKING:  # the settings' types, for readers: plain attribute access is all that is used
+    from plas.config import CVAEConfig, PerturbationConfig, PolicyConfig
+
+
+def make_adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel where torch has one for the device (same maths, far fewer launches)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+def cvae_loss(recon: torch.Tensor, action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
+              kl_weight: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """MSE(recon, a) + kl_weight * KL(q(z|s,a) || N(0, I)), the KL averaged over batch and latent dims."""
+    recon_loss = F.mse_loss(recon, action)
+    kl = (-0.5 * (1 + torch.log(std.pow(2)) - mean.pow(2) - std.pow(2))).mean()
+    return recon_loss + kl_weight * kl, recon_loss, kl
+
+
+def critic_target(reward: torch.Tensor, not_done: torch.Tensor, q1: torch.Tensor, q2: torch.Tensor,
+                  discount: float, lmbda: float) -> torch.Tensor:
+    """y = r + not_done * discount * (lmbda * min(Q1', Q2') + (1 - lmbda) * max(Q1', Q2'))."""
+    q = lmbda * torch.min(q1, q2) + (1.0 - lmbda) * torch.max(q1, q2)
+    return reward + not_done * discount * q
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """target <- (1 - tau) * target + tau * source, for every parameter."""
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+
+
+def _autocast(batch: Batch, precision: str):
+    """bf16 matmuls with float32 weights, losses and optimiser states (the opt-in `precision: bf16`)."""
+    return torch.autocast(batch.state.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+class CVAETrainer:
+    """Phase 1: fit the CVAE to the dataset's (s, a) pairs (settings: `cvae.lr`, `cvae.kl_weight`,
+    `cvae.precision`)."""
+
+    def __init__(self, cvae: CVAE, settings: CVAEConfig):
+        self.cvae = cvae
+        self.kl_weight = float(settings.kl_weight)
+        self.precision = str(settings.precision)
+        self.params = list(cvae.parameters())
+        self.optim = make_adam(self.params, float(settings.lr))
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        # Reconstruct a from (s, z), z ~ q(z | s, a) by the reparameterisation trick; MSE + weighted KL.
+        with _autocast(batch, self.precision):
+            recon, mean, std = self.cvae(batch.state, batch.action)
+        loss, recon_loss, kl = cvae_loss(recon.float(), batch.action, mean.float(), std.float(), self.kl_weight)
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim.step()
+        return {"train/cvae_loss": loss.detach(), "train/recon_loss": recon_loss.detach(), "train/kl": kl.detach()}
+
+    def state_dict(self) -> dict:
+        return {"cvae": self.cvae.state_dict(), "optim": self.optim.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.cvae.load_state_dict(state["cvae"])
+        self.optim.load_state_dict(state["optim"])
+
+
+class PolicyTrainer:
+    """Phase 2: the latent policy (+ perturbation layer when epsilon > 0) and twin critics on a frozen CVAE
+    (settings: `policy.*`, `perturbation.*`)."""
+
+    def __init__(self, cvae: CVAE, state_dim: int, action_dim: int, policy: PolicyConfig,
+                 perturbation: PerturbationConfig):
+        self.cvae = freeze(cvae)
+        device = next(cvae.parameters()).device
+        epsilon = float(perturbation.epsilon)
+        actor = LatentActor(state_dim, cvae.latent_dim, list(policy.hidden), float(policy.max_latent_action))
+        perturb = (Perturbation(state_dim, action_dim, list(perturbation.hidden), epsilon, cvae.max_action)
+                   if epsilon > 0 else None)
+        self.policy = LatentPolicy(actor, cvae, perturb).to(device)
+        self.policy_target = copy.deepcopy(self.policy)  # an exact copy at the start
+        object.__setattr__(self.policy_target, "_cvae", cvae)  # both use the one frozen decoder
+        self.critic = TwinCritic(state_dim, action_dim, list(policy.hidden)).to(device)
+        self.critic_target = copy.deepcopy(self.critic)
+        for target in (self.policy_target, self.critic_target):
+            for p in target.parameters():
+                p.requires_grad_(False)
+        self.actor_params = list(self.policy.parameters())  # actor + perturbation, never the decoder
+        self.actor_optim = make_adam(self.actor_params, float(policy.actor_lr))
+        self.critic_optim = make_adam(self.critic.parameters(), float(policy.critic_lr))
+        self.discount, self.tau, self.lmbda = float(policy.discount), float(policy.tau), float(policy.lmbda)
+        self.precision = str(policy.precision)
+
+    def critic_loss(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """MSE of both heads against y = r + not_done * discount * soft-clipped min of the target critics at
+        the target policy's action."""
+        with torch.no_grad():
+            next_action = self.policy_target(batch.next_state)
+            target_q1, target_q2 = self.critic_target(batch.next_state, next_action)
+            y = critic_target(batch.reward, batch.not_done, target_q1, target_q2, self.discount, self.lmbda)
+        q1, q2 = self.critic(batch.state, batch.action)
+        return F.mse_loss(q1, y) + F.mse_loss(q2, y), q1
+
+    def actor_loss(self, batch: Batch) -> torch.Tensor:
+        """-Q1(s, pi(s)): the gradient flows through the critic and the frozen decoder into the latent actor."""
+        return -self.critic.q1_value(batch.state, self.policy(batch.state)).mean()
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        # Critic training
+        with _autocast(batch, self.precision):
+            critic_loss, q1 = self.critic_loss(batch)
+        self.critic_optim.zero_grad(set_to_none=True)
+        critic_loss.float().backward()
+        self.critic_optim.step()
+
+        # Latent actor (and perturbation layer) training, against the critic just updated
+        with _autocast(batch, self.precision):
+            actor_loss = self.actor_loss(batch)
+        self.actor_optim.zero_grad(set_to_none=True)
+        actor_loss.float().backward(inputs=self.actor_params)  # only the actor's leaves get gradients
+        self.actor_optim.step()
+
+        # Update the target networks
+        polyak_update(self.critic_target, self.critic, self.tau)
+        polyak_update(self.policy_target, self.policy, self.tau)
+        return {"train/critic_loss": critic_loss.detach().float(), "train/actor_loss": actor_loss.detach().float(),
+                "train/q1_mean": q1.detach().float().mean()}
+
+    def state_dict(self) -> dict:
+        return {"policy": self.policy.state_dict(), "policy_target": self.policy_target.state_dict(),
+                "critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
+                "actor_optim": self.actor_optim.state_dict(), "critic_optim": self.critic_optim.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.policy_target.load_state_dict(state["policy_target"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_optim.load_state_dict(state["actor_optim"])
+        self.critic_optim.load_state_dict(state["critic_optim"])

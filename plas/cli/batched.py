@@ -1,0 +1,46 @@
+"""The `plas-batched` command: several runs that differ only in seed, max latent action or epsilon, trained in
+one process as one batched model (`plas.train.batched`); member k's run directory is OUT/<k>.
+
+    plas-batched --members policy.max_latent_action=0.5,1,2,3 --out outputs/batched/fig6 dataset=hopper-medium
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from plas.cli import fail
+from plas.config import SettingError
+from plas.data.transitions import DatasetError
+from plas.train.batched import VARYING, compose_members, run_batched
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="plas-batched", description=__doc__.splitlines()[0])
+    parser.add_argument("--members", action="append", required=True, metavar="KEY=V1,V2,...",
+                        help=f"the setting(s) the members differ in: {', '.join(VARYING)} (repeat to zip several)")
+    parser.add_argument("--out", required=True, help="directory; member k's run directory is OUT/<k>")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides shared by every member")
+    args = parser.parse_args(argv)
+    try:
+        cfgs, members = compose_members(args.overrides, args.members)
+    except SystemExit as e:  # our one-line refusals carry their message; exit 2 like `plas`
+        if isinstance(e.code, str):
+            print(e.code, file=sys.stderr)
+            sys.exit(2)
+        raise
+    out = Path(args.out)
+    dirs = [out / str(k) for k in range(len(cfgs))]
+    try:
+        summaries = run_batched(cfgs, dirs, [args.overrides + m for m in members])
+    except (SettingError, DatasetError) as e:
+        fail("plas-batched", str(e))
+    for d, m, s in zip(dirs, members, summaries, strict=True):
+        score = s.get("final_normalized_score")
+        print(f"[plas] {' '.join(m)}: {s['status']}, final return {s['final_return']}, normalized score "
+              f"{score if score is None else round(score, 2)}; results in {d}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""The `plas-sweep` command: list what a sweep would run, price CVAE sharing, (re)build a sweep's summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import pandas as pd
+import torch
+
+from plas.sweeps.cost import compute_cost
+from plas.sweeps.grid import expand_sweep, resolve_jobs
+from plas.sweeps.summary import best_per_dataset, grouped, write_table
+
+
+# ---- the command -------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="plas-sweep", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    ls = sub.add_parser("list", help="the jobs a sweep from sweeps/sweep/ would run (nothing is run)")
+    ls.add_argument("name", help="e.g. figure6, figure7, tables2-3, tables4-5")
+    ls.add_argument("overrides", nargs="*", help="narrowing, e.g. dataset=hopper-medium seed=0")
+    ls.add_argument("--resolve", action="store_true", help="compose each job to show resolved settings")
+    co = sub.add_parser("cost", help="what CVAE sharing saves on a sweep (gradient steps priced on this machine)")
+    co.add_argument("name")
+    co.add_argument("overrides", nargs="*")
+    co.add_argument("--steps", type=int, default=100, help="steps per timing (default 100)")
+    co.add_argument("--repeats", type=int, default=3)
+    co.add_argument("--threads", type=int, default=1,
+                    help="torch threads per job (default 1: a sweep runs one job per core)")
+    sm = sub.add_parser("summary", help="(re)build and print a multirun directory's summary table")
+    sm.add_argument("sweep_dir")
+    sm.add_argument("--by", default="dataset,max_latent_action,epsilon",
+                    help="group completed jobs by these columns (mean/std/count over seeds)")
+    sm.add_argument("--best", metavar="KEY", help="per dataset, the KEY value with the best mean score")
+    sm.add_argument("--score", default="final_normalized_score")
+    a = ap.parse_args(argv)
+    if a.cmd == "list":
+        jobs = expand_sweep(a.name, a.overrides)
+        if a.resolve:
+            for i, r in enumerate(resolve_jobs(a.name, jobs)):
+                print(f"#{i:<4d} {' '.join(r['overrides'])}  ->  max_latent_action={r['max_latent_action']} "
+                      f"epsilon={r['epsilon']} cvae={r['cvae_hidden']}")
+        else:
+            for i, job in enumerate(jobs):
+                print(f"#{i:<4d} {' '.join(job)}")
+        print(f"{len(jobs)} jobs (nothing was run; the exact list with run directories: "
+              f"plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
+        return 0
+    if a.cmd == "cost":
+        torch.set_num_threads(a.threads)
+        c = compute_cost(a.name, a.overrides, a.steps, a.repeats)
+        for k, v in c["rates_steps_per_s"].items():
+            print(f"{k:>40s}: {v} steps/s")
+        print(f"{c['jobs']} jobs; CVAE trainings {c['cvae_trainings_shared']} shared vs {c['cvae_trainings_unshared']} "
+              f"unshared; CVAE phases {c['cvae_hours_shared']:.1f} h vs {c['cvae_hours_unshared']:.1f} h, policy "
+              f"phases {c['policy_hours']:.1f} h ({c['threads']} threads, evaluation not counted): sharing saves "
+              f"{100 * c['saved_fraction']:.0f}% of the sweep's gradient compute")
+        return 0
+    sweep_dir = Path(a.sweep_dir)
+    if not sweep_dir.is_dir():
+        print(f"plas-sweep: error: no directory {sweep_dir}", file=sys.stderr)
+        return 2
+    write_table(sweep_dir)
+    df = pd.read_csv(sweep_dir / "summary.csv")
+    print((sweep_dir / "summary.md").read_text().split("\n\n")[1])
+    if len(df):
+        table = best_per_dataset(df, a.best, a.score) if a.best else grouped(df, a.by.split(","), a.score)
+        print(table.to_string(index=False))
+    print(f"table: {sweep_dir / 'summary.csv'} and summary.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Offline data: D4RL-layout files, Minari datasets and files made here, turned into transitions on the device."""

@@ -1,0 +1,1 @@
+"""Environments: the env registry (`registry`), the one observation flattening (`spaces`), the evaluator."""

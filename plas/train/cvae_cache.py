@@ -1,0 +1,71 @@
+"""Phase 1 with a shared cache: a CVAE trained once per (data, CVAE settings, seed) and reused by every run that
+needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from plas.algo import make_cvae, make_cvae_trainer
+from plas.algo.networks import CVAE
+from plas.data.batch import TensorBuffer
+from plas.train.loop import train_loop
+from plas.train.prepare import RunInputs
+from plas.utils import atomic_torch_save, file_lock, resolve_path
+
+
+def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action: float) -> str:
+    """What a trained CVAE depends on: the data, the CVAE settings, the seed (and the device type, since
+    CPU and CUDA runs draw different random numbers)."""
+    spec = {"data": fp, "cvae": OmegaConf.to_container(cfg.cvae, resolve=True), "seed": int(cfg.seed),
+            "obs_dim": obs_dim, "action_dim": action_dim, "max_action": max_action}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def cvae_phase(cfg: DictConfig, inputs: RunInputs, buffer: TensorBuffer, device: torch.device,
+               on_log: Callable[[int, dict], str]) -> tuple[CVAE, bool, str]:
+    """The run's CVAE: loaded from the cache, or trained (resuming an interrupted training) and cached.
+    Returns (cvae, reused, key)."""
+    d = inputs.data
+    key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
+    cache_dir = resolve_path(cfg.cvae_cache_dir)
+    path, partial = cache_dir / f"cvae-{key}.pt", cache_dir / f"cvae-{key}.partial.pt"
+    cvae = make_cvae(d.obs_dim, d.action_dim, inputs.max_action, cfg.cvae).to(device)
+    with file_lock(cache_dir / f"cvae-{key}.lock"):
+        if path.is_file():
+            cvae.load_state_dict(torch.load(path, map_location=device)["cvae"])
+            print(f"[plas] CVAE phase: reusing cached CVAE {path}", flush=True)
+            return cvae, True, key
+        _train(cfg, cvae, buffer, device, partial, on_log)
+        atomic_torch_save({"cvae": cvae.state_dict(), "key": key, "dataset": str(cfg.dataset.name),
+                           "settings": OmegaConf.to_container(cfg.cvae, resolve=True)}, path)
+        partial.unlink(missing_ok=True)
+        print(f"[plas] CVAE phase: trained and cached {path}", flush=True)
+    return cvae, False, key
+
+
+def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.device, partial: Path,
+           on_log: Callable[[int, dict], str]) -> None:
+    trainer = make_cvae_trainer(cvae, cfg.cvae)
+    step = 0
+    if partial.is_file():  # an interrupted CVAE phase resumes where it stopped
+        state = torch.load(partial, map_location=device, weights_only=False)
+        trainer.load_state_dict(state["trainer"])
+        buffer.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        step = int(state["step"])
+        print(f"[plas] CVAE phase: resuming from step {step} ({partial})", flush=True)
+
+    def save(s: int) -> None:
+        atomic_torch_save({"trainer": trainer.state_dict(), "step": s, "generator": buffer.generator.get_state(),
+                           "torch_rng": torch.get_rng_state()}, partial)
+
+    batch_size = int(cfg.cvae.batch_size)
+    train_loop("cvae", lambda: trainer.update(buffer.sample(batch_size)), steps=int(cfg.cvae.steps),
+               start_step=step, log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
+               on_log=on_log, save=save)

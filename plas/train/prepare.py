@@ -1,0 +1,51 @@
+"""Everything a run needs, checked and loaded before anything is written: settings, data, env sizes, references."""
+
+from __future__ import annotations
+
+import math
+
+from omegaconf import DictConfig
+
+from plas.config import SettingError, validate
+from plas.data.sources import fingerprint, load_transitions, reference_returns
+from plas.data.transitions import DatasetError
+from plas.envs.evaluator import env_dims, make_env
+
+
+class RunInputs:
+    """The validated settings, the transitions and the files they came from, the action bound, the reference
+    returns and whether there is an env to evaluate in. Raises SettingError / DatasetError (one line)."""
+
+    def __init__(self, cfg: DictConfig):
+        validate(cfg)
+        self.cfg = cfg
+        ds = cfg.dataset
+        self.data, self.files = load_transitions(ds)
+        self.max_action = float(ds.max_action)
+        self.ref = reference_returns(ds, announce=True)
+        self.evaluate = bool(ds.env_id) and cfg.eval.episodes > 0
+        if self.evaluate:
+            self._check_env(ds)
+        self.fingerprint = fingerprint(self.data)
+
+    def _check_env(self, ds: DictConfig) -> None:
+        try:
+            env = make_env(str(ds.env_id), ds.get("max_episode_steps"))
+        except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
+            raise SettingError(f"setting 'dataset.env_id': cannot make env '{ds.env_id}' ({e})") from None
+        obs_dim, act_dim, env_max_action = env_dims(env)
+        env.close()
+        if (obs_dim, act_dim) != (self.data.obs_dim, self.data.action_dim):
+            raise DatasetError(
+                f"dataset '{ds.name}' ({', '.join(self.files)}) has obs/action sizes {self.data.obs_dim}/"
+                f"{self.data.action_dim} but env '{ds.env_id}' has {obs_dim}/{act_dim}")
+        if not math.isclose(env_max_action, self.max_action):
+            raise SettingError(f"setting 'dataset.max_action' is {self.max_action} but env '{ds.env_id}' "
+                               f"has actions in [-{env_max_action}, {env_max_action}]")
+
+    def normalize(self, raw: float) -> float | None:
+        """D4RL's normalised score of a return (None without reference returns)."""
+        if self.ref is None:
+            return None
+        lo, hi = self.ref
+        return 100.0 * (raw - lo) / (hi - lo)

@@ -1,0 +1,167 @@
+"""One PLAS run: check everything (`RunInputs`), the CVAE phase (trained or reused from the cache), the policy
+phase with periodic evaluation and checkpoints, and the run directory's files (`RunDirectory`)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from plas.algo import make_policy_trainer
+from plas.algo.networks import CVAE
+from plas.algo.plas import PolicyTrainer
+from plas.data.batch import TensorBuffer
+from plas.envs.evaluator import Evaluator
+from plas.train.cvae_cache import cvae_phase
+from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
+from plas.train.prepare import RunInputs
+from plas.train.run_dir import RunDirectory, already_completed
+from plas.utils import atomic_torch_save, flush_denormals, resolve_device, set_seed
+
+
+def make_evaluator(cfg: DictConfig, inputs: RunInputs, device: torch.device) -> Evaluator | None:
+    if not inputs.evaluate:
+        return None
+    return Evaluator(str(cfg.dataset.env_id), int(cfg.eval.episodes), int(cfg.seed), device,
+                     cfg.dataset.get("max_episode_steps"))
+
+
+def evaluation_row(step: int, returns: np.ndarray, inputs: RunInputs, start: float) -> dict:
+    """One row of eval.csv."""
+    return {"step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+            "normalized_score": inputs.normalize(float(returns.mean())), "episodes": len(returns),
+            "wall_seconds": round(time.time() - start, 3)}
+
+
+def policy_checkpoint(trainer: PolicyTrainer, step: int, evals: list[dict], generator: torch.Generator) -> dict:
+    return {"trainer": trainer.state_dict(), "step": step, "evals": evals, "generator": generator.get_state(),
+            "torch_rng": torch.get_rng_state()}
+
+
+class Run:
+    """One run into one directory. on_eval(step, eval_row, evaluation_index), if given, sees each evaluation
+    and may raise Pruned."""
+
+    def __init__(self, cfg: DictConfig, run_dir: Path, inputs: RunInputs, on_eval=None):
+        self.cfg, self.inputs, self.on_eval = cfg, inputs, on_eval
+        self.dir = RunDirectory(run_dir)
+        self.device = resolve_device(str(cfg.device))
+        self.start = time.time()
+
+    def log_losses(self, phase: str):
+        """The loop's on_log for this run: floats, the divergence check, a train_log.jsonl row."""
+        def on_log(step: int, metrics: dict[str, torch.Tensor]) -> str:
+            values = to_floats(metrics)
+            check_finite(phase, step, values)
+            self.dir.log({"phase": phase, "step": step, **values})
+            return f"loss={next(iter(values.values())):.4g}"
+        return on_log
+
+    def summary(self, status: str, evals: list[dict], cvae_reused: bool | None, policy_step: int,
+                error: str | None = None, cvae_key: str | None = None) -> dict:
+        """Write summary.json (docs/OUTPUTS.md) and return it."""
+        cfg, k = self.cfg, int(self.cfg.eval.last_k)
+        last = evals[-1] if evals else None
+        norm = [e["normalized_score"] for e in evals[-k:] if e["normalized_score"] is not None]
+        rets = [e["return_mean"] for e in evals[-k:]]
+        out = {
+            "dataset": str(cfg.dataset.name), "env_id": cfg.dataset.env_id, "seed": int(cfg.seed),
+            "max_latent_action": float(cfg.policy.max_latent_action),
+            "epsilon": float(cfg.perturbation.epsilon), "status": status,
+            "final_return": last["return_mean"] if last else None,
+            "final_normalized_score": last["normalized_score"] if last else None,
+            "last_k": k, "last_k_return": float(np.mean(rets)) if rets else None,
+            "last_k_normalized_score": float(np.mean(norm)) if norm else None,
+            "cvae_reused": cvae_reused, "cvae_key": cvae_key, "policy_steps_done": policy_step,
+            "policy_steps": int(cfg.policy.steps), "cvae_steps": int(cfg.cvae.steps),
+            "transitions": len(self.inputs.data), "dataset_files": self.inputs.files,
+            "wall_seconds": round(time.time() - self.start, 3), "device": str(self.device), "error": error,
+        }
+        self.dir.write_summary(out)
+        return out
+
+    def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
+        return cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
+
+    def policy_phase(self, cvae: CVAE, buffer: TensorBuffer, evals: list[dict]) -> int:
+        cfg, d = self.cfg, self.inputs.data
+        trainer = make_policy_trainer(cvae, d.obs_dim, d.action_dim, cfg.policy, cfg.perturbation)
+        step, steps = 0, int(cfg.policy.steps)
+        if self.dir.checkpoint_path.is_file():
+            state = torch.load(self.dir.checkpoint_path, map_location=self.device, weights_only=False)
+            trainer.load_state_dict(state["trainer"])
+            buffer.generator.set_state(state["generator"])
+            torch.set_rng_state(state["torch_rng"])
+            step = int(state["step"])
+            evals[:] = state["evals"]
+            self.dir.truncate_log("policy", step)
+            print(f"[plas] policy phase: resuming from step {step} ({self.dir.checkpoint_path})", flush=True)
+        evaluator = make_evaluator(cfg, self.inputs, self.device)
+
+        def save(s: int) -> None:
+            atomic_torch_save(policy_checkpoint(trainer, s, evals, buffer.generator), self.dir.checkpoint_path)
+
+        def evaluate(s: int) -> str | None:
+            if evaluator is None or (s % int(cfg.eval.every) != 0 and s != steps):
+                return None
+            row = evaluation_row(s, evaluator(trainer.policy), self.inputs, self.start)
+            evals.append(row)
+            self.dir.write_evals(evals)
+            if self.on_eval is not None:
+                self.on_eval(s, row, len(evals))
+            score = row["normalized_score"]
+            return f"eval={row['return_mean']:.1f}" + (f" ({score:.1f})" if score is not None else "")
+
+        batch_size = int(cfg.policy.batch_size)
+        try:
+            train_loop("policy", lambda: trainer.update(buffer.sample(batch_size)), steps=steps, start_step=step,
+                       log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
+                       on_log=self.log_losses("policy"), save=save, on_step=evaluate)
+        finally:  # trials may run one after another in one process: free the envs
+            if evaluator is not None:
+                evaluator.close()
+        save(steps)
+        torch.save(trainer.policy.state_dict(), self.dir.final_policy_path)
+        return steps
+
+    def execute(self) -> dict:
+        cfg = self.cfg
+        self.dir.create()
+        set_seed(int(cfg.seed))
+        evals: list[dict] = []
+        self.summary("running", evals, None, 0)
+        buffer = TensorBuffer.from_transitions(self.inputs.data, device=self.device, seed=int(cfg.seed))
+        print(f"[plas] dataset {cfg.dataset.name}: {len(buffer)} transitions from {', '.join(self.inputs.files)} "
+              f"on {self.device}", flush=True)
+        cvae_reused, key, step = None, None, 0
+        try:
+            cvae, cvae_reused, key = self.cvae_phase(buffer)
+            set_seed(int(cfg.seed) + 1)  # the policy phase's randomness does not depend on the CVAE's origin
+            buffer.generator.manual_seed(int(cfg.seed) + 1)
+            step = self.policy_phase(cvae, buffer, evals)
+        except Diverged as e:
+            print(f"[plas] {e}", flush=True)
+            return self.summary("diverged", evals, cvae_reused, step, str(e), key)
+        except Pruned as e:
+            print(f"[plas] {e}", flush=True)
+            return self.summary("pruned", evals, cvae_reused, e.step, str(e), key)
+        except BaseException as e:
+            self.summary("failed", evals, cvae_reused, step, f"{type(e).__name__}: {e}", key)
+            raise
+        return self.summary("completed", evals, cvae_reused, step, None, key)
+
+
+def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
+    """Validate and load (raising SettingError / DatasetError before anything is written), then train.
+    on_eval(step, eval_row, evaluation_index), if given, sees each evaluation and may raise Pruned."""
+    done = already_completed(run_dir)
+    if done is not None:
+        print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
+        return done
+    inputs = RunInputs(cfg)
+    if cfg.flush_denormals:
+        flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
+    return Run(cfg, run_dir, inputs, on_eval).execute()
