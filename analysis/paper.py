@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+
 from plas.data.scores import reference_scores
 
 DATA_DIR = Path(__file__).resolve().parent

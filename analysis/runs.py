@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 import yaml
+
 from plas.data.scores import canonical_name
 
 # Directories never searched: a run's own sub-folders hold no runs and checkpoints can be large.
