@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from plas.algo import make_cvae_trainer, make_policy_trainer
+from plas.config import CVAEConfig, PerturbationConfig, PolicyConfig
+
 # The tests use tiny networks, for which one thread is fastest (and 2 cores are shared by the pytest run).
 torch.set_num_threads(1)
 
@@ -19,9 +22,6 @@ REPO = Path(__file__).resolve().parent.parent
 
 def cvae_trainer(cvae, lr: float, kl_weight: float, precision: str = "fp32", impl: str = "fast"):
     """A CVAE trainer with these settings (the rest are the schema's defaults)."""
-    from plas.algo import make_cvae_trainer
-    from plas.config import CVAEConfig
-
     return make_cvae_trainer(cvae, CVAEConfig(lr=lr, kl_weight=kl_weight, precision=precision, impl=impl))
 
 
@@ -29,9 +29,6 @@ def policy_trainer(cvae, state_dim: int, action_dim: int, *, hidden, perturbatio
                    epsilon: float, actor_lr: float, critic_lr: float, discount: float, tau: float, lmbda: float,
                    precision: str = "fp32", impl: str = "fast"):
     """A policy trainer with these settings, spelled as keywords for the tests' readability."""
-    from plas.algo import make_policy_trainer
-    from plas.config import PerturbationConfig, PolicyConfig
-
     policy = PolicyConfig(hidden=list(hidden), actor_lr=actor_lr, critic_lr=critic_lr, discount=discount, tau=tau,
                           lmbda=lmbda, max_latent_action=max_latent_action, precision=precision, impl=impl)
     return make_policy_trainer(cvae, state_dim, action_dim, policy,

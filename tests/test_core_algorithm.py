@@ -7,8 +7,12 @@ import pytest
 import torch
 from conftest import cvae_trainer, policy_trainer
 
+from plas.algo import make_cvae_trainer, make_policy_trainer
+from plas.algo.fast.cvae import FastCVAETrainer
+from plas.algo.fast.policy import FastPolicyTrainer
 from plas.algo.networks import CVAE, LatentActor, Perturbation
-from plas.algo.plas import critic_target, cvae_loss, polyak_update
+from plas.algo.plas import CVAETrainer, PolicyTrainer, critic_target, cvae_loss, polyak_update
+from plas.config import CVAEConfig, PerturbationConfig, PolicyConfig
 from plas.data.batch import Batch
 
 S, A = 5, 2
@@ -186,3 +190,13 @@ def test_state_dict_round_trip():
     b = batch(seed=3)
     assert t1.actor_loss(b).item() == pytest.approx(t2.actor_loss(b).item())
     assert t1.update(b)["train/critic_loss"].item() == pytest.approx(t2.update(b)["train/critic_loss"].item())
+
+
+def test_impl_setting_selects_the_implementation():
+    """`impl: reference` builds the readable trainers of plas.algo.plas, `impl: fast` their fast siblings."""
+    cvae = CVAE(S, A, 2 * A, [8], 1.0)
+    assert type(make_cvae_trainer(cvae, CVAEConfig(impl="reference"))) is CVAETrainer
+    assert type(make_cvae_trainer(cvae, CVAEConfig(impl="fast"))) is FastCVAETrainer
+    for impl, cls in (("reference", PolicyTrainer), ("fast", FastPolicyTrainer)):
+        t = make_policy_trainer(cvae, S, A, PolicyConfig(hidden=[8], impl=impl), PerturbationConfig(hidden=[8]))
+        assert type(t) is cls

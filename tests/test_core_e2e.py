@@ -113,3 +113,29 @@ def test_console_script_is_installed(plas_env):
     assert script, "the `plas` console script is not installed next to this interpreter"
     proc = subprocess.run([script, "--help"], env=plas_env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "dataset" in proc.stdout
+
+
+def test_reference_and_fast_implementations_give_the_same_run(tmp_path, plas_env):
+    """`cvae.impl=reference policy.impl=reference` (the readable plas.algo.plas) and the default fast kernels
+    train the same run: every logged loss and every evaluation agree to float32 rounding."""
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2",
+              "perturbation.epsilon=0.05"]
+    runs = {}
+    for impl in ("fast", "reference"):
+        run_dir = tmp_path / impl
+        run_plas(common + [f"cvae.impl={impl}", f"policy.impl={impl}", f"hydra.run.dir={run_dir}"], plas_env)
+        log = [json.loads(x) for x in (run_dir / "train_log.jsonl").read_text().splitlines()]
+        evals = list(csv.DictReader(open(run_dir / "eval.csv")))
+        runs[impl] = (log, evals, json.loads((run_dir / "summary.json").read_text()))
+    (log_f, evals_f, s_f), (log_r, evals_r, s_r) = runs["fast"], runs["reference"]
+    assert s_f["status"] == s_r["status"] == "completed"
+    assert s_f["cvae_key"] != s_r["cvae_key"]  # each implementation trained its own CVAE (not reused)
+    assert [(r["phase"], r["step"]) for r in log_f] == [(r["phase"], r["step"]) for r in log_r]
+    for a, b in zip(log_f, log_r, strict=True):
+        for key in a:
+            if key.startswith("train/"):
+                assert a[key] == pytest.approx(b[key], rel=1e-4, abs=1e-5), (a["phase"], a["step"], key)
+    assert [r["step"] for r in evals_f] == [r["step"] for r in evals_r]
+    for a, b in zip(evals_f, evals_r, strict=True):
+        assert float(a["return_mean"]) == pytest.approx(float(b["return_mean"]), rel=1e-3, abs=1e-3)
