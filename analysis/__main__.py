@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from analysis import aggregate, figures, mmd, tables
+from analysis import runs as R
+
 COMMANDS = {
     "tables": "Tables 2-5: this run set's Latent / Latent+P beside the paper's numbers",
     "sensitivity": "Figure 6: normalised score vs max latent action, one panel per dataset",
@@ -78,7 +81,6 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("outputs/analysis") / args.command
     out.mkdir(parents=True, exist_ok=True)
     if args.command == "mmd":
-        from analysis import mmd
         s = mmd.Settings(samples=args.samples, repeats=args.repeats, spread=args.spread, seed=args.seed)
         if args.sigmas:
             s.sigmas = tuple(args.sigmas)
@@ -91,7 +93,6 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         return 0
 
-    from analysis import runs as R
     if args.metric == "last-k" and args.k is not None and args.k < 1:
         print("analysis: error: setting '--k' must be >= 1", file=sys.stderr)
         return 2
@@ -111,21 +112,16 @@ def main(argv: list[str] | None = None) -> int:
     R.runs_frame(runs).to_csv(out / "runs.csv", index=False)
     header = f"Number per run: {metric.describe()}"
     if args.command == "tables":
-        from analysis import tables
         print(tables.run(runs, out, header))
     elif args.command == "sensitivity":
-        from analysis import figures
         print(figures.setting_figure(runs, out, "max_latent_action", "epsilon", "figure6",
                                      "Figure 6: sensitivity to the max latent action", header))
     elif args.command == "ablation":
-        from analysis import figures
         print(figures.setting_figure(runs, out, "epsilon", "max_latent_action", "figure7",
                                      "Figure 7: ablation of the perturbation layer", header))
     elif args.command == "curves":
-        from analysis import figures
         print(figures.curves(runs, out))
     elif args.command == "aggregate":
-        from analysis import aggregate
         print(aggregate.run(runs, out, header, args.reps, args.seed, args.confidence))
     print(f"files in {out}")
     return 0

@@ -4,14 +4,16 @@ intervals for Latent and Latent+P across tasks, and the probability that Latent+
 from __future__ import annotations
 
 import functools
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pandas.util._decorators as pandas_decorators
 
 from analysis.common import choose_configs, included_frame, plt, save_figure, write_table
-from analysis.runs import Run
+from analysis.runs import RunRecord
 
 
 def _import_rliable():
@@ -22,22 +24,20 @@ def _import_rliable():
         from rliable import library, metrics
         return library, metrics
     except TypeError:
-        import pandas.util._decorators as decorators
-        original = decorators.deprecate_kwarg
+        original = pandas_decorators.deprecate_kwarg
 
         @functools.wraps(original)
         def compat(*args, **kwargs):
             return original(FutureWarning, *args, **kwargs) if args and isinstance(args[0], str) \
                 else original(*args, **kwargs)
 
-        decorators.deprecate_kwarg = compat
+        pandas_decorators.deprecate_kwarg = compat
         try:
-            import sys
             for mod in [m for m in sys.modules if m == "arch" or m.startswith(("arch.", "rliable"))]:
                 del sys.modules[mod]  # the failed import left half-initialised modules behind
             from rliable import library, metrics
         finally:
-            decorators.deprecate_kwarg = original
+            pandas_decorators.deprecate_kwarg = original
         return library, metrics
 
 
@@ -67,7 +67,7 @@ def score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str], 
     return mats, tasks, n, notes
 
 
-def run(runs: list[Run], out: Path, header: str, reps: int, seed: int, confidence: float) -> str:
+def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, confidence: float) -> str:
     df = choose_configs(included_frame(runs), "best")
     mats, tasks, n, notes = score_matrices(df)
     if not mats:

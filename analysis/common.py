@@ -12,12 +12,12 @@ matplotlib.use("Agg")  # files only, never a window: the commands run on headles
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from analysis.runs import Run, paper_row  # noqa: E402
+from analysis.runs import RunRecord, paper_row  # noqa: E402
 
 KEYS = ["paper_row", "dataset", "setting"]
 
 
-def included_frame(runs: list[Run]) -> pd.DataFrame:
+def included_frame(runs: list[RunRecord]) -> pd.DataFrame:
     """One row per counted run: where it belongs (paper row, dataset, setting, configuration) and its numbers."""
     rows = [{"paper_row": paper_row(r.dataset), "dataset": r.dataset, "setting": r.setting, "seed": r.seed,
              "max_latent_action": r.mla, "epsilon": r.epsilon, "return": r.ret, "normalized_score": r.score,

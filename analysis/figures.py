@@ -10,7 +10,7 @@ import pandas as pd
 import seaborn as sns
 
 from analysis.common import config_label, included_frame, plt, save_figure, seed_stats
-from analysis.runs import Run, paper_row
+from analysis.runs import RunRecord, paper_row
 
 
 def _panel_label(paper_row: str, dataset: str) -> str:
@@ -29,7 +29,8 @@ def _value_column(df: pd.DataFrame) -> tuple[str, str]:
     return "return", "average return"
 
 
-def setting_figure(runs: list[Run], out: Path, x: str, fixed: str, name: str, title: str, header: str) -> str:
+def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: str, title: str,
+                   header: str) -> str:
     """Score vs the setting `x` (max_latent_action or epsilon); one line per value of the other setting
     (`fixed`) when the runs hold several, so that no two configurations are averaged together."""
     df = included_frame(runs)
@@ -70,7 +71,7 @@ def setting_figure(runs: list[Run], out: Path, x: str, fixed: str, name: str, ti
     return f"{name}: {len(df)} runs in {len(panels)} panels; wrote {path}, {out / (name + '.csv')}"
 
 
-def curves(runs: list[Run], out: Path) -> str:
+def curves(runs: list[RunRecord], out: Path) -> str:
     """Normalised score vs policy step from each run's eval.csv; one panel per dataset, one line per
     setting and configuration, mean and sd over seeds."""
     rows = []

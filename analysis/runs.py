@@ -3,7 +3,7 @@ and say what number each run contributes (final evaluation or mean of the last k
 
 from __future__ import annotations
 
-import json
+import csv
 import math
 import os
 from dataclasses import dataclass, field
@@ -11,11 +11,14 @@ from pathlib import Path
 
 import pandas as pd
 import yaml
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from plas.data.scores import canonical_name
+from plas.train.run_dir import CHECKPOINTS, EVAL_COLUMNS, EVALS, SUMMARY, read_eval_csv, read_summary
 
 # Directories never searched: a run's own sub-folders hold no runs and checkpoints can be large.
-_SKIP = {"checkpoints", ".hydra", ".git", "__pycache__", ".venv", "cvae_cache", "datasets"}
+_SKIP = {CHECKPOINTS, ".hydra", ".git", "__pycache__", ".venv", "cvae_cache", "datasets"}
 # The dataset-name suffixes of data this project makes itself (plas-collect: -local; quickstart: -small).
 LOCAL_SUFFIXES = ("-local", "-small")
 
@@ -35,7 +38,10 @@ class Metric:
 
 
 @dataclass
-class Run:
+class RunRecord:
+    """One run directory as analysis sees it (read from its files, never the runner's own object): whether it
+    counts, why not, and the number it contributes."""
+
     path: Path
     status: str                 # the summary's status, or missing / unreadable
     included: bool = False
@@ -104,21 +110,22 @@ def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
     """Every directory below the paths that is a run directory (has summary.json or Hydra's .hydra/); and
     the given paths that do not exist."""
     found = [here for here, files in _walk(paths)
-             if "summary.json" in files or _is_plas_job(here / ".hydra" / "config.yaml")]
+             if SUMMARY in files or _is_plas_job(here / ".hydra" / "config.yaml")]
     return sorted(set(found)), [str(p) for p in paths if not Path(p).exists()]
 
 
 def _read_evals(path: Path) -> pd.DataFrame | None:
-    f = path / "eval.csv"
+    """The run's eval.csv as numbers, sorted by step; None when there is none, or no usable one."""
+    f = path / EVALS
     if not f.is_file():
         return None
     try:
-        df = pd.read_csv(f)
-    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError):
+        df = pd.DataFrame(read_eval_csv(f))
+    except (OSError, UnicodeDecodeError, csv.Error):
         return None
     if "step" not in df.columns or "return_mean" not in df.columns:
         return None
-    for c in ("normalized_score", "return_mean", "step"):
+    for c in EVAL_COLUMNS:
         if c in df.columns:
             df[c] = pd.to_numeric(df[c], errors="coerce")
     return df.sort_values("step").reset_index(drop=True)
@@ -129,19 +136,17 @@ def _mean_tail(values: pd.Series, k: int) -> float | None:
     return float(v.mean()) if len(v) else None
 
 
-def load_run(path: Path, metric: Metric) -> Run:
+def load_run(path: Path, metric: Metric) -> RunRecord:
     """Read one run directory; never raises for a broken run, it is returned with included=False."""
-    sfile = path / "summary.json"
-    if not sfile.is_file():
-        return Run(path, "missing", reason="no summary.json (the job never started or died before writing)")
-    try:
-        summary = json.loads(sfile.read_text())
-        if not isinstance(summary, dict):
-            raise ValueError("not a JSON object")
-    except (ValueError, UnicodeDecodeError) as e:
-        return Run(path, "unreadable", reason=f"summary.json unreadable ({e})")
+    if not (path / SUMMARY).is_file():
+        return RunRecord(path, "missing",
+                         reason=f"no {SUMMARY} (the job never started or died before writing)")
+    summary = read_summary(path)
+    if summary is None:
+        return RunRecord(path, "unreadable",
+                         reason=f"{SUMMARY} unreadable (not UTF-8 JSON, or not a JSON object)")
     status = str(summary.get("status", "?"))
-    run = Run(path, status, summary=summary, evals=_read_evals(path))
+    run = RunRecord(path, status, summary=summary, evals=_read_evals(path))
     if status != "completed":
         detail = {"running": "unfinished (status 'running': still running, or killed)",
                   "diverged": "diverged", "failed": "failed", "pruned": "pruned by the sweeper"}.get(status, status)
@@ -158,7 +163,7 @@ def load_run(path: Path, metric: Metric) -> Run:
     return run
 
 
-def _metric_values(run: Run, metric: Metric) -> tuple[float | None, float | None]:
+def _metric_values(run: RunRecord, metric: Metric) -> tuple[float | None, float | None]:
     s, df = run.summary, run.evals
     if df is None or df.empty:  # eval.csv gone: the summary holds the final and last-k numbers
         if metric.kind == "final":
@@ -171,7 +176,7 @@ def _metric_values(run: Run, metric: Metric) -> tuple[float | None, float | None
     return _mean_tail(df["return_mean"], k), score
 
 
-def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[Run], list[str]]:
+def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[RunRecord], list[str]]:
     dirs, missing = find_run_dirs(paths)
     return [load_run(d, metric) for d in dirs], missing
 
@@ -192,9 +197,6 @@ class SweepGap:
 def _job_grid(multirun: dict) -> list[list[str]]:
     """Every job of a basic-sweeper multirun, as Hydra's BasicSweeper expands it: hydra.sweeper.params then the
     command line's overrides (hydra.overrides.task), the later setting of a key winning."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     hydra = multirun.get("hydra") or {}
     params = (hydra.get("sweeper") or {}).get("params") or {}
     arguments = [f"{k}={v}" for k, v in params.items()] + list((hydra.get("overrides") or {}).get("task") or [])
@@ -233,7 +235,7 @@ def sweep_gaps(paths: list[str | Path], run_dirs: list[Path] | None = None) -> l
     return gaps
 
 
-def runs_frame(runs: list[Run]) -> pd.DataFrame:
+def runs_frame(runs: list[RunRecord]) -> pd.DataFrame:
     """One row per run directory found: its settings, status, whether it counts and its numbers."""
     cols = ["path", "dataset", "paper_row", "seed", "max_latent_action", "epsilon", "setting", "status",
             "included", "reason", "return", "normalized_score"]
@@ -244,7 +246,7 @@ def runs_frame(runs: list[Run]) -> pd.DataFrame:
                         columns=cols)
 
 
-def report(runs: list[Run], missing: list[str], metric: Metric, gaps: list[SweepGap] | None = None,
+def report(runs: list[RunRecord], missing: list[str], metric: Metric, gaps: list[SweepGap] | None = None,
            show: int = 10) -> str:
     """The lines every command prints: what was found, which number counts, what was left out and why, and
     which jobs of a grid sweep have no directory at all."""

@@ -10,7 +10,7 @@ import pandas as pd
 
 from analysis import paper
 from analysis.common import choose_configs, included_frame, seed_stats, write_table
-from analysis.runs import Run
+from analysis.runs import RunRecord
 
 # Which of our numbers each table shows.
 VALUE = {"table2": "return", "table3": "normalized_score", "table4": "return", "table5": "normalized_score"}
@@ -94,7 +94,7 @@ def build_all_configs(table: str, df: pd.DataFrame) -> pd.DataFrame:
     return stats[cols]
 
 
-def run(runs: list[Run], out: Path, header: str) -> str:
+def run(runs: list[RunRecord], out: Path, header: str) -> str:
     every = choose_configs(included_frame(runs), "all")
     best = choose_configs(included_frame(runs), "best")
     texts = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import json
 import os
@@ -12,14 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from hydra.utils import to_absolute_path
 
 
 def resolve_path(path) -> Path:
     """A path from the settings: relative ones are taken from the directory the command was launched in (Hydra's
     original cwd inside an app, the current directory elsewhere)."""
     try:
-        from hydra.utils import to_absolute_path
-
         return Path(to_absolute_path(str(path)))
     except ValueError:  # outside a Hydra app (tests, scripts)
         return Path(str(path)).expanduser().resolve()
@@ -53,8 +53,6 @@ def _on_every_pool_thread(fn) -> bool:
     """Run fn() once on each thread of the OpenMP pool that torch (and MKL) use, via GOMP_parallel (GNU
     libgomp's entry point, which LLVM's libomp and Intel's libiomp5 also provide). False where that is not
     possible (no /proc/self/maps, no OpenMP runtime loaded)."""
-    import ctypes
-
     names = ("libgomp", "libiomp5", "libomp")
     try:
         with open("/proc/self/maps") as maps:

@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from analysis.__main__ import main
 from analysis.runs import Metric, load_runs, paper_row
 from plas.data.scores import normalized_score
-from plas.train.runner import Run as RunnerRun
+from plas.train.runner import Run
 
 
 class _Data:
@@ -44,7 +44,7 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
         ref = normalized_score(dataset, 0.0) is not None
     except KeyError:
         ref = False
-    run = RunnerRun(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"]))
+    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"]))
     evals = [{"step": every * (i + 1), "return_mean": float(r), "return_std": 1.0,
               "normalized_score": normalized_score(dataset, r) if ref else None, "episodes": 2,
               "wall_seconds": 1.0 + i} for i, r in enumerate(returns)]

@@ -77,6 +77,8 @@ class PlasOptunaSweeper(Sweeper):
             hydra_context=hydra_context, task_function=task_function, config=config)
 
     def sweep(self, arguments: List[str]) -> Any:
+        # Lazy on purpose: Hydra imports every plugin under hydra_plugins/ when any app starts; plas (and
+        # with it torch and optuna) is imported only when this sweeper runs.
         from plas.sweeps.search import Search
 
         return Search(self, arguments).run()

@@ -33,6 +33,8 @@ ConfigStore.instance().store(group="hydra/launcher", name="list", node=ListLaunc
 def job_settings(cfg: DictConfig) -> dict:
     """The settings the appendix varies, as the composed job config resolves them (dataset files may set
     their own max latent action or network)."""
+    # Lazy on purpose: Hydra imports every plugin under hydra_plugins/ when any app starts, and plas.train
+    # pulls in torch (through plas.utils); plas is imported only when this launcher is used.
     from plas.train.run_dir import already_completed
 
     run_dir = Path(str(cfg.hydra.sweep.dir)) / str(cfg.hydra.sweep.subdir)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+from importlib.metadata import version
 from pathlib import Path
 
+import gymnasium as gym
 import h5py
 import numpy as np
 
@@ -32,8 +34,6 @@ def write_d4rl_hdf5(path: Path, arrays: dict[str, np.ndarray], metadata: dict | 
 
 def rollout_random(env_id: str, transitions: int, seed: int, max_episode_steps: int = 1000) -> dict[str, np.ndarray]:
     """Uniform random actions, episodes of at most max_episode_steps; a step at the limit is a time-out."""
-    import gymnasium as gym
-
     env = gym.make(env_id, max_episode_steps=max_episode_steps)
     env.action_space.seed(seed)
     cols: dict[str, list] = {k: [] for k in ("observations", "actions", "rewards", "terminals", "timeouts",
@@ -68,14 +68,11 @@ def rollout_random(env_id: str, transitions: int, seed: int, max_episode_steps: 
 
 
 def make_random_dataset(path: Path, env_id: str, transitions: int, seed: int, max_episode_steps: int = 1000) -> Path:
-    import gymnasium
-    import mujoco
-
     arrays = rollout_random(env_id, transitions, seed, max_episode_steps)
     episode_returns = _episode_returns(arrays)
     meta = {"env_id": env_id, "level": "random", "agent": "uniform-random", "seed": seed,
             "behaviour_return_mean": float(np.mean(episode_returns)) if episode_returns else None,
-            "gymnasium_version": gymnasium.__version__, "mujoco_version": mujoco.__version__,
+            "gymnasium_version": gym.__version__, "mujoco_version": version("mujoco"),
             "made_by": f"plas (pid {os.getpid()})"}
     return write_d4rl_hdf5(path, arrays, meta)
 

@@ -54,12 +54,14 @@ class RunDirectory:
 
 
 def read_summary(run_dir: Path) -> dict | None:
-    """The run's summary.json, or None when there is none or it cannot be read."""
+    """The run's summary.json, or None when there is none or it cannot be read (not UTF-8 JSON, or not a
+    JSON object)."""
     path = Path(run_dir) / SUMMARY
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        summary = json.loads(path.read_text())
+    except (OSError, ValueError):  # ValueError: json.JSONDecodeError and UnicodeDecodeError
         return None
+    return summary if isinstance(summary, dict) else None
 
 
 def already_completed(run_dir: Path) -> dict | None:
@@ -69,5 +71,6 @@ def already_completed(run_dir: Path) -> dict | None:
 
 
 def read_eval_csv(path: Path) -> list[dict]:
-    with open(path) as f:
+    """The rows of an eval.csv, as strings ('' where a value is None)."""
+    with open(path, newline="") as f:
         return list(csv.DictReader(f))

@@ -6,6 +6,8 @@ import hashlib
 import json
 import shutil
 import time
+from importlib.metadata import PackageNotFoundError, version
+from importlib.util import find_spec
 from pathlib import Path
 
 import h5py
@@ -14,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from plas.config import CONFIG_DIR
 from plas.data.collect.record import concat, cut, rollout
+from plas.data.collect.sac import TrainingRun
 from plas.data.d4rl import read_hdf5
 from plas.data.d4rl_write import write_d4rl_hdf5
 from plas.data.scores import reference_scores
@@ -89,8 +92,6 @@ class Plan:
         return 100.0 * (value - self.ref_min) / (self.ref_max - self.ref_min)
 
     def training(self):
-        from plas.data.collect.sac import TrainingRun
-
         c = self.cfg
         return TrainingRun(self.run_folder, self.env_id, self.seed, self.agent, c.eval.every, c.eval.episodes,
                            c.checkpoint.every, self.max_episode_steps, self.medium_target)
@@ -107,8 +108,6 @@ def is_complete(path: Path) -> bool:
 
 
 def versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {}
     for pkg in ("plas", "stable-baselines3", "gymnasium", "mujoco", "torch", "numpy", "h5py"):
         try:
@@ -278,9 +277,6 @@ def load_config(overrides: dict | None = None) -> DictConfig:
 def collect_for_dataset(ds: DictConfig, path: Path) -> Path:
     """Make a `plas` dataset's missing file with plas-collect's recipe: conf/collect.yaml merged with the
     dataset's `generate.collect` settings; the SAC run is kept beside the file (a re-run resumes it)."""
-    from importlib.util import find_spec
-
-
     if find_spec("stable_baselines3") is None:
         raise DatasetError(f"dataset '{ds.name}': making {path} needs stable-baselines3 (pip install -e "
                            "'.[collect]')")

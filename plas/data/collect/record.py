@@ -9,6 +9,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from plas.utils import atomic_write_bytes, atomic_write_json
@@ -138,8 +139,6 @@ def rollout(env_id: str, transitions: int, seed: int, max_episode_steps: int, wo
     Episode e resets with seed + e and, for a policy, reseeds torch with seed + e, so a rollout resumed
     from its last checkpoint (episode boundaries, in `work`) gives the same data as one never stopped.
     Returns the arrays (the last episode cut with a time-out) and the returns of the finished episodes."""
-    import torch
-
     work = Path(work)
     state_path = work / "rollout.json"
     store = ChunkStore(work / "chunks")

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from plas.data.collect.record import (
@@ -112,7 +113,6 @@ class TrainingRun:
         'expert' = >= expert_target; or until max_steps (then, for 'expert', the policy at the budget is the
         expert; for 'medium' with medium_at_budget, the policy and replay data at the budget are the medium
         point). Returns the state."""
-        import torch
         from stable_baselines3 import SAC
         from stable_baselines3.common.callbacks import BaseCallback
         from stable_baselines3.common.vec_env import DummyVecEnv
