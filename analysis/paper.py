@@ -1,5 +1,5 @@
 """The paper's Tables 2-5 (shipped as CSV beside this file) and the check that the normalised-score tables
-follow from the return tables by D4RL's formula with plas.scores' reference returns."""
+follow from the return tables by D4RL's formula with plas.data.scores' reference returns."""
 
 from __future__ import annotations
 

@@ -106,6 +106,6 @@ def run(runs: list[RunRecord], out: Path, header: str) -> str:
     mism = paper.mismatch_frame(paper.check_consistency())
     texts.append(write_table(mism, out, "paper_consistency",
                              "Cells of the paper's Table 3 (5) that do not follow from its Table 2 (4)",
-                             "D4RL's formula with plas.scores' reference returns; tolerance: the rounding of "
+                             "D4RL's formula with plas.data.scores' reference returns; tolerance: the rounding of "
                              "both printed numbers"))
     return "\n".join(texts)

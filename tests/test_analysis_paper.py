@@ -1,5 +1,5 @@
 """The shipped paper tables: Table 3 follows from Table 2 and Table 5 from Table 4 by D4RL's formula (with
-plas.scores' reference returns) except in the cells where the paper itself is inconsistent."""
+plas.data.scores' reference returns) except in the cells where the paper itself is inconsistent."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """`hydra/sweeper=plas_optuna`: an Optuna (5.x) search as a Hydra sweeper; trials run on any Hydra launcher,
 report their evaluations to the study and are pruned; SQLite or any SQLAlchemy URL; resumable; multi-worker.
-The logic is in plas/sweep_optuna.py; this module is the plugin shell and its configuration."""
+The logic is in plas/sweeps/search.py; this module is the plugin shell and its configuration."""
 
 # ruff: noqa: UP006, UP035, UP045 - OmegaConf's structured configs and Hydra's plugin scanner need typing's
 # Optional/List/Dict (and no `from __future__ import annotations`).

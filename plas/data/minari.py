@@ -153,7 +153,7 @@ def references(ds) -> tuple[tuple[float, float], str] | None:
 
 def make_random_dataset(minari_id: str, env_id: str, episodes: int, max_episode_steps: int, seed: int = 0,
                         **create_kwargs):
-    """A small local Minari dataset of uniform-random episodes in `env_id` (any id plas.envs.make knows), made
+    """A small local Minari dataset of uniform-random episodes in `env_id` (any id plas.envs.registry.make knows), made
     with Minari's own DataCollector: for smoke tests of a dataset config without its real data."""
     collector = _minari().DataCollector(make(env_id, max_episode_steps, flatten=False))
     collector.action_space.seed(seed)
