@@ -4,6 +4,7 @@ terminals, interruption + resume, medium-expert, the quickstart's generate path,
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -14,6 +15,7 @@ from omegaconf import OmegaConf
 
 pytest.importorskip("stable_baselines3")
 
+from plas.config import compose  # noqa: E402
 from plas.data.collect import recipe  # noqa: E402
 from plas.data.collect.recipe import CollectError, collect, load_config  # noqa: E402
 from plas.data.d4rl import read_hdf5
@@ -88,13 +90,13 @@ def test_medium_replay_file_has_every_key_dtype_and_metadata(replay_file):
 
 
 def test_the_loader_accepts_the_file(replay_file):
-    path, _ = replay_file
+    path, tmp = replay_file
     read_hdf5(path)
-    ds = OmegaConf.create({"name": "hopper-medium-replay-local", "env_id": "Hopper-v5", "path": str(path),
-                           "d4rl_file": None, "sources": None, "transitions": "qlearning",
-                           "max_episode_steps": LIMIT, "obs_dim": 11, "action_dim": 3, "ref_min_score": None,
-                           "ref_max_score": None, "generate": None})
+    # `plas dataset=hopper-medium-replay source=local` reads the file plas-collect wrote in data_dir
+    ds = compose(["dataset=hopper-medium-replay", "source=local", f"data_dir={tmp / 'data'}",
+                  f"dataset.max_episode_steps={LIMIT}"]).dataset
     data, files = load_transitions(ds)
+    assert files == [str(path)] and ds.name == "hopper-medium-replay-local"
     raw, _, _ = arrays(path)
     # qlearning_dataset drops each time-out step (and the very last row), keeps terminals
     assert len(data) == int((~raw["timeouts"][:-1]).sum())
@@ -193,7 +195,8 @@ def test_medium_expert_is_medium_then_expert_with_boundaries_kept(tmp_path):
 
 
 def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
-    cfg = OmegaConf.load(recipe.CONFIG_FILE.parent / "dataset" / "quickstart.yaml").dataset
+    cfg = compose(["dataset=quickstart", f"data_dir={tmp_path}"]).dataset
+    OmegaConf.set_struct(cfg, False)  # plas-collect settings the quickstart file does not name
     gen = cfg.generate.collect
     OmegaConf.update(gen, "agent", {"net_arch": [16, 16], "learning_starts": 50, "batch_size": 32}, merge=True)
     OmegaConf.update(gen, "medium", {"max_steps": 200}, merge=True)
@@ -210,7 +213,7 @@ def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
 
 
 def test_generate_for_a_dataset_of_another_env_fails_with_one_line(tmp_path):
-    cfg = OmegaConf.load(recipe.CONFIG_FILE.parent / "dataset" / "quickstart.yaml").dataset
+    cfg = compose(["dataset=quickstart", f"data_dir={tmp_path}"]).dataset
     cfg.path, cfg.env_id = str(tmp_path / "qs.hdf5"), "Walker2d-v5"
     with pytest.raises(DatasetError) as err:
         load_transitions(cfg)
@@ -259,16 +262,16 @@ def test_mismatched_dims_when_concatenating_fail_with_one_line(tmp_path):
     assert "\n" not in msg and "'walk'" in msg and "17/6" in msg and "11/3" in msg
 
 
-def test_file_from_another_env_fails_with_one_line(replay_file):
+def test_file_from_another_env_fails_with_one_line(replay_file, tmp_path):
     path, _ = replay_file
-    ds = OmegaConf.create({"name": "walker2d-medium-replay-local", "env_id": "Walker2d-v5", "path": str(path),
-                           "d4rl_file": None, "sources": None, "transitions": "qlearning",
-                           "max_episode_steps": 1000, "obs_dim": None, "action_dim": None,
-                           "ref_min_score": None, "ref_max_score": None, "generate": None})
+    wrong = tmp_path / "walker2d-medium-replay.hdf5"  # a Hopper file where walker2d's local copy belongs
+    shutil.copy(path, wrong)
+    ds = compose(["dataset=walker2d-medium-replay", "source=local", f"data_dir={tmp_path}",
+                  "dataset.obs_dim=null", "dataset.action_dim=null"]).dataset
     with pytest.raises(DatasetError) as err:
         load_transitions(ds)
     msg = str(err.value)
-    assert "\n" not in msg and "Hopper-v5" in msg and "Walker2d-v5" in msg and str(path) in msg
+    assert "\n" not in msg and "Hopper-v5" in msg and "Walker2d-v5" in msg and str(wrong) in msg
 
 
 @pytest.mark.parametrize("override, words", [

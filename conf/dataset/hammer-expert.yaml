@@ -1,22 +1,8 @@
 # @package _global_
-# D4RL hammer-expert-v1 (appendix Tables 4-5): data from Minari's D4RL/hammer/expert-v2, read from the local Minari folder
-# ($MINARI_DATASETS_PATH or ~/.minari/datasets; never downloaded); evaluated in AdroitHandHammer-v1
-# (200 steps, D4RL's limit). D4RL hammer-expert-v1 has 1,000,000 transitions: not under 1e6, so the paper's CVAE (750, 750).
-# D4RL's own hammer-expert-v1.hdf5 has this env's observation layout: use it with dataset.path=FILE,
-# or dataset.minari_id=null to look for it in D4RL's cache folder.
+# D4RL hammer-expert-v1: Minari's D4RL/hammer/expert-v2 (its family: base/hammer.yaml).
+# 1,000,000 transitions: not under 1e6, so the paper's CVAE (750, 750).
+defaults:
+  - base/hammer
+  - _self_
 dataset:
-  name: hammer-expert
-  env_id: AdroitHandHammer-v1
-  minari_id: D4RL/hammer/expert-v2     # null = read an HDF5 file (dataset.path or d4rl_file) instead
-  path: null
-  d4rl_file: hammer-expert-v1.hdf5
-  hdf5_mismatch: null
-  sources: null
-  transitions: qlearning     # qlearning (D4RL's qlearning_dataset) | next_observations
-  max_episode_steps: 200
-  max_action: 1.0
-  obs_dim: 46
-  action_dim: 26
-  ref_min_score: null        # null = the Minari dataset's metadata, else D4RL's reference returns
-  ref_max_score: null
-  generate: null
+  level: expert

@@ -1,19 +1,10 @@
 # @package _global_
-# D4RL hopper-medium-replay-v2, evaluated in Gymnasium Hopper-v5.
+# D4RL hopper-medium-replay-v2 (its family: base/hopper.yaml; where it is read from: conf/source).
 defaults:
-  - override /network: small          # under 1e6 transitions (appendix A)
+  - base/hopper
+  - override /network: small             # under 1e6 transitions (appendix A)
   - override /max_latent_action: mla0.5  # best in Figure 6 (appendix C)
+  - _self_
 dataset:
-  name: hopper-medium-replay
-  env_id: Hopper-v5
-  path: null                 # null = $D4RL_DATASET_DIR or ~/.d4rl/datasets under d4rl_file
+  level: medium-replay
   d4rl_file: hopper_medium_replay-v2.hdf5
-  sources: null              # list of datasets to concatenate instead of one file
-  transitions: qlearning     # qlearning (D4RL's qlearning_dataset) | next_observations
-  max_episode_steps: 1000
-  max_action: 1.0
-  obs_dim: 11
-  action_dim: 3
-  ref_min_score: null        # null = D4RL's reference returns for dataset.name
-  ref_max_score: null
-  generate: null

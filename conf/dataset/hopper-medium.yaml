@@ -1,16 +1,8 @@
 # @package _global_
-# D4RL hopper-medium-v2, evaluated in Gymnasium Hopper-v5.
+# D4RL hopper-medium-v2 (its family: base/hopper.yaml; where it is read from: conf/source).
+defaults:
+  - base/hopper
+  - _self_
 dataset:
-  name: hopper-medium
-  env_id: Hopper-v5
-  path: null                 # null = $D4RL_DATASET_DIR or ~/.d4rl/datasets under d4rl_file
+  level: medium
   d4rl_file: hopper_medium-v2.hdf5
-  sources: null              # list of datasets to concatenate instead of one file
-  transitions: qlearning     # qlearning (D4RL's qlearning_dataset) | next_observations
-  max_episode_steps: 1000
-  max_action: 1.0
-  obs_dim: 11
-  action_dim: 3
-  ref_min_score: null        # null = D4RL's reference returns for dataset.name
-  ref_max_score: null
-  generate: null

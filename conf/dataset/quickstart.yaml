@@ -2,15 +2,14 @@
 # A small medium-replay-style Hopper dataset that plas makes itself on first use (nothing to download), with
 # D4RL's recipe: the whole replay buffer of a brief SB3 SAC run (plas-collect's settings, docs/DATASETS.md),
 # in D4RL's layout. Later runs reuse the file; delete it to collect again.
+defaults:
+  - /source: d4rl            # the file named here (it is made here, not by plas-collect)
+  - _self_
 dataset:
   name: hopper-quickstart-replay
   env_id: Hopper-v5
   path: ${data_dir}/hopper-quickstart-replay.hdf5
-  d4rl_file: null
-  sources: null
-  transitions: qlearning
   max_episode_steps: 1000
-  max_action: 1.0
   obs_dim: 11
   action_dim: 3
   ref_min_score: -20.272305  # D4RL's hopper reference returns

@@ -1,16 +1,8 @@
 # @package _global_
-# D4RL walker2d-expert-v2, evaluated in Gymnasium Walker2d-v5.
+# D4RL walker2d-expert-v2 (its family: base/walker2d.yaml; where it is read from: conf/source).
+defaults:
+  - base/walker2d
+  - _self_
 dataset:
-  name: walker2d-expert
-  env_id: Walker2d-v5
-  path: null                 # null = $D4RL_DATASET_DIR or ~/.d4rl/datasets under d4rl_file
+  level: expert
   d4rl_file: walker2d_expert-v2.hdf5
-  sources: null              # list of datasets to concatenate instead of one file
-  transitions: qlearning     # qlearning (D4RL's qlearning_dataset) | next_observations
-  max_episode_steps: 1000
-  max_action: 1.0
-  obs_dim: 17
-  action_dim: 6
-  ref_min_score: null        # null = D4RL's reference returns for dataset.name
-  ref_max_score: null
-  generate: null

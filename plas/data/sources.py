@@ -1,4 +1,8 @@
-"""From a `dataset` config to validated transitions: locate (or make) the file(s), read, concatenate."""
+"""From a `dataset` config to validated transitions: locate (or make) the file(s), read, concatenate.
+
+Where the files are is the dataset's source (`dataset.source`, the source group conf/source): `d4rl` reads
+the files the dataset config names; `local` / `local-small` read the copies plas-collect makes, the file
+pattern `dataset.path` (`${data_dir}/{name}.hdf5`) with `{name}` the dataset's D4RL name or each source's."""
 
 from __future__ import annotations
 
@@ -9,8 +13,9 @@ import h5py
 import numpy as np
 from omegaconf import DictConfig
 
+from plas.config import CONFIG_DIR
 from plas.data import minari
-from plas.data.collect.recipe import collect_for_dataset
+from plas.data.collect.recipe import LEVELS, collect_for_dataset, load_config
 from plas.data.d4rl import locate, read_hdf5, to_transitions
 from plas.data.d4rl_write import make_random_dataset
 from plas.data.scores import reference_scores
@@ -39,8 +44,67 @@ def _abs(path: str | None) -> str | None:
     return str(resolve_path(path)) if path else None
 
 
+# The local sources of the source group (conf/source/*.yaml; the other one, d4rl, reads the files the dataset
+# names): what each appends to plas-collect's file name and to the name runs record (so that analysis never
+# pools local data with D4RL's). The longer suffix first: old_dataset_spelling tries them in this order.
+LOCAL_SOURCES = {"local-small": ("-small", "-small-local"), "local": ("", "-local")}
+
+
+def old_dataset_spelling(name: str) -> str | None:
+    """The new spelling of a `dataset=` option that named a local copy before the source group existed (the
+    former conf/dataset/*-local.yaml files), for the one-line refusal of the old one:
+    'hopper-medium-replay-local' -> 'dataset=hopper-medium-replay source=local', 'hopper-medium-small-local'
+    -> 'dataset=hopper-medium source=local-small'; None for any other name."""
+    for source, (_, suffix) in LOCAL_SOURCES.items():
+        base = name[: -len(suffix)]
+        if name.endswith(suffix) and (Path(CONFIG_DIR) / "dataset" / f"{base}.yaml").is_file():
+            return f"dataset={base} source={source}"
+    return None
+
+
+def _fill(pattern: str, name: str) -> str:
+    return pattern.replace("{name}", name)
+
+
+def _local_levels(ds: DictConfig) -> list[tuple[str, str]]:
+    """(D4RL name, plas-collect level) of each file a local source reads, after checking that plas-collect
+    makes it (one line naming the dataset and the source if not)."""
+    source, env, level = str(ds.source), ds.get("env"), ds.get("level")
+    what = f"{env}-{level}" if env and level else str(ds.name)
+    refuse = f"dataset '{what}' has no source={source}: "
+    envs = list(load_config().envs)
+    if env not in envs:
+        raise DatasetError(refuse + f"plas-collect makes the {', '.join(envs)} datasets only (docs/DATASETS.md)")
+    names = [str(s.name) for s in ds.sources] if ds.get("sources") else [f"{env}-{level}"]
+    out = []
+    for name in names:
+        lvl = name[len(env) + 1:] if name.startswith(f"{env}-") else ""
+        if lvl not in LEVELS:
+            raise DatasetError(refuse + f"'{name}' is not a level plas-collect makes ({', '.join(LEVELS)})")
+        if source == "local-small" and lvl == "medium-replay":
+            raise DatasetError(refuse + "plas-collect's medium-replay has one size (the SAC run's replay data "
+                               "up to its medium point): use source=local")
+        out.append((name, lvl))
+    return out
+
+
+def _local_file(ds: DictConfig, name: str, level: str, pattern: str) -> Path:
+    """The local file of one D4RL name: the pattern filled in; if missing, one line with the plas-collect
+    command that writes it."""
+    path = Path(_fill(pattern, name))
+    if path.is_file():
+        return path
+    small = LOCAL_SOURCES[str(ds.source)][0]
+    default = resolve_path(load_config().data_dir) / f"{name}{small}.hdf5"  # where plas-collect writes it
+    where = "" if path == default else f" data_dir={path.parent}" if path.name == default.name else f" out={path}"
+    raise DatasetError(f"dataset '{ds.name}': {path} is missing; make it with `plas-collect env={ds.env} "
+                       f"level={level}{' size=small' if small else ''}{where}` (docs/DATASETS.md)")
+
+
 def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
     """(name, file) for each source of the dataset, making a missing file first where `generate` says how."""
+    if ds.get("source") in LOCAL_SOURCES:
+        return _local_files(ds)
     if ds.get("sources"):
         if ds.get("path"):
             raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both")
@@ -54,6 +118,27 @@ def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
     if path and not Path(path).is_file() and ds.get("generate"):
         generate(ds, Path(path))
     return [(str(ds.name), locate(path, ds.get("d4rl_file"), str(ds.name)))]
+
+
+def _local_files(ds: DictConfig) -> list[tuple[str, Path]]:
+    """A local source's files: plas-collect's copy of the dataset, or of each of its sources (medium-expert-b),
+    at the path pattern; an explicit path of a source (dataset.sources.N.path) is read as it is."""
+    levels = _local_levels(ds)
+    pattern = _abs(ds.get("path"))
+    if not pattern:
+        raise DatasetError(f"dataset '{ds.name}': source={ds.source} needs dataset.path (conf/source/"
+                           f"{ds.source}.yaml sets it)")
+    if ds.get("sources"):
+        if "{name}" not in pattern:
+            raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both (or "
+                               "a dataset.path pattern with {name}, filled in with each source's name)")
+        suffix = LOCAL_SOURCES[str(ds.source)][1]
+        return [(f"{name}{suffix}", locate(_abs(s.path), None, str(s.name)) if s.get("path")
+                 else _local_file(ds, name, lvl, pattern)) for (name, lvl), s in zip(levels, ds.sources, strict=True)]
+    [(name, lvl)] = levels
+    if "{name}" not in pattern:  # a file of the user's own (dataset.path=FILE)
+        return [(str(ds.name), locate(pattern, None, str(ds.name)))]
+    return [(str(ds.name), _local_file(ds, name, lvl, pattern))]
 
 
 def _minari_dir(src: DictConfig) -> tuple[str, Path] | None:
@@ -82,7 +167,7 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
     """All sources, read with the configured semantics and concatenated (each source handled on its own, so
     no transition ever spans two sources). Returns the transitions and the files read."""
     parts, files = [], []
-    for (name, path), src in zip(source_files(ds), ds.sources or [ds], strict=True):
+    for (name, path), src in zip(source_files(ds), ds.get("sources") or [ds], strict=True):
         if _minari_dir(src):
             parts.append(minari.load(ds, src))
         else:

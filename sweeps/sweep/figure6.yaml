@@ -3,6 +3,8 @@
 # 4 x 12 x 3 = 144 jobs. hopper's medium-expert is the paper's (b) (medium + expert), as the appendix
 # states for all its experiments after Table 3. The perturbation layer is off (Latent).
 #   list:  plas -m +sweep=figure6 hydra/launcher=list
+#   on plas-collect's files instead of D4RL's: plas -m +sweep=figure6 source=local (runs record
+#   <dataset>-local, never pooled with D4RL's; docs/DATASETS.md)
 #   run:   plas -m +sweep=figure6 hydra/launcher=joblib hydra.launcher.n_jobs=4
 # Jobs that differ only in max latent action share one CVAE per (dataset, seed): 36 CVAE trainings.
 hydra:
@@ -21,4 +23,4 @@ hydra:
         # one directory level per setting (<dataset>/max_latent_action=mla2/seed=0): readable, and no
         # file-name length limit however many settings are added on the command line
         item_sep: /
-        exclude_keys: [sweep, dataset, dataset.path]
+        exclude_keys: [sweep, dataset, source, dataset.path]  # dataset, source: in the folder name above

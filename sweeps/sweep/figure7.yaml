@@ -3,6 +3,8 @@
 # datasets, 3 seeds: 6 x 12 x 3 = 216 jobs (epsilon 0 = Latent, no perturbation layer). Max latent action
 # is each dataset's default (0.5 for hopper-medium-replay and halfcheetah-medium-expert, else 2).
 #   list:  plas -m +sweep=figure7 hydra/launcher=list
+#   on plas-collect's files instead of D4RL's: plas -m +sweep=figure7 source=local (runs record
+#   <dataset>-local, never pooled with D4RL's; docs/DATASETS.md)
 # Jobs that differ only in epsilon share one CVAE per (dataset, seed): 36 CVAE trainings.
 hydra:
   sweeper:
@@ -19,4 +21,4 @@ hydra:
         # one directory level per setting (<dataset>/max_latent_action=mla2/seed=0): readable, and no
         # file-name length limit however many settings are added on the command line
         item_sep: /
-        exclude_keys: [sweep, dataset, dataset.path]
+        exclude_keys: [sweep, dataset, source, dataset.path]  # dataset, source: in the folder name above

@@ -4,6 +4,8 @@
 # Latent = perturbation=eps0; Latent+P = perturbation=eps0.05 (the paper does not state its epsilon;
 # 0.05 is what the original code's README used). Max latent action is each dataset's default.
 #   list:  plas -m +sweep=tables2-3 hydra/launcher=list
+#   on plas-collect's files instead of D4RL's: plas -m +sweep=tables2-3 source=local (runs record
+#   <dataset>-local, never pooled with D4RL's; docs/DATASETS.md)
 hydra:
   sweeper:
     params:
@@ -19,4 +21,4 @@ hydra:
         # one directory level per setting (<dataset>/max_latent_action=mla2/seed=0): readable, and no
         # file-name length limit however many settings are added on the command line
         item_sep: /
-        exclude_keys: [sweep, dataset, dataset.path]
+        exclude_keys: [sweep, dataset, source, dataset.path]  # dataset, source: in the folder name above

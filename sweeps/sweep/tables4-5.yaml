@@ -25,4 +25,4 @@ hydra:
         # one directory level per setting (<dataset>/max_latent_action=mla2/seed=0): readable, and no
         # file-name length limit however many settings are added on the command line
         item_sep: /
-        exclude_keys: [sweep, dataset, dataset.path]
+        exclude_keys: [sweep, dataset, source, dataset.path]  # dataset, source: in the folder name above
