@@ -1,13 +1,30 @@
-"""Config tests: every dataset file and preset composes; the paper's per-dataset defaults hold; bad settings
-are refused with one line naming the key."""
+"""Config tests: every dataset file and preset composes; the paper's per-dataset defaults hold; the schema is
+every key and documents each; bad settings are refused with one line naming the key, on the command line
+before anything is written."""
 
+import subprocess
+from dataclasses import fields
 from pathlib import Path
 
 import pytest
+from conftest import PLAS
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from plas.config import SettingError, validate
+from plas.cli.batched import main as plas_batched
+from plas.config import (
+    SETTINGS,
+    Config,
+    CVAEConfig,
+    EvalConfig,
+    PerturbationConfig,
+    PolicyConfig,
+    SettingError,
+    check_overrides,
+    composition_error,
+    setting_for,
+    validate,
+)
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 LOCOMOTION = [f"{env}-{level}" for env in ("hopper", "halfcheetah", "walker2d")
@@ -99,7 +116,7 @@ def test_robot_experiment_matches_appendix():
     assert cfg.dataset.env_id is None
 
 
-@pytest.mark.parametrize("override,key", [
+RANGE_ERRORS = [
     ("policy.max_latent_action=0", "policy.max_latent_action"),
     ("policy.max_latent_action=-1", "policy.max_latent_action"),
     ("perturbation.epsilon=-0.1", "perturbation.epsilon"),
@@ -111,11 +128,141 @@ def test_robot_experiment_matches_appendix():
     ("cvae.hidden=[]", "cvae.hidden"),
     ("device=tpu", "device"),
     ("dataset.transitions=sarsa", "dataset.transitions"),
-    ("policy.steps=1.5", "policy.steps"),
     ("cvae.latent_dim=0", "cvae.latent_dim"),
+    ("cvae.impl=slow", "cvae.impl"),
+    ("policy.impl=slow", "policy.impl"),
+    ("policy.precision=fp16", "policy.precision"),
+    ("eval.every=0", "eval.every"),
+    ("dataset.max_action=0", "dataset.max_action"),
+]
+TYPE_ERRORS = [
+    ("policy.steps=1.5", "policy.steps"),
+    ("policy.steps=abc", "policy.steps"),
     ("flush_denormals=sometimes", "flush_denormals"),
-])
+    ("policy.tau=fast", "policy.tau"),
+    ("cvae.hidden=64", "cvae.hidden"),
+    ("dataset.max_episode_steps=lots", "dataset.max_episode_steps"),
+]
+
+
+@pytest.mark.parametrize("override,key", RANGE_ERRORS)
 def test_invalid_settings_name_the_key(override, key):
-    with pytest.raises(SettingError) as e:
-        validate(cfg_for(override))
-    assert f"'{key}'" in str(e.value) and "\n" not in str(e.value)
+    for check in (lambda: validate(cfg_for(override)), lambda: check_overrides([override])):
+        with pytest.raises(SettingError) as e:
+            check()
+        assert f"'{key}'" in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("override,key", TYPE_ERRORS)
+def test_wrong_types_are_refused_at_composition(override, key):
+    with pytest.raises(SettingError, match=f"^setting '{key}' must be ") as e:
+        check_overrides([override])
+    assert "\n" not in str(e.value)
+    with pytest.raises(Exception) as composed:  # Hydra itself refuses it too (the schema's types)
+        cfg_for(override)
+    assert composition_error(composed.value).startswith(f"setting '{key}' must be ")
+
+
+def test_the_schema_is_every_key_and_documents_each():
+    for overrides in ([], ["dataset=hopper-medium-expert-b"], ["experiment=quickstart"]):
+        cfg = cfg_for(*overrides)
+
+        def keys(node, prefix=""):
+            for k, v in node.items():
+                key = f"{prefix}{k}"
+                yield key
+                if isinstance(v, dict):
+                    yield from keys(v, f"{key}.")
+                elif isinstance(v, list) and v and isinstance(v[0], dict):
+                    for i, item in enumerate(v):
+                        yield from keys(item, f"{key}.{i}.")
+
+        for key in keys(OmegaConf.to_container(cfg, resolve=False)):
+            assert setting_for(key) is not None, key
+        validate(cfg)
+    for key, s in SETTINGS.items():
+        assert s.doc.strip() and "\n" not in s.doc, f"{key} has no doc line"
+    assert {s.key for s in SETTINGS.values() if "." not in s.key} == {f.name for f in fields(Config)}
+
+
+def test_defaults_live_in_the_schema_only():
+    root = OmegaConf.to_container(OmegaConf.load(CONF / "config.yaml"))
+    assert set(root) == {"defaults", "hydra", "cvae_cache_dir", "data_dir"}  # groups, Hydra, interpolations
+    assert root["defaults"][0] == "plas_schema"
+    cfg = cfg_for()
+    assert cfg.cvae.lr == CVAEConfig().lr and cfg.policy.tau == PolicyConfig().tau
+    assert cfg.perturbation.epsilon == PerturbationConfig().epsilon and cfg.eval.every == EvalConfig().every
+
+
+def test_validate_refuses_keys_the_schema_lacks():
+    with pytest.raises(SettingError) as e:  # Hydra adds a `+key` however the schema reads
+        validate(cfg_for("+policy.max_latnt_action=1"))
+    assert str(e.value) == ("unknown setting 'policy.max_latnt_action' "
+                            "(did you mean 'policy.max_latent_action'?)")
+    cfg = cfg_for("dataset=hopper-medium-expert-b")
+    cfg.dataset.sources[0] = {"name": "a", "pth": "/x.hdf5"}
+    with pytest.raises(SettingError, match=r"'dataset.sources.0.pth' \(did you mean 'dataset.sources.0.path'"):
+        validate(cfg)
+
+
+def test_sweep_and_hydra_overrides_pass_the_checks():
+    check_overrides(["+sweep=figure6", "seed=0,1,2", "policy.max_latent_action=choice(0.5,1)",
+                     "policy.max_latent_action=interval(0.25,3.0)", "dataset=glob(hopper-*)",
+                     "dataset=hopper-medium,walker2d-medium", "max_latent_action=mla0.5,mla1",
+                     "hydra/launcher=list", "hydra.sweeper.n_trials=3", "+hydra.launcher.x=1",
+                     "dataset.path=${data_dir}/x.hdf5", "dataset.generate.collect.agent.net_arch=[8,8]",
+                     "experiment=null", "cvae.latent_dim=null", "seed=range(0,3)",
+                     "policy.tau=0.5,2"])  # a sweep's value out of range fails its own job, not the sweep
+    for bad, line in [
+        ("seed=0,1,x", "setting 'seed' must be an integer, got 'x'"),
+        ("+sweep=figure66", "unknown sweep 'figure66' (did you mean 'figure6'?)"),
+        ("network=big", "unknown network 'big' (options: paper, robot, small)"),
+        ("datset=hopper-medium", "unknown setting 'datset' (did you mean 'dataset'?)"),
+        ("dataset.generate={levl: random}",
+         "unknown setting 'dataset.generate.levl' (did you mean 'dataset.generate.level'?)"),
+    ]:
+        with pytest.raises(SettingError) as e:
+            check_overrides([bad])
+        assert str(e.value) == line
+
+
+def test_plas_batched_checks_its_overrides_and_members(tmp_path, capsys):
+    out = str(tmp_path / "out")
+    for argv, line in [
+        (["--members", "policy.max_latnt_action=1,2", "--out", out],
+         "plas-batched: error: unknown setting 'policy.max_latnt_action' (did you mean "
+         "'policy.max_latent_action'?)"),
+        (["--members", "seed=0,1", "--out", out, "policy.tauu=0.1"],
+         "plas-batched: error: unknown setting 'policy.tauu' (did you mean 'policy.tau'?)"),
+        (["--members", "policy.max_latent_action=1,-2", "--out", out],
+         "plas-batched: error: setting 'policy.max_latent_action' must be > 0, got -2"),
+    ]:
+        with pytest.raises(SystemExit) as e:
+            plas_batched(argv)
+        assert e.value.code == 2 and capsys.readouterr().err.strip() == line
+    assert not list(tmp_path.iterdir())
+
+
+NEAR_MISS = ("plas: error: unknown setting 'policy.max_latnt_action' "
+             "(did you mean 'policy.max_latent_action'?)")
+
+
+@pytest.mark.parametrize("args,line", [
+    (["policy.max_latnt_action=1"], NEAR_MISS),
+    (["+policy.max_latnt_action=1"], NEAR_MISS),
+    (["policy.steps=abc"], "plas: error: setting 'policy.steps' must be an integer, got 'abc'"),
+    (["policy.tau=2"], "plas: error: setting 'policy.tau' must be in (0, 1], got 2"),
+    (["dataset=nope"], "plas: error: unknown dataset 'nope' ("),
+    (["policy.steps=[1,2"], "plas: error: cannot parse override 'policy.steps=[1,2': "),
+    (["+seed=3"], "plas: error: Could not append to config. An item is already at 'seed'"),  # Hydra's own
+    (["-m", "seed=0,x"], "plas: error: setting 'seed' must be an integer, got 'x'"),
+])
+def test_plas_refuses_bad_overrides_in_one_line_and_writes_nothing(tmp_path, plas_env, args, line):
+    run = tmp_path / "run"
+    r = subprocess.run([*PLAS, *args, f"hydra.run.dir={run}", f"hydra.sweep.dir={run}"], capture_output=True,
+                       text=True, env=plas_env, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith(line), r.stderr
+    if not line.endswith(("(", ": ", "'seed'")):
+        assert r.stderr.strip() == line
+    assert not list(tmp_path.iterdir())  # no run directory, no cache, no dataset

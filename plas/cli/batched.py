@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from plas.cli import fail
-from plas.config import SettingError
+from plas.config import SettingError, check_overrides
 from plas.data.transitions import DatasetError
 from plas.train.batched import VARYING, compose_members, run_batched
 
@@ -23,6 +23,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", required=True, help="directory; member k's run directory is OUT/<k>")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides shared by every member")
     args = parser.parse_args(argv)
+    try:  # the schema's checks first (unknown keys with the key that was meant, types, ranges); a malformed
+        # --members item is member_overrides' to refuse
+        check_overrides(args.overrides)
+        check_overrides([m for m in args.members if "=" in m], each_value_a_run=True)
+    except SettingError as e:
+        fail("plas-batched", str(e))
     try:
         cfgs, members = compose_members(args.overrides, args.members)
     except SystemExit as e:  # our one-line refusals carry their message; exit 2 like `plas`
