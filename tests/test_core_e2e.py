@@ -104,7 +104,7 @@ def test_unknown_dataset_is_refused(plas_env, tmp_path):
 
 
 def test_cfg_job_prints_resolved_settings(plas_env):
-    proc = run_plas(["--cfg", "job", "dataset=halfcheetah-medium-expert"], plas_env)
+    proc = run_plas(["--cfg", "job", "--resolve", "dataset=halfcheetah-medium-expert"], plas_env)
     assert "name: halfcheetah-medium-expert" in proc.stdout and "max_latent_action: 0.5" in proc.stdout
 
 
