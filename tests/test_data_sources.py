@@ -153,3 +153,13 @@ def test_plas_records_the_local_name(tmp_path, plas_env):
     assert summary["dataset"] == "hopper-medium-small-local"
     assert summary["dataset_files"] == [str(tmp_path / "data" / "hopper-medium-small.hdf5")]
     assert Path(summary["dataset_files"][0]).is_file()
+
+
+def test_the_plas_command_refuses_an_old_spelling_with_the_new_one(tmp_path, plas_env):
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "plas", "dataset=hopper-medium-replay-local",
+                           f"hydra.run.dir={run_dir}"], env=plas_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("plas: error: dataset 'hopper-medium-replay-local' is now spelled "
+                                   "`dataset=hopper-medium-replay source=local`")
+    assert not run_dir.exists()

@@ -24,7 +24,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from plas.cli import fail
 from plas.config import CONFIG_DIR, SettingError, check_overrides, composition_error
-from plas.data.sources import behaviour_line
+from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
 from plas.sweeps.job import multirun_job
 from plas.train.run_dir import OUR_FILES
@@ -121,11 +121,24 @@ def schema_overrides(argv: list[str]) -> list[str] | None:
     return list(args.overrides)
 
 
+def check_old_spellings(overrides: list[str]) -> None:
+    """`dataset=hopper-medium-replay-local` (a file that became `source=local`) is refused with its new
+    spelling."""
+    for override in overrides:
+        key, _, values = override.partition("=")
+        if key.lstrip("+") != "dataset":
+            continue
+        for value in values.split(","):
+            if new := old_dataset_spelling(value.strip()):
+                raise SettingError(f"dataset '{value.strip()}' is now spelled `{new}`")
+
+
 def main() -> None:
     """`plas [OVERRIDES]`: the overrides checked against the schema, then the Hydra app."""
     overrides = schema_overrides(sys.argv[1:])
     if overrides is not None:
         try:
+            check_old_spellings(overrides)
             check_overrides(overrides)
         except SettingError as e:
             fail("plas", str(e))
