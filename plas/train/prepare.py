@@ -30,7 +30,7 @@ class RunInputs:
 
     def _check_env(self, ds: DictConfig) -> None:
         try:
-            env = make_env(str(ds.env_id), ds.get("max_episode_steps"))
+            env = make_env(str(ds.env_id), ds.max_episode_steps)
         except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
             raise SettingError(f"setting 'dataset.env_id': cannot make env '{ds.env_id}' ({e})") from None
         obs_dim, act_dim, env_max_action = env_dims(env)

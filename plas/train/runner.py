@@ -26,7 +26,7 @@ def make_evaluator(cfg: DictConfig, inputs: RunInputs, device: torch.device) -> 
     if not inputs.evaluate:
         return None
     return Evaluator(str(cfg.dataset.env_id), int(cfg.eval.episodes), int(cfg.seed), device,
-                     cfg.dataset.get("max_episode_steps"))
+                     cfg.dataset.max_episode_steps)
 
 
 def evaluation_row(step: int, returns: np.ndarray, inputs: RunInputs, start: float) -> dict:
