@@ -65,7 +65,7 @@ def test_the_env_and_the_data_flatten_dict_observations_the_same_way(env_id):
     o_raw, _ = raw.reset(seed=4)
     o_flat, _ = flat.reset(seed=4)
     assert flat.observation_space.shape == o_flat.shape
-    if isinstance(raw.observation_space, gym.spaces.Dict):  # the data's path (plas.minari_source) on the same dict
+    if isinstance(raw.observation_space, gym.spaces.Dict):  # the data's path (plas.data.minari) on the same dict
         assert o_flat.dtype == np.float32
         batch = {k: (np.asarray(v)[None] if not isinstance(v, dict) else {kk: np.asarray(vv)[None] for kk, vv in v.items()})
                  for k, v in o_raw.items()}
