@@ -21,8 +21,13 @@ from plas.utils import atomic_torch_save, file_lock, resolve_path
 
 def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action: float) -> str:
     """What a trained CVAE depends on: the data, the CVAE settings, the seed (and the device type, since
-    CPU and CUDA runs draw different random numbers)."""
-    spec = {"data": fp, "cvae": OmegaConf.to_container(cfg.cvae, resolve=True), "seed": int(cfg.seed),
+    CPU and CUDA runs draw different random numbers). `cvae.impl` counts only when it is `reference` (its
+    results equal the fast path's to float rounding, not bit for bit), so the keys of CVAEs trained before the
+    setting existed, all by the fast path, are unchanged and their cache entries are still reused."""
+    settings = OmegaConf.to_container(cfg.cvae, resolve=True)
+    if settings.get("impl") == "fast":
+        del settings["impl"]
+    spec = {"data": fp, "cvae": settings, "seed": int(cfg.seed),
             "obs_dim": obs_dim, "action_dim": action_dim, "max_action": max_action}
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]
 
