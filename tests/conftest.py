@@ -10,14 +10,20 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from plas.algo import make_cvae_trainer, make_policy_trainer
-from plas.config import CVAEConfig, PerturbationConfig, PolicyConfig
+from plas.config import CVAEConfig, DatasetConfig, PerturbationConfig, PolicyConfig
 
 # The tests use tiny networks, for which one thread is fastest (and 2 cores are shared by the pytest run).
 torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def dataset_config(**values):
+    """A dataset config as a composed run has it (every key of the schema, its defaults), with these values."""
+    return OmegaConf.merge(OmegaConf.structured(DatasetConfig), values)
 
 
 def cvae_trainer(cvae, lr: float, kl_weight: float, precision: str = "fp32", impl: str = "fast"):

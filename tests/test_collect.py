@@ -15,6 +15,8 @@ from omegaconf import OmegaConf
 
 pytest.importorskip("stable_baselines3")
 
+from conftest import dataset_config, write_d4rl_file  # noqa: E402
+
 from plas.config import compose  # noqa: E402
 from plas.data.collect import recipe  # noqa: E402
 from plas.data.collect.recipe import CollectError, collect, load_config  # noqa: E402
@@ -226,15 +228,12 @@ def test_generate_for_a_dataset_of_another_env_fails_with_one_line(tmp_path):
 
 
 def test_concatenated_sources_keep_boundaries_and_lengths(tmp_path):
-    from conftest import write_d4rl_file
 
     a = write_d4rl_file(tmp_path / "a.hdf5", n=120, episode_len=40, seed=1)
     b = write_d4rl_file(tmp_path / "b.hdf5", n=90, episode_len=30, terminal_every=45, seed=2)
-    ds = OmegaConf.create({"name": "two", "env_id": None, "path": None, "d4rl_file": None,
-                           "transitions": "qlearning", "max_episode_steps": 1000, "obs_dim": None,
-                           "action_dim": None, "ref_min_score": None, "ref_max_score": None, "generate": None,
-                           "sources": [{"name": "a", "path": str(a), "d4rl_file": None},
-                                       {"name": "b", "path": str(b), "d4rl_file": None}]})
+    ds = dataset_config(name="two", max_episode_steps=1000,
+                        sources=[{"name": "a", "path": str(a), "d4rl_file": None},
+                                 {"name": "b", "path": str(b), "d4rl_file": None}])
     data, files = load_transitions(ds)
     ra, rb = read_hdf5(a), read_hdf5(b)
     na, nb = int((~ra["timeouts"][:-1]).sum()), int((~rb["timeouts"][:-1]).sum())
@@ -247,15 +246,12 @@ def test_concatenated_sources_keep_boundaries_and_lengths(tmp_path):
 
 
 def test_mismatched_dims_when_concatenating_fail_with_one_line(tmp_path):
-    from conftest import write_d4rl_file
 
     a = write_d4rl_file(tmp_path / "hopper.hdf5", n=60, obs_dim=11, act_dim=3)
     b = write_d4rl_file(tmp_path / "walker.hdf5", n=60, obs_dim=17, act_dim=6)
-    ds = OmegaConf.create({"name": "mixed", "env_id": None, "path": None, "d4rl_file": None,
-                           "transitions": "qlearning", "max_episode_steps": 1000, "obs_dim": None,
-                           "action_dim": None, "ref_min_score": None, "ref_max_score": None, "generate": None,
-                           "sources": [{"name": "hop", "path": str(a), "d4rl_file": None},
-                                       {"name": "walk", "path": str(b), "d4rl_file": None}]})
+    ds = dataset_config(name="mixed", max_episode_steps=1000,
+                        sources=[{"name": "hop", "path": str(a), "d4rl_file": None},
+                                 {"name": "walk", "path": str(b), "d4rl_file": None}])
     with pytest.raises(DatasetError) as err:
         load_transitions(ds)
     msg = str(err.value)

@@ -4,8 +4,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from conftest import write_d4rl_file
-from omegaconf import OmegaConf
+from conftest import dataset_config, write_d4rl_file
 
 from plas.data.batch import TensorBuffer
 from plas.data.d4rl import d4rl_file_name, locate, qlearning_transitions, read_hdf5, to_transitions
@@ -154,11 +153,9 @@ def test_locate_uses_d4rl_cache_and_subfolder(tmp_path, monkeypatch):
 
 
 def _ds(**kw):
-    base = dict(name="hopper-medium", env_id="Hopper-v5", path=None, d4rl_file=None, sources=None,
-                transitions="qlearning", max_episode_steps=1000, max_action=1.0, obs_dim=11, action_dim=3,
-                ref_min_score=None, ref_max_score=None, generate=None)
+    base = dict(name="hopper-medium", env_id="Hopper-v5", max_episode_steps=1000, obs_dim=11, action_dim=3)
     base.update(kw)
-    return OmegaConf.create(base)
+    return dataset_config(**base)
 
 
 def test_sources_are_concatenated_per_source(tmp_path):

@@ -109,7 +109,7 @@ def load(ds, src) -> Transitions:
     dataset = open_dataset(minari_id, name)
     where = f"Minari dataset '{minari_id}' ({dataset_dir(minari_id, name)})"
     space = dataset.observation_space
-    check_layout(name, minari_id, space, ds.get("env_id"))
+    check_layout(name, minari_id, space, ds.env_id)
     return episodes_to_transitions(dataset.iterate_episodes(), space, str(ds.transitions), where)
 
 

@@ -28,7 +28,7 @@ def reference_returns(ds: DictConfig, announce: bool = False) -> tuple[float, fl
     D4RL's by name; None when there are none (runs then report no normalised score)."""
     if ds.ref_min_score is not None:
         return float(ds.ref_min_score), float(ds.ref_max_score)
-    if ds.get("minari_id") and not ds.get("path"):  # the Minari dataset's metadata, else D4RL's by name
+    if ds.minari_id and not ds.path:  # the Minari dataset's metadata, else D4RL's by name
         found = minari.references(ds)
         if found is not None and announce:
             print(f"[plas] reference returns {found[0]} from the {found[1]}", flush=True)
@@ -69,13 +69,13 @@ def _fill(pattern: str, name: str) -> str:
 def _local_levels(ds: DictConfig) -> list[tuple[str, str]]:
     """(D4RL name, plas-collect level) of each file a local source reads, after checking that plas-collect
     makes it (one line naming the dataset and the source if not)."""
-    source, env, level = str(ds.source), ds.get("env"), ds.get("level")
+    source, env, level = str(ds.source), ds.env, ds.level
     what = f"{env}-{level}" if env and level else str(ds.name)
     refuse = f"dataset '{what}' has no source={source}: "
     envs = list(load_config().envs)
     if env not in envs:
         raise DatasetError(refuse + f"plas-collect makes the {', '.join(envs)} datasets only (docs/DATASETS.md)")
-    names = [str(s.name) for s in ds.sources] if ds.get("sources") else [f"{env}-{level}"]
+    names = [str(s.name) for s in ds.sources] if ds.sources else [f"{env}-{level}"]
     out = []
     for name in names:
         lvl = name[len(env) + 1:] if name.startswith(f"{env}-") else ""
@@ -103,32 +103,32 @@ def _local_file(ds: DictConfig, name: str, level: str, pattern: str) -> Path:
 
 def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
     """(name, file) for each source of the dataset, making a missing file first where `generate` says how."""
-    if ds.get("source") in LOCAL_SOURCES:
+    if ds.source in LOCAL_SOURCES:
         return _local_files(ds)
-    if ds.get("sources"):
-        if ds.get("path"):
+    if ds.sources:
+        if ds.path:
             raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both")
         return [_minari_dir(s) or (str(s.name), locate(_abs(s.get("path")), s.get("d4rl_file"), str(s.name)))
                 for s in ds.sources]
     if _minari_dir(ds):
         return [_minari_dir(ds)]
-    if ds.get("hdf5_mismatch"):  # an HDF5 whose observation layout is not the eval env's
+    if ds.hdf5_mismatch:  # an HDF5 whose observation layout is not the eval env's
         raise DatasetError(f"dataset '{ds.name}': HDF5 files are refused here: {ds.hdf5_mismatch}")
-    path = _abs(ds.get("path"))
-    if path and not Path(path).is_file() and ds.get("generate"):
+    path = _abs(ds.path)
+    if path and not Path(path).is_file() and ds.generate:
         generate(ds, Path(path))
-    return [(str(ds.name), locate(path, ds.get("d4rl_file"), str(ds.name)))]
+    return [(str(ds.name), locate(path, ds.d4rl_file, str(ds.name)))]
 
 
 def _local_files(ds: DictConfig) -> list[tuple[str, Path]]:
     """A local source's files: plas-collect's copy of the dataset, or of each of its sources (medium-expert-b),
     at the path pattern; an explicit path of a source (dataset.sources.N.path) is read as it is."""
     levels = _local_levels(ds)
-    pattern = _abs(ds.get("path"))
+    pattern = _abs(ds.path)
     if not pattern:
         raise DatasetError(f"dataset '{ds.name}': source={ds.source} needs dataset.path (conf/source/"
                            f"{ds.source}.yaml sets it)")
-    if ds.get("sources"):
+    if ds.sources:
         if "{name}" not in pattern:
             raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both (or "
                                "a dataset.path pattern with {name}, filled in with each source's name)")
@@ -150,7 +150,7 @@ def _minari_dir(src: DictConfig) -> tuple[str, Path] | None:
 
 def generate(ds: DictConfig, path: Path) -> None:
     gen = ds.generate
-    if gen.get("collect") is not None:  # D4RL's recipe with a SAC behaviour agent (plas-collect's settings)
+    if gen.collect is not None:  # D4RL's recipe with a SAC behaviour agent (plas-collect's settings)
         collect_for_dataset(ds, path)
         return
     if gen.level != "random":
@@ -167,13 +167,13 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
     """All sources, read with the configured semantics and concatenated (each source handled on its own, so
     no transition ever spans two sources). Returns the transitions and the files read."""
     parts, files = [], []
-    for (name, path), src in zip(source_files(ds), ds.get("sources") or [ds], strict=True):
+    for (name, path), src in zip(source_files(ds), ds.sources or [ds], strict=True):
         if _minari_dir(src):
             parts.append(minari.load(ds, src))
         else:
             raw = read_hdf5(path)
             check_env(ds, name, path)
-            parts.append(to_transitions(raw, str(ds.transitions), ds.get("max_episode_steps"), str(path)))
+            parts.append(to_transitions(raw, str(ds.transitions), ds.max_episode_steps, str(path)))
         files.append(str(path))
         if parts[0].obs_dim != parts[-1].obs_dim or parts[0].action_dim != parts[-1].action_dim:
             raise DatasetError(f"dataset '{ds.name}': source '{name}' ({path}) has obs/action dims "
@@ -205,7 +205,7 @@ def file_metadata(path: Path) -> dict:
 def check_env(ds: DictConfig, name: str, path: Path) -> None:
     """A file that names the env it was collected in must match dataset.env_id (one clear line if not)."""
     made_in = file_metadata(path).get("env_id")
-    if ds.get("env_id") and made_in and str(made_in) != str(ds.env_id):
+    if ds.env_id and made_in and str(made_in) != str(ds.env_id):
         raise DatasetError(f"dataset '{ds.name}': source '{name}' ({path}) was collected in {made_in}, but "
                            f"dataset.env_id is {ds.env_id}")
 

@@ -282,13 +282,13 @@ def collect_for_dataset(ds: DictConfig, path: Path) -> Path:
                            "'.[collect]')")
     gen = ds.generate
     settings = OmegaConf.to_container(gen.collect, resolve=True)
-    settings.update(level=str(gen.level), seed=int(gen.get("seed", 0)), out=str(path))
+    settings.update(level=str(gen.level), seed=int(gen.seed), out=str(path))
     settings.setdefault("work_dir", str(Path(path).parent / "collect"))
     cfg = load_config(settings)
     if str(cfg.env) not in cfg.envs:
         raise DatasetError(f"dataset '{ds.name}': dataset.generate.collect.env '{cfg.env}' is not one of "
                            f"{', '.join(cfg.envs)}")
-    if ds.get("env_id") and str(cfg.envs[str(cfg.env)].env_id) != str(ds.env_id):
+    if ds.env_id and str(cfg.envs[str(cfg.env)].env_id) != str(ds.env_id):
         raise DatasetError(f"dataset '{ds.name}': dataset.generate.collect.env '{cfg.env}' is "
                            f"{cfg.envs[str(cfg.env)].env_id}, but dataset.env_id is {ds.env_id}")
     print(f"[plas] dataset {ds.name}: {path} is missing; making it with plas-collect's recipe "
