@@ -22,13 +22,10 @@ def _minari():
     return minari
 
 
-def datasets_root() -> Path:
-    return minari_datasets_root()
-
 
 def dataset_dir(minari_id: str, name: str) -> Path:
     """The local folder of a Minari dataset; a missing one is one line naming the id and where it was looked for."""
-    path = datasets_root() / minari_id
+    path = minari_datasets_root() / minari_id
     if not (path / "data").is_dir():
         raise DatasetError(
             f"dataset '{name}': Minari dataset '{minari_id}' not found at {path} (plas never downloads: run "
@@ -115,7 +112,7 @@ def load(ds, src) -> Transitions:
 
 def metadata_references(minari_id: str) -> tuple[float, float] | None:
     """(ref_min_score, ref_max_score) from a local dataset's metadata, or None when it carries none."""
-    path = datasets_root() / minari_id
+    path = minari_datasets_root() / minari_id
     if not (path / "data").is_dir():
         return None
     meta = _minari().load_dataset(minari_id, download=False).storage.metadata
