@@ -17,6 +17,8 @@ meant for a near miss.
 from __future__ import annotations
 
 import difflib
+import hashlib
+import json
 import re
 import types
 import typing
@@ -604,6 +606,35 @@ def composition_error(e: BaseException) -> str:
         if first and first not in parts:
             parts.append(first.rstrip("."))
     return ": ".join(parts) or type(e).__name__
+
+
+# Keys that do not change a run's results: where files go, how often the log and checkpoints are written, which
+# of two implementations that agree to float rounding runs, and the hardware. The seed is recorded beside the
+# digest (runs that differ only in it are seeds of one configuration). The data's location is not a setting
+# of the result either: its content is, through the data fingerprint recorded beside the digest.
+NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "cvae_cache_dir", "data_dir",
+                 "cvae.impl", "policy.impl", "dataset.path", "dataset.sources.path", "hydra", "sweep")
+
+
+def _drop(tree: Any, parts: list[str]) -> None:
+    """Delete the key `parts` from a container tree; a list on the way applies it to each item."""
+    for node in tree if isinstance(tree, list) else [tree]:
+        if isinstance(node, dict) and parts[0] in node:
+            if len(parts) > 1:
+                _drop(node[parts[0]], parts[1:])
+            else:
+                del node[parts[0]]
+
+
+def settings_digest(cfg: DictConfig, exclude: Sequence[str] = ()) -> str:
+    """A short hash of every setting that changes a run's results (all but NOT_IN_DIGEST and `exclude`):
+    runs with the same digest differ only in their seed. A sweep's directory names hash the settings its jobs
+    share by passing the swept keys as `exclude`."""
+    tree = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
+    for key in (*NOT_IN_DIGEST, *exclude):
+        _drop(tree, key.split("."))
+    text = json.dumps(tree, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def describe() -> str:

@@ -123,6 +123,19 @@ class LatentPolicy(nn.Module):
         return final, decoded, z
 
 
+class DecoderPolicy(nn.Module):
+    """The decoder alone at the prior's mean, s -> decode(s, z = 0): the policy PLAS starts from (a latent actor
+    whose output is 0), and a behaviour-cloning baseline of the CVAE."""
+
+    def __init__(self, decoder: CVAE):
+        super().__init__()
+        self.decoder = decoder
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        z = state.new_zeros(state.shape[0], self.decoder.latent_dim)
+        return self.decoder.decode(state, z)
+
+
 class TwinCritic(nn.Module):
     """Two Q-networks Q1, Q2(s, a) held as one ensemble: every layer's weights are stacked (2, out, in), so
     both heads run as one batched matmul (torch.baddbmm) instead of two chains of small kernels.

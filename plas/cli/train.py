@@ -54,13 +54,29 @@ def task(cfg: DictConfig, on_eval=None) -> dict:
         if hc.mode == RunMode.MULTIRUN:
             raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
         fail("plas", str(e))
-    score = summary.get("final_normalized_score")
-    print(f"[plas] {summary['status']}: dataset {summary['dataset']}, final return {summary['final_return']}, "
-          f"normalized score {score if score is None else round(score, 2)}; results in {run_dir}", flush=True)
+    print(f"[plas] {summary['status']}: dataset {summary['dataset']}; results in {run_dir}", flush=True)
+    for line in end_lines(summary, cfg):
+        print(f"[plas]   {line}", flush=True)
+    return summary
+
+
+def end_lines(summary: dict, cfg: DictConfig) -> list[str]:
+    """The policy, the decoder baseline and the data's behaviour side by side: return (normalised score)."""
+    def cell(ret, score) -> str:
+        return "-" if ret is None else f"{ret:.1f}" + ("" if score is None else f" ({score:.1f})")
+
+    k = summary.get("last_k")
+    lines = [f"policy, final evaluation:     {cell(summary.get('final_return'), summary.get('final_normalized_score'))}"]
+    if summary.get("last_k_return") is not None and k and k > 1:
+        lines.append(f"policy, mean of last {k:<2} evals: "
+                     f"{cell(summary['last_k_return'], summary.get('last_k_normalized_score'))}")
+    base = summary.get("decoder_baseline")
+    if base:
+        lines.append(f"decoder baseline (z = 0):     {cell(base['return_mean'], base['normalized_score'])}")
     # the data's own level, from the files' metadata, to compare with
     if line := behaviour_line(cfg.dataset, summary.get("dataset_files") or []):
-        print(f"[plas] {line}", flush=True)
-    return summary
+        lines.append(line)
+    return lines
 
 
 class _Composing:

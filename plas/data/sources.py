@@ -210,19 +210,30 @@ def check_env(ds: DictConfig, name: str, path: Path) -> None:
                            f"dataset.env_id is {ds.env_id}")
 
 
-def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
-    """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry none)."""
+def behaviour_returns(ds: DictConfig, files: list[str]) -> dict | None:
+    """The data's behaviour return per file, from the files' metadata (plas-collect and the generated files
+    record it): {"returns": [...], "normalized_scores": [...] or None}; None when a file carries none."""
     try:
         values = [file_metadata(Path(f)).get("behaviour_return_mean") for f in files]
     except OSError:
         return None
     values = [float(v) for v in values if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)]
-    if len(values) != len(files) or not values:
+    if len(values) != len(files) or not values or not all(np.isfinite(values)):
         return None
     ref = reference_returns(ds)
+    scores = [100.0 * (v - ref[0]) / (ref[1] - ref[0]) for v in values] if ref else None
+    return {"returns": values, "normalized_scores": scores}
+
+
+def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
+    """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry none)."""
+    found = behaviour_returns(ds, files)
+    if found is None:
+        return None
+    values = found["returns"]
     rets = ", ".join(f"{v:.1f}" for v in values)
-    score = f" (normalised {', '.join(f'{100.0 * (v - ref[0]) / (ref[1] - ref[0]):.1f}' for v in values)})" \
-        if ref else ""
+    score = f" (normalised {', '.join(f'{s:.1f}' for s in found['normalized_scores'])})" \
+        if found["normalized_scores"] else ""
     what = "behaviour return of the data" if len(values) == 1 else "behaviour returns of the sources"
     return f"{what} {rets}{score}"
 

@@ -94,12 +94,14 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
     c0, device = cfgs[0], runs[0].device
     buffer = TensorBuffer.from_transitions(inputs.data, device=device, seed=int(c0.seed))
     cvaes, keys, reused, trainers, generators = {}, [], [], [], []
-    for r, cfg in zip(runs, cfgs, strict=True):
+    evaluators = [make_evaluator(c, inputs, device) for c in cfgs]
+    for r, cfg, evaluator in zip(runs, cfgs, evaluators, strict=True):
         seed = int(cfg.seed)
         set_seed(seed)  # what a separate run's execute() does before its CVAE phase
         buffer.generator.manual_seed(seed)
         cvae, was_reused, key = r.cvae_phase(buffer)
         cvae = cvaes.setdefault(key, cvae)  # members with the same CVAE key share one decoder in memory
+        r.evaluate_baseline(cvae, key, evaluator)
         keys.append(key)
         reused.append(was_reused)
         set_seed(seed + 1)
@@ -107,7 +109,6 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
                                           cfg.perturbation))
         generators.append(torch.Generator(device=device).manual_seed(seed + 1))
     batched = BatchedPolicyTrainer(trainers)
-    evaluators = [make_evaluator(c, inputs, device) for c in cfgs]
     steps, batch_size = int(c0.policy.steps), int(c0.policy.batch_size)
     evals: list[list[dict]] = [[] for _ in runs]
     status, errors, done = ["running"] * len(runs), [None] * len(runs), [0] * len(runs)

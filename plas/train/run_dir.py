@@ -14,7 +14,8 @@ SUMMARY = "summary.json"
 EVALS = "eval.csv"
 TRAIN_LOG = "train_log.jsonl"
 CHECKPOINTS = "checkpoints"
-OUR_FILES = (SUMMARY, EVALS, TRAIN_LOG, CHECKPOINTS)  # what a run writes itself (beside Hydra's .hydra/)
+BASELINE = "decoder_baseline.json"
+OUR_FILES = (SUMMARY, EVALS, TRAIN_LOG, CHECKPOINTS, BASELINE)  # what a run writes itself (beside Hydra's .hydra/)
 
 
 class RunDirectory:
@@ -48,6 +49,9 @@ class RunDirectory:
                 ",".join("" if r[c] is None else repr(r[c]) for c in EVAL_COLUMNS) + "\n" for r in rows)
             f.write(text.encode())
         atomic_write_bytes(self.path / EVALS, write)
+
+    def write_baseline(self, baseline: dict) -> None:
+        atomic_write_json(baseline, self.path / BASELINE)
 
     def write_summary(self, summary: dict) -> None:
         atomic_write_json(summary, self.path / SUMMARY)

@@ -13,11 +13,15 @@ from omegaconf import DictConfig
 from plas.algo import make_policy_trainer
 from plas.algo.networks import CVAE
 from plas.algo.plas import PolicyTrainer
+from plas.config import settings_digest
 from plas.data.batch import TensorBuffer
+from plas.data.sources import behaviour_returns
 from plas.envs.evaluator import Evaluator
+from plas.train.baseline import decoder_baseline
 from plas.train.cvae_cache import cvae_phase
 from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
 from plas.train.prepare import RunInputs
+from plas.train.provenance import now, provenance
 from plas.train.run_dir import RunDirectory, already_completed
 from plas.utils import atomic_torch_save, flush_denormals, resolve_device, set_seed
 
@@ -50,6 +54,10 @@ class Run:
         self.dir = RunDirectory(run_dir)
         self.device = resolve_device(str(cfg.device))
         self.start = time.time()
+        self.digest = settings_digest(cfg)
+        self.provenance = provenance(self.device, now())
+        self.baseline: dict | None = None  # the decoder's evaluation at z = 0, once the CVAE is there
+        self.behaviour = behaviour_returns(cfg.dataset, inputs.files)
 
     def log_losses(self, phase: str):
         """The loop's on_log for this run: floats, the divergence check, a train_log.jsonl row."""
@@ -68,6 +76,7 @@ class Run:
         norm = [e["normalized_score"] for e in evals[-k:] if e["normalized_score"] is not None]
         rets = [e["return_mean"] for e in evals[-k:]]
         out = {
+            "settings_digest": self.digest, "data_fingerprint": self.inputs.fingerprint,
             "dataset": str(cfg.dataset.name), "env_id": cfg.dataset.env_id, "seed": int(cfg.seed),
             "max_latent_action": float(cfg.policy.max_latent_action),
             "epsilon": float(cfg.perturbation.epsilon), "status": status,
@@ -78,7 +87,9 @@ class Run:
             "cvae_reused": cvae_reused, "cvae_key": cvae_key, "policy_steps_done": policy_step,
             "policy_steps": int(cfg.policy.steps), "cvae_steps": int(cfg.cvae.steps),
             "transitions": len(self.inputs.data), "dataset_files": self.inputs.files,
+            "decoder_baseline": self.baseline, "data_behaviour": self.behaviour,
             "wall_seconds": round(time.time() - self.start, 3), "device": str(self.device), "error": error,
+            "provenance": {**self.provenance, "ended_at": None if status == "running" else now()},
         }
         self.dir.write_summary(out)
         return out
@@ -86,7 +97,18 @@ class Run:
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
         return cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
 
-    def policy_phase(self, cvae: CVAE, buffer: TensorBuffer, evals: list[dict]) -> int:
+    def evaluate_baseline(self, cvae: CVAE, key: str, evaluator: Evaluator | None) -> None:
+        """The decoder at z = 0 with the policy's evaluation episodes (reused with a reused CVAE)."""
+        if evaluator is None:
+            return
+        self.baseline = decoder_baseline(self.cfg, cvae, key, evaluator, self.inputs.normalize)
+        self.dir.write_baseline(self.baseline)
+        score = self.baseline["normalized_score"]
+        print(f"[plas] decoder baseline (z = 0): return {self.baseline['return_mean']:.1f}"
+              + (f" (normalised {score:.1f})" if score is not None else "")
+              + (" (cached with the CVAE)" if self.baseline["reused"] else ""), flush=True)
+
+    def policy_phase(self, cvae: CVAE, buffer: TensorBuffer, evals: list[dict], evaluator: Evaluator | None) -> int:
         cfg, d = self.cfg, self.inputs.data
         trainer = make_policy_trainer(cvae, d.obs_dim, d.action_dim, cfg.policy, cfg.perturbation)
         step, steps = 0, int(cfg.policy.steps)
@@ -99,7 +121,6 @@ class Run:
             evals[:] = state["evals"]
             self.dir.truncate_log("policy", step)
             print(f"[plas] policy phase: resuming from step {step} ({self.dir.checkpoint_path})", flush=True)
-        evaluator = make_evaluator(cfg, self.inputs, self.device)
 
         def save(s: int) -> None:
             atomic_torch_save(policy_checkpoint(trainer, s, evals, buffer.generator), self.dir.checkpoint_path)
@@ -116,13 +137,9 @@ class Run:
             return f"eval={row['return_mean']:.1f}" + (f" ({score:.1f})" if score is not None else "")
 
         batch_size = int(cfg.policy.batch_size)
-        try:
-            train_loop("policy", lambda: trainer.update(buffer.sample(batch_size)), steps=steps, start_step=step,
-                       log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
-                       on_log=self.log_losses("policy"), save=save, on_step=evaluate)
-        finally:  # trials may run one after another in one process: free the envs
-            if evaluator is not None:
-                evaluator.close()
+        train_loop("policy", lambda: trainer.update(buffer.sample(batch_size)), steps=steps, start_step=step,
+                   log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
+                   on_log=self.log_losses("policy"), save=save, on_step=evaluate)
         save(steps)
         torch.save(trainer.policy.state_dict(), self.dir.final_policy_path)
         return steps
@@ -137,11 +154,13 @@ class Run:
         print(f"[plas] dataset {cfg.dataset.name}: {len(buffer)} transitions from {', '.join(self.inputs.files)} "
               f"on {self.device}", flush=True)
         cvae_reused, key, step = None, None, 0
+        evaluator = make_evaluator(cfg, self.inputs, self.device)
         try:
             cvae, cvae_reused, key = self.cvae_phase(buffer)
+            self.evaluate_baseline(cvae, key, evaluator)
             set_seed(int(cfg.seed) + 1)  # the policy phase's randomness does not depend on the CVAE's origin
             buffer.generator.manual_seed(int(cfg.seed) + 1)
-            step = self.policy_phase(cvae, buffer, evals)
+            step = self.policy_phase(cvae, buffer, evals, evaluator)
         except Diverged as e:
             print(f"[plas] {e}", flush=True)
             return self.summary("diverged", evals, cvae_reused, step, str(e), key)
@@ -151,6 +170,9 @@ class Run:
         except BaseException as e:
             self.summary("failed", evals, cvae_reused, step, f"{type(e).__name__}: {e}", key)
             raise
+        finally:  # trials may run one after another in one process: free the envs
+            if evaluator is not None:
+                evaluator.close()
         return self.summary("completed", evals, cvae_reused, step, None, key)
 
 
