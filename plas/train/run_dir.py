@@ -68,6 +68,16 @@ def read_summary(run_dir: Path) -> dict | None:
     return summary if isinstance(summary, dict) else None
 
 
+def configuration(summary: dict) -> str | None:
+    """The identity of a run's configuration: its settings digest and its data's fingerprint
+    ('<settings_digest>/<data_fingerprint>'). Runs with the same one differ only in their seed; runs with
+    different ones are never pooled. None for a summary without them (made before runs recorded their identity)."""
+    digest, data = summary.get("settings_digest"), summary.get("data_fingerprint")
+    if not isinstance(digest, str) or not isinstance(data, str) or not digest or not data:
+        return None
+    return f"{digest}/{data}"
+
+
 def already_completed(run_dir: Path) -> dict | None:
     """The summary of a run directory whose run completed (it is then skipped), else None."""
     summary = read_summary(run_dir) if (Path(run_dir) / SUMMARY).is_file() else None
