@@ -128,3 +128,24 @@ def test_cli_refuses_members_differing_in_other_settings_with_one_line(tmp_path,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "may differ only" in err and "cvae.lr" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_cli_rerun_trains_only_the_members_not_completed(tmp_path, monkeypatch, capsys):
+    from plas.cli.batched import main
+
+    monkeypatch.setenv("PLAS_CVAE_CACHE", str(tmp_path / "cache"))
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    argv = ["--members", "policy.max_latent_action=1,2", "--out", str(tmp_path / "out"), "experiment=debug",
+            "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1"]
+    main(argv)
+    first = [json.loads((tmp_path / "out" / str(k) / "summary.json").read_text()) for k in range(2)]
+    assert [s["status"] for s in first] == ["completed", "completed"]
+    (tmp_path / "out" / "1" / "summary.json").unlink()
+    capsys.readouterr()
+    main(argv)
+    out = capsys.readouterr().out
+    assert f"{tmp_path / 'out' / '0'} already completed; skipping" in out
+    assert "batched policy phase: 1 members" in out  # only member 1 is trained again
+    again = [json.loads((tmp_path / "out" / str(k) / "summary.json").read_text()) for k in range(2)]
+    assert again[0] == first[0]
+    assert again[1]["final_return"] == first[1]["final_return"]  # the same run again: same numbers

@@ -14,6 +14,7 @@ from plas.cli import fail
 from plas.config import SettingError, check_overrides
 from plas.data.transitions import DatasetError
 from plas.train.batched import VARYING, compose_members, run_batched
+from plas.train.run_dir import already_completed
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -38,10 +39,16 @@ def main(argv: list[str] | None = None) -> None:
         raise
     out = Path(args.out)
     dirs = [out / str(k) for k in range(len(cfgs))]
+    done = {k: s for k, d in enumerate(dirs) if (s := already_completed(d)) is not None}
+    for k in done:  # like `plas` and the sweeps: rerunning the command trains only what is not done
+        print(f"[plas] {dirs[k]} already completed; skipping (delete its summary.json to run it again)", flush=True)
+    todo = [k for k in range(len(cfgs)) if k not in done]
     try:
-        summaries = run_batched(cfgs, dirs, [args.overrides + m for m in members])
+        trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
+                              [args.overrides + members[k] for k in todo]) if todo else []
     except (SettingError, DatasetError) as e:
         fail("plas-batched", str(e))
+    summaries = [done[k] if k in done else trained[todo.index(k)] for k in range(len(cfgs))]
     for d, m, s in zip(dirs, members, summaries, strict=True):
         score = s.get("final_normalized_score")
         print(f"[plas] {' '.join(m)}: {s['status']}, final return {s['final_return']}, normalized score "
