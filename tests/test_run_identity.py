@@ -1,0 +1,96 @@
+"""Run identity and provenance (settings digest, data fingerprint, CVAE key, code and packages) and the decoder
+baseline that every run records in summary.json."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+from conftest import PLAS, REPO, write_d4rl_file
+
+from plas.algo.networks import CVAE, DecoderPolicy
+from plas.config import compose, settings_digest
+from plas.train.run_dir import configuration
+
+
+def digest(*overrides):
+    return settings_digest(compose(["dataset=hopper-medium", *overrides]))
+
+
+def test_digest_ignores_the_seed_and_output_only_settings():
+    base = digest()
+    for same in ("seed=3", "log.every=7", "checkpoint.every=9", "cvae_cache_dir=/x", "data_dir=/y",
+                 "dataset.path=/z.hdf5", "device=cpu", "flush_denormals=false", "policy.impl=reference",
+                 "cvae.impl=reference"):
+        assert digest(same) == base, same
+
+
+def test_digest_changes_with_every_setting_of_the_result():
+    base = digest()
+    changed = ["policy.steps=50", "cvae.steps=50", "policy.max_latent_action=0.5", "perturbation.epsilon=0.05",
+               "eval.episodes=3", "policy.lmbda=0.75", "network=small", "experiment=debug", "cvae.lr=0.001"]
+    digests = {digest(c) for c in changed}
+    assert base not in digests and len(digests) == len(changed)
+    assert settings_digest(compose(["dataset=hopper-medium-replay"])) != base
+
+
+def test_digest_can_leave_out_a_sweeps_axes():
+    a = compose(["dataset=hopper-medium", "seed=0", "policy.max_latent_action=1"])
+    b = compose(["dataset=hopper-medium", "seed=2", "policy.max_latent_action=3"])
+    assert settings_digest(a) != settings_digest(b)
+    assert settings_digest(a, ["policy.max_latent_action"]) == settings_digest(b, ["policy.max_latent_action"])
+
+
+def test_decoder_policy_is_the_decoder_at_the_prior_mean():
+    torch.manual_seed(0)
+    cvae = CVAE(4, 2, 3, [8, 8], max_action=1.5)
+    s = torch.randn(5, 4)
+    expected = cvae.decode(s, torch.zeros(5, 3))
+    assert torch.equal(DecoderPolicy(cvae)(s), expected)
+    assert expected.abs().max() <= 1.5
+
+
+def test_configuration_needs_both_identity_fields():
+    assert configuration({"settings_digest": "a", "data_fingerprint": "b"}) == "a/b"
+    assert configuration({"settings_digest": "a"}) is None
+    assert configuration({"settings_digest": 3, "data_fingerprint": "b"}) is None
+
+
+def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, plas_env):
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2"]
+
+    def run(name, *extra):
+        proc = subprocess.run(PLAS + common + list(extra) + [f"hydra.run.dir={tmp_path / name}"], env=plas_env,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return proc.stdout, json.loads((tmp_path / name / "summary.json").read_text())
+
+    out, s = run("a")
+    assert s["settings_digest"] == settings_digest(compose(common)) and len(s["data_fingerprint"]) == 32
+    assert s["seed"] == 0 and len(s["cvae_key"]) == 20
+    p = s["provenance"]
+    head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:
+        assert p["git_commit"] == head.stdout.strip() and isinstance(p["git_dirty"], bool)
+    assert p["command"][1:] == [*common, f"hydra.run.dir={tmp_path / 'a'}"]
+    assert p["packages"]["torch"] == torch.__version__ and p["packages"]["numpy"] == np.__version__
+    assert set(p["packages"]) >= {"plas", "gymnasium", "mujoco", "hydra-core", "optuna"}
+    assert p["host"] and p["device"].startswith("cpu") and p["started_at"] <= p["ended_at"]
+
+    base = s["decoder_baseline"]
+    assert base["episodes"] == 2 and len(base["returns"]) == 2 and base["reused"] is False
+    assert base["return_mean"] == pytest.approx(np.mean(base["returns"]))
+    lo, hi = -20.272305, 3234.3
+    assert base["normalized_score"] == pytest.approx(100 * (base["return_mean"] - lo) / (hi - lo))
+    assert json.loads((tmp_path / "a" / "decoder_baseline.json").read_text()) == base
+    assert "decoder baseline (z = 0):" in out and "policy, final evaluation:" in out
+
+    # Another seed: another identity; the same settings and data: the same configuration.
+    _, s2 = run("b", "seed=1")
+    assert configuration(s2) == configuration(s) and s2["cvae_key"] != s["cvae_key"]
+    # A run reusing the CVAE reuses its evaluation: the same numbers, not evaluated again.
+    out3, s3 = run("c", "policy.max_latent_action=0.5")
+    assert s3["cvae_reused"] is True and s3["settings_digest"] != s["settings_digest"]
+    assert s3["decoder_baseline"] == {**base, "reused": True} and "cached with the CVAE" in out3
