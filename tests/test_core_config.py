@@ -116,6 +116,13 @@ def test_robot_experiment_matches_appendix():
     assert cfg.dataset.env_id is None
 
 
+def test_original_code_preset_changes_only_what_the_code_ran_differently():
+    paper, code = cfg_for("dataset=hopper-medium"), cfg_for("dataset=hopper-medium", "experiment=original-code")
+    assert paper.policy.lmbda == 1.0 and code.policy.lmbda == 0.75 and code.eval.every == 1000
+    code.policy.lmbda, code.eval.every = paper.policy.lmbda, paper.eval.every
+    assert code == paper
+
+
 RANGE_ERRORS = [
     ("policy.max_latent_action=0", "policy.max_latent_action"),
     ("policy.max_latent_action=-1", "policy.max_latent_action"),
