@@ -25,6 +25,34 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  help:   # `plas --help`
+    app_name: plas
+    template: |-
+      plas: train PLAS (a CVAE of the behaviour policy, then a deterministic policy in its latent space, with an
+      optional perturbation layer) on a D4RL-style dataset; one run, or a sweep with -m.
+
+        plas experiment=quickstart                       the main job: small, nothing downloaded (a few minutes)
+        plas dataset=hopper-medium-replay seed=1         one run at the paper's settings for that dataset
+        plas -m +sweep=figure6 hydra/launcher=list       list a sweep's jobs (-m runs them; docs/SWEEPS.md)
+        plas dataset=hopper-medium --cfg job             print the composed settings and stop
+
+      == Groups (group=option) ==
+      $APP_CONFIG_GROUPS
+
+      == Main settings (key=value; `python -m plas.config` lists every key with its doc line) ==
+        seed, device (auto|cpu|cuda), cvae.steps, policy.steps, policy.max_latent_action,
+        perturbation.epsilon, eval.every, eval.episodes, dataset.path, dataset.source (d4rl|local|local-small),
+        cvae_cache_dir ($$PLAS_CVAE_CACHE), data_dir ($$PLAS_DATA_DIR)
+
+      == Other commands (each has --help) ==
+        plas-batched   several runs differing in seed / max latent action / epsilon, trained as one batched model
+        plas-sweep     list a sweep, price it, summarise its results (summary, list, cost)
+        plas-collect   make a D4RL-style dataset with D4RL's recipe (SAC, then medium / medium-replay / expert)
+        plas-analysis  the appendix's tables and figures from run directories (= python -m analysis)
+        plas-bench     benchmarks (BENCHMARKS.md)
+
+      Tab completion: eval "$$(plas -sc install=bash)"   (zsh: install=zsh; fish: install=fish)
+      Hydra's own options: plas --hydra-help
   callbacks:
     composed:   # until the run starts, Hydra's errors are reported by `plas` in one line (plas/cli/train.py)
       _target_: plas.cli.train.ComposingDone

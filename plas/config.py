@@ -483,6 +483,9 @@ def _parse(text: str) -> Override:
         reason = next((line for line in lines if not line.startswith(("Error parsing override", "See "))),
                       "not an override")
         reason = re.sub(r" expecting \{[^}]*\}", "", reason)  # not the grammar's list of every token
+        key, _, value = text.partition("=")
+        if "~" in value:  # Hydra's grammar takes no bare ~; quoted, the path setting expands it
+            reason = f"~ must be quoted: '{key}=\"{value}\"' (or write $HOME/...)"
         raise SettingError(f"cannot parse override '{text}': {reason}") from None
 
 

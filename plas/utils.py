@@ -18,11 +18,12 @@ from hydra.utils import to_absolute_path
 
 def resolve_path(path) -> Path:
     """A path from the settings: relative ones are taken from the directory the command was launched in (Hydra's
-    original cwd inside an app, the current directory elsewhere)."""
+    original cwd inside an app, the current directory elsewhere); `~` and `~user` are expanded first."""
+    path = Path(str(path)).expanduser()
     try:
         return Path(to_absolute_path(str(path)))
     except ValueError:  # outside a Hydra app (tests, scripts)
-        return Path(str(path)).expanduser().resolve()
+        return path.resolve()
 
 
 def set_seed(seed: int) -> None:

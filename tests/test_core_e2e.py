@@ -139,3 +139,31 @@ def test_reference_and_fast_implementations_give_the_same_run(tmp_path, plas_env
     assert [r["step"] for r in evals_f] == [r["step"] for r in evals_r]
     for a, b in zip(evals_f, evals_r, strict=True):
         assert float(a["return_mean"]) == pytest.approx(float(b["return_mean"]), rel=1e-3, abs=1e-3)
+
+
+def test_help_lists_the_groups_the_main_settings_and_every_command(plas_env):
+    import tomllib
+
+    out = subprocess.run(PLAS + ["--help"], env=plas_env, capture_output=True, text=True, timeout=60).stdout
+    assert "experiment: debug, original-code, quickstart, robot" in out and "sweep: figure6" in out
+    assert "policy.max_latent_action" in out and "plas -sc install=bash" in out
+    scripts = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())["project"]["scripts"]
+    for name in scripts:
+        assert f"  {name} " in out or name == "plas", name
+
+
+def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env):
+    home = tmp_path / "home"
+    data = write_d4rl_file(home / "data" / "hopper_tiny.hdf5", n=400, episode_len=100)
+    env = {**plas_env, "HOME": str(home)}
+    run = tmp_path / "run"
+    bare = run_plas(["experiment=debug", "dataset=hopper-medium", "dataset.path=~/data/hopper_tiny.hdf5"], env,
+                    check=False)
+    assert bare.returncode == 2 and bare.stderr.strip().splitlines() == [
+        "plas: error: cannot parse override 'dataset.path=~/data/hopper_tiny.hdf5': ~ must be quoted: "
+        "'dataset.path=\"~/data/hopper_tiny.hdf5\"' (or write $HOME/...)"]
+    run_plas(["experiment=debug", "dataset=hopper-medium", 'dataset.path="~/data/hopper_tiny.hdf5"',
+              "eval.episodes=0", 'cvae_cache_dir="~/cache"', f"hydra.run.dir={run}"], env)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["dataset_files"] == [str(data)]
+    assert list((home / "cache").glob("cvae-*.pt"))
