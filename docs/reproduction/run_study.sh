@@ -22,8 +22,10 @@ figure7() {  # epsilon at medium-replay's max latent action (0.5); epsilon 0 is 
     plas -m +sweep=figure7 dataset=hopper-medium-replay source=local perturbation=eps0.05,eps0.2,eps0.5 \
         hydra.sweep.dir="$OUT/figure7" "${STEPS[@]}"
 }
-tables() {  # Latent and Latent+P (epsilon 0.05) on one dataset
-    plas -m +sweep=tables2-3 dataset="$1" source=local-small hydra.sweep.dir="$OUT/tables" "${STEPS[@]}"
+tables() {  # Latent and Latent+P (epsilon 0.05) on one dataset; seeds 0 and 1 (TABLE_SEEDS=0,1,2 for all 3:
+            # on the shared 2 cores of the study's session the third seed's paper-size CVAEs did not fit)
+    plas -m +sweep=tables2-3 dataset="$1" source=local-small seed="${TABLE_SEEDS:-0,1}" \
+        hydra.sweep.dir="$OUT/tables" "${STEPS[@]}"
 }
 tables-medium() { tables hopper-medium; }
 tables-medium-expert() { tables hopper-medium-expert-b; }
