@@ -11,8 +11,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pandas.util._decorators as pandas_decorators
+from matplotlib.lines import Line2D
 
-from analysis.common import choose_configs, included_frame, plt, save_figure, write_table
+from analysis.common import (
+    NothingUsable,
+    choose_configs,
+    included_frame,
+    panel_grid,
+    save_figure,
+    write_table,
+)
 from analysis.runs import RunRecord
 
 
@@ -67,12 +75,19 @@ def score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str], 
     return mats, tasks, n, notes
 
 
-def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, confidence: float) -> str:
+def _chosen(df: pd.DataFrame, tasks: list[str]) -> str:
+    """Which configuration each task and setting contributes (the tables' choice), by id and seed count."""
+    d = df[df.task.isin(tasks)]
+    counts = d.groupby(["task", "setting", "config_id"]).seed.nunique().sort_index()
+    return "; ".join(f"{t} {s}: {c} ({k} seeds)" for (t, s, c), k in counts.items())
+
+
+def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, confidence: float, dpi: int) -> str:
     df = choose_configs(included_frame(runs), "best")
     mats, tasks, n, notes = score_matrices(df)
     if not mats:
-        return "\n".join(["aggregate: no task has completed runs of both Latent and Latent+P: nothing to do"]
-                         + [f"  {x}" for x in notes])
+        raise NothingUsable("no task has counted runs of both Latent and Latent+P"
+                            + (f" ({'; '.join(notes)})" if notes else ""))
     library, metrics = _import_rliable()
     # rliable's bootstraps draw from numpy's global generator; seed it so the intervals are reproducible.
     np.random.seed(seed)
@@ -98,22 +113,27 @@ def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, con
                  "ci_low": float(np.ravel(p_int[pair])[0]), "ci_high": float(np.ravel(p_int[pair])[1])})
     table = pd.DataFrame(rows)
     table["tasks"], table["runs_per_task"], table["reps"], table["confidence"] = len(tasks), n, reps, confidence
-    scale = {"IQM": 100.0, "optimality gap": 100.0}  # shown on the 0-100 normalised-score scale
-    shown = table.assign(**{c: [f"{v * scale.get(m, 1):.2f}" for v, m in zip(table[c], table.metric, strict=True)]
-                            for c in ("estimate", "ci_low", "ci_high")})
-    note = (f"{header}; tasks: {', '.join(tasks)}; {n} runs per task; {reps} stratified bootstrap replications, "
-            f"{confidence:.0%} intervals; IQM and optimality gap (gamma = 100) in normalised-score points, "
-            "probability of improvement as a probability")
+    # shown on the 0-100 scale with one decimal: scores in normalised-score points, the probability in percent
+    shown = table.assign(**{c: [f"{v * 100:.1f}" for v in table[c]] for c in ("estimate", "ci_low", "ci_high")})
+    shown["confidence"] = [f"{v:.0%}" for v in table.confidence]
+    chosen = df.assign(task=[r if r == d else f"{r} [{d}]" for r, d in zip(df.paper_row, df.dataset, strict=True)])
+    note = (f"{header}; tasks: {', '.join(tasks)}; {n} runs (seeds) per task; {reps} stratified bootstrap "
+            f"replications, {confidence:.0%} intervals; IQM and optimality gap (gamma = 100) in normalised-score "
+            "points, the probability of improvement in percent; one configuration per task and setting, chosen as "
+            f"in the tables: {_chosen(chosen, tasks)}")
     md = write_table(table, out, "aggregate", "Aggregate metrics (rliable)", note, shown)
-    _plot(table, out)
-    return "\n".join([md] + [f"  {x}" for x in notes] + [f"  wrote {out / 'aggregate.png'}"])
+    paths = _plot(table, out, dpi, n, len(tasks), confidence)
+    return "\n".join([md] + [f"  {x}" for x in notes] + [f"  wrote {', '.join(str(p) for p in paths)}"])
 
 
-def _plot(table: pd.DataFrame, out: Path) -> None:
+def _plot(table: pd.DataFrame, out: Path, dpi: int, n: int, tasks: int, confidence: float) -> list[Path]:
     metrics_ = list(table.metric.unique())
     colors = {"Latent": "tab:blue", "Latent+P": "tab:orange"}
-    fig, axes = plt.subplots(1, len(metrics_), figsize=(3.4 * len(metrics_), 2.2), squeeze=False)
-    for ax, m in zip(axes[0], metrics_, strict=True):
+    fig, axes = panel_grid(len(metrics_), height=1.4)
+    points = [m for m in metrics_ if not m.startswith("P(")]
+    lo = min(table[table.metric.isin(points)].ci_low.min() * 100, 0.0)
+    hi = max(table[table.metric.isin(points)].ci_high.max() * 100, 1.0)
+    for ax, m in zip(axes, metrics_, strict=True):
         d = table[table.metric == m].reset_index(drop=True)
         k = 1.0 if m.startswith("P(") else 100.0
         for i, r in d.iterrows():
@@ -121,8 +141,19 @@ def _plot(table: pd.DataFrame, out: Path) -> None:
                     color=colors.get(r.setting, "tab:green"))
             ax.plot([r.estimate * k], [i], "k|", ms=12)
         ax.set_xlabel("probability" if k == 1.0 else "normalised score")
+        if k == 100.0:  # IQM and optimality gap are on one scale: one x range for both
+            pad = 0.05 * (hi - lo)
+            ax.set_xlim(lo - pad, hi + pad)
+        else:
+            ax.set_xlim(-0.03, 1.03)
         ax.set_yticks(range(len(d)), d.setting)
         ax.set_ylim(-0.7, len(d) - 0.3)
-        ax.set_title(m, fontsize=9)
+        ax.set_title(m)
     fig.tight_layout()
-    save_figure(fig, out / "aggregate.png")
+    handles = [Line2D([], [], color="k", marker="|", ms=8, lw=0, label="point estimate"),
+               Line2D([], [], color="0.5", lw=6, alpha=0.5,
+                      label=f"{confidence:.0%} CI (stratified bootstrap over {tasks} tasks x {n} seeds)")]
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, frameon=False)
+    caption = (f"Aggregate metrics over {tasks} tasks, {n} seeds each (rliable): point estimate (tick) and "
+               f"{confidence:.0%} stratified bootstrap confidence interval (bar).")
+    return save_figure(fig, out, "aggregate", dpi, caption)

@@ -1,25 +1,28 @@
 """`sensitivity` (Figure 6), `ablation` (Figure 7) and `curves`: normalised score against a setting or the
-training step, one panel per dataset, mean and spread over seeds."""
+training step, one panel per dataset, mean and sd over seeds, with the decoder baseline (BC (ours), z = 0) and
+the data's behaviour return as labelled reference lines. No two configurations are ever averaged together."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pandas as pd
 import seaborn as sns
+from matplotlib.lines import Line2D
 
-from analysis.common import config_label, included_frame, plt, save_figure, seed_stats
-from analysis.runs import RunRecord, paper_row
+from analysis.common import NothingUsable, included_frame, panel_grid, save_figure, seed_stats
+from analysis.runs import RunRecord
+
+# The paper's names for the swept settings (Figure 6's x axis is "max latent action", Figure 7's "max
+# perturbation", with epsilon its symbol in the text).
+AXIS = {"max_latent_action": "max latent action", "epsilon": r"max perturbation $\epsilon$"}
+SYMBOL = {"max_latent_action": "max latent action", "epsilon": r"$\epsilon$"}
+BASELINE = {"normalized_score": "baseline_score", "return": "baseline_return"}
+BEHAVIOUR = {"normalized_score": "behaviour_score", "return": "behaviour_return"}
 
 
 def _panel_label(paper_row: str, dataset: str) -> str:
     return paper_row if paper_row == dataset else f"{paper_row}\n(data: {dataset})"
-
-
-def _grid(n: int) -> tuple[int, int]:
-    cols = min(n, 4)
-    return math.ceil(n / cols), cols
 
 
 def _value_column(df: pd.DataFrame) -> tuple[str, str]:
@@ -29,82 +32,170 @@ def _value_column(df: pd.DataFrame) -> tuple[str, str]:
     return "return", "average return"
 
 
-def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: str, title: str,
-                   header: str) -> str:
-    """Score vs the setting `x` (max_latent_action or epsilon); one line per value of the other setting
-    (`fixed`) when the runs hold several, so that no two configurations are averaged together."""
+def _seeds(ns) -> str:
+    lo, hi = int(min(ns)), int(max(ns))
+    return f"{lo} seed{'s' if hi != 1 else ''}" if lo == hi else f"{lo}-{hi} seeds"
+
+
+MARKERS = ("o", "s", "^", "D", "v", "P")
+DASHES = ("--", "-.", (0, (6, 2, 1, 2, 1, 2)), (0, (8, 3)))
+
+
+def _unique_names(df: pd.DataFrame, key: str, name: pd.Series, ident: pd.Series) -> dict[str, str]:
+    """A name per value of `key` (a family or configuration) that reads the same in every panel (the settings
+    a person reads, e.g. '3000 steps'), with its id appended where two of them in one panel would read alike."""
+    names = dict(zip(df[key], name, strict=True))
+    ids = dict(zip(df[key], ident, strict=True))
+    clash = set()
+    for _, d in df.groupby("panel"):
+        seen: dict[str, list[str]] = {}
+        for k in d[key].unique():
+            seen.setdefault(names[k], []).append(k)
+        clash |= {k for ks in seen.values() if len(ks) > 1 for k in ks}
+    return {k: f"{n} [{ids[k]}]" if k in clash else n for k, n in names.items()}
+
+
+def _family_names(df: pd.DataFrame) -> tuple[dict[str, str], list[str]]:
+    """Each family's name (its policy steps; the figure says which marker and dash is which) and the names in
+    order, longest-trained first."""
+    names = _unique_names(df, "family", df["policy_steps"].map(lambda v: f"{v} steps"),
+                          df["family_id"].str.split("/").str[0])
+    steps = dict(zip(df.family, df.policy_steps, strict=True))
+    order = sorted(set(names.values()), key=lambda n: (-max(steps[f] or 0 for f in names if names[f] == n), n))
+    return names, order
+
+
+def reference_lines(ax, d: pd.DataFrame, value: str, names: dict[str, str], order: list[str]) -> None:
+    """BC (ours) per family, dashed (one dash per family): the mean over seeds of the decoder baseline (one per
+    (CVAE, seed): the runs of a family share their CVAE and so its evaluation); and the data's behaviour
+    return, dotted, where the data file records it."""
+    for family, fam in d.groupby("family"):
+        base = fam.dropna(subset=[BASELINE[value]]).drop_duplicates(["cvae_key", "seed"])[BASELINE[value]]
+        if len(base):
+            ax.axhline(base.mean(), color="0.3", ls=DASHES[order.index(names[family]) % len(DASHES)], lw=1.0,
+                       zorder=1)
+    behaviour = d[BEHAVIOUR[value]].dropna()
+    if len(behaviour):
+        ax.axhline(behaviour.iloc[0], color="0.55", ls=":", lw=1.2, zorder=1)
+
+
+def _reference_handles(df: pd.DataFrame, value: str, order: list[str]) -> list[Line2D]:
+    base = "BC (ours): decoder at z = 0, mean over seeds"
+    if df[BASELINE[value]].notna().any():
+        handles = [Line2D([], [], color="0.3", ls=DASHES[i % len(DASHES)], lw=1.0,
+                          label=base + (f", {n}" if len(order) > 1 else "")) for i, n in enumerate(order)]
+    else:
+        handles = []
+    if df[BEHAVIOUR[value]].notna().any():
+        handles.append(Line2D([], [], color="0.55", ls=":", lw=1.2, label="behaviour of the data"))
+    return handles
+
+
+def _figure_legend(fig, handles: list[Line2D], title: str, ncol: int) -> None:
+    """One legend for the whole figure, below the panels (a legend inside a column-width panel hides it)."""
+    fig.tight_layout()
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=max(1, min(ncol, len(handles))),
+               frameon=False, title=title)
+
+
+def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: str, header: str,
+                   dpi: int) -> str:
+    """Score vs the setting `x` (max_latent_action or epsilon). A line joins the configurations of one family
+    (equal in every setting but the swept ones) at one value of `fixed`: a debug run and a real run at the same
+    x are two lines (two markers), never one mean. Colours: the values of `fixed`, the same in every panel."""
     df = included_frame(runs)
     if df.empty:
-        return f"{name}: no completed runs with evaluations: nothing to plot"
+        raise NothingUsable(f"no counted run to plot in {name}")
     value, ylabel = _value_column(df)
     df["panel"] = [_panel_label(r, d) for r, d in zip(df.paper_row, df.dataset, strict=True)]
     df[fixed] = df[fixed].astype(float)
-    stats = seed_stats(df, value, ["panel", "paper_row", "dataset", x, fixed])
+    names, order = _family_names(df)
+    df["family_name"] = df.family.map(names)
+    stats = seed_stats(df, value, ["panel", "paper_row", "dataset", "family", "family_name", "configuration",
+                                   "config_id", "config", x, fixed])
     stats.to_csv(out / f"{name}.csv", index=False)
     df.drop(columns=["panel"]).to_csv(out / f"{name}_runs.csv", index=False)
-    panels = sorted(df.panel.unique())
-    rows, cols = _grid(len(panels))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
-    hue = fixed if df[fixed].nunique() > 1 else None
-    order = sorted(df[x].unique())
-    for ax, panel in zip(axes.flat, panels, strict=False):
-        d = df[df.panel == panel]
-        # Categorical x positions: the paper's values (0, 0.01, ..., 0.5 or 0.5, 1, 2, 3) are unevenly spaced.
-        n_hue = df[fixed].nunique()
-        # pointplot's dodge is the total spread; stripplot's is 0.8 split in n_hue: these agree
-        sns.pointplot(data=d, x=x, y=value, hue=hue, order=order, errorbar="sd", capsize=0.15, ax=ax,
-                      linewidth=1.2, markersize=4, dodge=(0.8 - 0.8 / n_hue) if hue else False,
-                      palette="deep" if hue else None)
-        sns.stripplot(data=d, x=x, y=value, hue=hue, order=order, alpha=0.4, size=3, ax=ax, jitter=0.05,
-                      dodge=bool(hue), legend=False, palette="deep" if hue else None,
-                      color=None if hue else "grey")
-        ax.set_title(panel, fontsize=9)
-        ax.set_xlabel({"max_latent_action": "max latent action", "epsilon": "max perturbation"}[x])
+    panels, xs, values = sorted(df.panel.unique()), sorted(df[x].unique()), sorted(df[fixed].unique())
+    colours = dict(zip(values, sns.color_palette("deep", len(values)), strict=True))
+    fig, axes = panel_grid(len(panels), sharey=value == "normalized_score")
+    for ax, panel in zip(axes, panels, strict=True):
+        d, s = df[df.panel == panel], stats[stats.panel == panel]
+        lines = sorted({(order.index(names[f]), f, v) for f, v in zip(s.family, s[fixed], strict=True)})
+        for i, (rank, family, v) in enumerate(lines):
+            shift = (i - (len(lines) - 1) / 2) * 0.5 / len(lines)  # side by side at one x, within 0.5 of it
+            ls = s[(s.family == family) & (s[fixed] == v)].sort_values(x)
+            ax.errorbar([xs.index(u) + shift for u in ls[x]], ls["mean"], yerr=ls["std"].fillna(0.0),
+                        color=colours[v], lw=1.2, marker=MARKERS[rank % len(MARKERS)], ms=3, capsize=2, zorder=3)
+            pts = d[(d.family == family) & (d[fixed] == v)]
+            ax.scatter([xs.index(u) + shift for u in pts[x]], pts[value], s=6, color=colours[v], alpha=0.45,
+                       lw=0, zorder=2)
+        reference_lines(ax, d, value, names, order)
+        ax.set_xticks(range(len(xs)), [f"{u:g}" for u in xs])
+        ax.set_title(panel)
+        ax.set_xlabel(AXIS[x])
         ax.set_ylabel(ylabel)
-        if hue and ax.get_legend():
-            ax.legend(title=fixed, fontsize=7, title_fontsize=7)
-    for ax in list(axes.flat)[len(panels):]:
-        ax.set_visible(False)
-    fig.suptitle(f"{title}\n{header} (points: seeds; bars: mean +- sd)", fontsize=9)
-    fig.tight_layout()
-    path = save_figure(fig, out / f"{name}.png")
-    return f"{name}: {len(df)} runs in {len(panels)} panels; wrote {path}, {out / (name + '.csv')}"
+    handles = [Line2D([], [], color=colours[v], marker="o", ms=3, lw=1.2, label=f"{SYMBOL[fixed]} = {v:g}")
+               for v in values]
+    if len(order) > 1:
+        handles += [Line2D([], [], color="0.4", marker=MARKERS[i % len(MARKERS)], ms=3, lw=0, label=n)
+                    for i, n in enumerate(order)]
+    handles += _reference_handles(df, value, order)
+    _figure_legend(fig, handles, f"mean ± sd over {_seeds(stats['n'])} (dots: single seeds)", 3)
+    caption = (f"{ylabel.capitalize()} against the {AXIS[x]}; {header[0].lower() + header[1:]}. Points: mean ± "
+               f"sample sd over {_seeds(stats['n'])}, dots: single seeds; dashed: BC (ours), the CVAE decoder alone "
+               "at z = 0, mean over seeds; dotted: the data's behaviour return.")
+    paths = save_figure(fig, out, name, dpi, caption)
+    return (f"{name}: {len(df)} runs in {df.configuration.nunique()} configurations, {len(panels)} panels; "
+            f"wrote {', '.join(str(p) for p in paths)}, {out / (name + '.csv')}")
 
 
-def curves(runs: list[RunRecord], out: Path) -> str:
+def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
     """Normalised score vs policy step from each run's eval.csv; one panel per dataset, one line per
-    setting and configuration, mean and sd over seeds."""
+    configuration (mean and sd over its seeds), BC (ours) and the data's behaviour as reference lines."""
+    frame = included_frame(runs).set_index("path")
     rows = []
     for r in runs:
         if not r.included or r.evals is None or r.evals.empty:
             continue
-        e = r.evals
-        label = f"{r.setting} ({config_label(r.mla, r.epsilon)})"
-        for step, ret, score in zip(e["step"], e["return_mean"], e.get("normalized_score", [None] * len(e)),
+        info = frame.loc[str(r.path)].to_dict()
+        for step, ret, score in zip(r.evals["step"], r.evals["return_mean"], r.evals["normalized_score"],
                                     strict=True):
-            rows.append({"paper_row": paper_row(r.dataset), "dataset": r.dataset, "setting": label,
-                         "seed": r.seed, "step": int(step), "return": ret,
-                         "normalized_score": None if pd.isna(score) else score, "path": str(r.path)})
+            rows.append({**info, "path": str(r.path), "step": int(step), "return": ret,
+                         "normalized_score": None if pd.isna(score) else score})
     df = pd.DataFrame(rows)
     if df.empty:
-        return "curves: no completed runs with eval.csv: nothing to plot"
+        raise NothingUsable("no counted run with an eval.csv to draw learning curves from")
     value, ylabel = _value_column(df)
-    df.to_csv(out / "curves.csv", index=False)
-    seed_stats(df, value, ["paper_row", "dataset", "setting", "step"]).to_csv(out / "curves_mean.csv", index=False)
     df["panel"] = [_panel_label(r, d) for r, d in zip(df.paper_row, df.dataset, strict=True)]
+    lines = _unique_names(df, "configuration", df.setting + ", " + df.config, df.config_id.str.split("/").str[0])
+    df["line"] = df.configuration.map(lines)
+    families, order = _family_names(df)
+    df.drop(columns=["panel"]).to_csv(out / "curves.csv", index=False)
+    stats = seed_stats(df, value, ["paper_row", "dataset", "configuration", "line", "step"])
+    stats.to_csv(out / "curves_mean.csv", index=False)
+    labels = sorted(df.line.unique())
+    colours = dict(zip(labels, sns.color_palette("deep", len(labels)), strict=True))
     panels = sorted(df.panel.unique())
-    nrows, ncols = _grid(len(panels))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.8 * ncols, 3.0 * nrows), squeeze=False)
-    for ax, panel in zip(axes.flat, panels, strict=False):
-        sns.lineplot(data=df[df.panel == panel], x="step", y=value, hue="setting", errorbar="sd", ax=ax,
-                     hue_order=sorted(df.setting.unique()),
-                     palette="deep", linewidth=1.2)
-        ax.set_title(panel, fontsize=9)
+    fig, axes = panel_grid(len(panels), height=2.2, sharey=value == "normalized_score")
+    for ax, panel in zip(axes, panels, strict=True):
+        d = df[df.panel == panel]
+        for line, g in d.groupby("line"):
+            s = seed_stats(g, value, ["step"]).sort_values("step")
+            ax.plot(s["step"], s["mean"], color=colours[line], lw=1.2)
+            if g.seed.nunique() > 1:
+                sd = s["std"].fillna(0.0)
+                ax.fill_between(s["step"], s["mean"] - sd, s["mean"] + sd, color=colours[line], alpha=0.2, lw=0)
+        reference_lines(ax, d, value, families, order)
+        ax.set_title(panel)
+        ax.set_xlabel("policy step")
         ax.set_ylabel(ylabel)
-        ax.legend(fontsize=6)
-    for ax in list(axes.flat)[len(panels):]:
-        ax.set_visible(False)
-    fig.suptitle("Learning curves: every evaluation of each counted run (band: sd over seeds)", fontsize=9)
-    fig.tight_layout()
-    path = save_figure(fig, out / "curves.png")
-    return f"curves: {df.path.nunique()} runs in {len(panels)} panels; wrote {path}, {out / 'curves.csv'}"
+    seeds = df.groupby("configuration").seed.nunique()
+    handles = [Line2D([], [], color=colours[n], lw=1.2, label=n) for n in labels]
+    _figure_legend(fig, handles + _reference_handles(df, value, order),
+                   f"line: mean, band: ± sd over {_seeds(seeds)} of one configuration", 2)
+    caption = (f"Learning curves: {ylabel} at every evaluation of each counted run; line: mean over the "
+               f"{_seeds(seeds)} of one configuration, band: ± sample sd over them; dashed: BC (ours), the CVAE "
+               "decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
+    paths = save_figure(fig, out, "curves", dpi, caption)
+    return (f"curves: {df.path.nunique()} runs in {df.configuration.nunique()} configurations, {len(panels)} panels; "
+            f"wrote {', '.join(str(p) for p in paths)}, {out / 'curves.csv'}")

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from analysis.common import plt, save_figure
+from analysis.common import PAGE_WIDTH, plt, save_figure
 
 KERNELS = ("gaussian", "laplacian")
 DEFAULT_SIGMAS = (0.1, 1.0, 5.0, 10.0, 20.0)
@@ -130,8 +130,8 @@ def plot(df: pd.DataFrame, figure: str, s: Settings) -> plt.Figure:
     magnitude); the minimum of each curve is marked."""
     d = df[df.figure == figure]
     sigmas = sorted(d.sigma.unique())
-    fig, axes = plt.subplots(len(KERNELS), len(sigmas), figsize=(2.6 * len(sigmas), 4.8), squeeze=False,
-                             sharex=True)
+    fig, axes = plt.subplots(len(KERNELS), len(sigmas), figsize=(PAGE_WIDTH * min(len(sigmas), 5) / 5, 3.8),
+                             squeeze=False, sharex=True)
     palette = sns.color_palette("deep", len(KERNELS))
     for i, name in enumerate(KERNELS):
         for j, sigma in enumerate(sigmas):
@@ -147,20 +147,25 @@ def plot(df: pd.DataFrame, figure: str, s: Settings) -> plt.Figure:
             if twin:
                 ax.plot(-best.x, best.mmd, "v", color="black", ms=5)
             where = f"\u00b1{abs(best.x):.2f}" if twin else f"{best.x:.2f}"
-            ax.set_title(f"{name}, sigma={sigma:g}\nmin at x={where}", fontsize=8)
+            ax.set_title(f"{name}, $\\sigma$ = {sigma:g}\nmin at x = {where}", fontsize=7)
             ax.set_xlabel("x" if i == len(KERNELS) - 1 else "")
             ax.set_ylabel("MMD loss" if j == 0 else "")
-            ax.tick_params(labelsize=7)
-    what = "std" if s.spread == "std" else "variance"
-    title = (f"Figure 8: behaviour N(0, 1), agent N(0, x) (x = {what})" if figure == "figure8" else
-             f"Figure 9: behaviour U([-2,-1] U [1,2]), agent N(x, 0.5) (0.5 = {what})")
-    fig.suptitle(f"{title}; BEAR's sampled MMD, {s.samples} samples each, mean of {s.repeats} estimates "
-                 f"(band: 2 s.e.)", fontsize=9)
+            ax.tick_params(labelsize=6)
     fig.tight_layout()
     return fig
 
 
-def run(out: Path, s: Settings) -> str:
+def caption(figure: str, s: Settings) -> str:
+    what = "standard deviation" if s.spread == "std" else "variance"
+    setup = (f"behaviour N(0, 1), agent N(0, x) (x a {what})" if figure == "figure8" else
+             f"behaviour uniform on [-2, -1] U [1, 2], agent N(x, 0.5) (0.5 a {what})")
+    return (f"BEAR's sampled MMD loss against x: {setup}; {s.samples} samples per distribution, mean of "
+            f"{s.repeats} estimates per point, band: ± 2 standard errors; rows: kernels, columns: kernel sigma; "
+            "triangle: the minimum; dotted: "
+            + ("x = 1." if figure == "figure8" else "the centres of the behaviour's two intervals, x = ±1.5."))
+
+
+def run(out: Path, s: Settings, dpi: int) -> str:
     df = simulate(s)
     out.mkdir(parents=True, exist_ok=True)
     df[["figure", "kernel", "sigma", "x", "mmd"]].to_csv(out / "mmd.csv", index=False)
@@ -168,8 +173,8 @@ def run(out: Path, s: Settings) -> str:
     lines = [f"mmd: {s.samples} samples per distribution, {s.repeats} repeats per point, sigmas "
              f"{', '.join(f'{v:g}' for v in s.sigmas)}, N(m, v) read with v as a {s.spread}"]
     for figure in ("figure8", "figure9"):
-        path = save_figure(plot(df, figure, s), out / f"{figure}.png")
-        lines.append(f"  wrote {path}")
+        paths = save_figure(plot(df, figure, s), out, figure, dpi, caption(figure, s))
+        lines.append(f"  wrote {', '.join(str(p) for p in paths)}")
     mins = df.loc[df.groupby(["figure", "kernel", "sigma"]).mmd.idxmin(), ["figure", "kernel", "sigma", "x"]]
     for _, m in mins[mins.figure == "figure9"].iterrows():
         where = f"+-{abs(m.x):.2f}" if abs(m.x) > 1e-9 else "0.00"

@@ -1,10 +1,9 @@
-"""Find run directories under the given paths, read their files (docs/OUTPUTS.md), decide which runs count,
-and say what number each run contributes (final evaluation or mean of the last k)."""
+"""Find run directories under the given paths, read their files (docs/OUTPUTS.md), decide which runs count and
+which configuration each belongs to (its settings digest and data fingerprint; the same configuration and seed
+twice counts once), and say what number each run contributes (final evaluation or mean of the last k)."""
 
 from __future__ import annotations
 
-import csv
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,13 +13,16 @@ import yaml
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
+from analysis.evals import BadEvals, checked_evals, number
 from plas.data.scores import canonical_name
-from plas.train.run_dir import CHECKPOINTS, EVAL_COLUMNS, EVALS, SUMMARY, read_eval_csv, read_summary
+from plas.train.run_dir import CHECKPOINTS, SUMMARY, configuration, read_summary, shared_settings_digest
 
 # Directories never searched: a run's own sub-folders hold no runs and checkpoints can be large.
 _SKIP = {CHECKPOINTS, ".hydra", ".git", "__pycache__", ".venv", "cvae_cache", "datasets"}
 # The dataset-name suffixes of data this project makes itself (plas-collect: -local; quickstart: -small).
 LOCAL_SUFFIXES = ("-local", "-small")
+# The settings Figures 6 and 7 sweep: runs equal in everything else form one line of those figures (a family).
+SWEPT = ("policy.max_latent_action", "perturbation.epsilon")
 
 
 @dataclass(frozen=True)
@@ -40,7 +42,7 @@ class Metric:
 @dataclass
 class RunRecord:
     """One run directory as analysis sees it (read from its files, never the runner's own object): whether it
-    counts, why not, and the number it contributes."""
+    counts, why not, its configuration and the number it contributes."""
 
     path: Path
     status: str                 # the summary's status, or missing / unreadable
@@ -50,6 +52,8 @@ class RunRecord:
     evals: pd.DataFrame | None = None
     score: float | None = None  # the chosen metric: normalised score (0-100)
     ret: float | None = None    # the chosen metric: average return
+    family: str | None = None   # settings digest without SWEPT (shared_settings_digest) / data fingerprint
+    duplicate_of: Path | None = None
 
     @property
     def dataset(self) -> str:
@@ -72,6 +76,60 @@ class RunRecord:
     @property
     def setting(self) -> str:
         return "Latent" if not self.epsilon else "Latent+P"
+
+    @property
+    def configuration(self) -> str | None:
+        """'<settings digest>/<data fingerprint>': runs with the same one differ only in their seed."""
+        return configuration(self.summary)
+
+    @property
+    def config_id(self) -> str:
+        """The configuration as tables and figures name it: the first 8 characters of each part."""
+        return short_id(self.configuration)
+
+    @property
+    def family_key(self) -> str:
+        """The line of Figures 6 and 7 the run belongs to: its family, or its own configuration when unknown."""
+        return self.family or f"own:{self.configuration}"
+
+    @property
+    def policy_steps(self) -> int | None:
+        return self.summary.get("policy_steps")
+
+    @property
+    def baseline(self) -> tuple[float | None, float | None]:
+        """The decoder baseline (z = 0) of the run: (return, normalised score); (None, None) when not recorded."""
+        b = self.summary.get("decoder_baseline")
+        try:
+            return (number(b.get("return_mean")), number(b.get("normalized_score"))) if isinstance(b, dict) \
+                else (None, None)
+        except BadEvals:
+            return None, None
+
+    @property
+    def behaviour(self) -> tuple[float | None, float | None]:
+        """The data's behaviour return and normalised score, when its one file records it; a dataset of several
+        source files has no single behaviour return: (None, None)."""
+        b = self.summary.get("data_behaviour")
+        if not isinstance(b, dict) or not isinstance(b.get("returns"), list) or len(b["returns"]) != 1:
+            return None, None
+        scores = b.get("normalized_scores")
+        try:
+            return number(b["returns"][0]), number(scores[0]) if isinstance(scores, list) and scores else None
+        except BadEvals:
+            return None, None
+
+    @property
+    def git_commit(self) -> str | None:
+        p = self.summary.get("provenance")
+        return p.get("git_commit") if isinstance(p, dict) else None
+
+
+def short_id(configuration: str | None) -> str:
+    if not configuration:
+        return "?"
+    digest, _, data = configuration.partition("/")
+    return f"{digest[:8]}/{data[:8]}"
 
 
 def paper_row(dataset: str) -> str:
@@ -111,33 +169,17 @@ def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
     the given paths that do not exist."""
     found = [here for here, files in _walk(paths)
              if SUMMARY in files or _is_plas_job(here / ".hydra" / "config.yaml")]
-    return sorted(set(found)), [str(p) for p in paths if not Path(p).exists()]
+    return sorted({p.resolve() for p in found}), [str(p) for p in paths if not Path(p).exists()]
 
 
-def _read_evals(path: Path) -> pd.DataFrame | None:
-    """The run's eval.csv as numbers, sorted by step; None when there is none, or no usable one."""
-    f = path / EVALS
-    if not f.is_file():
-        return None
-    try:
-        df = pd.DataFrame(read_eval_csv(f))
-    except (OSError, UnicodeDecodeError, csv.Error):
-        return None
-    if "step" not in df.columns or "return_mean" not in df.columns:
-        return None
-    for c in EVAL_COLUMNS:
-        if c in df.columns:
-            df[c] = pd.to_numeric(df[c], errors="coerce")
-    return df.sort_values("step").reset_index(drop=True)
-
-
-def _mean_tail(values: pd.Series, k: int) -> float | None:
-    v = values.tail(k).dropna()
-    return float(v.mean()) if len(v) else None
+_STATUS = {"running": "unfinished (status 'running': still running, or killed)", "diverged": "diverged",
+           "failed": "failed", "pruned": "pruned by the sweeper"}
 
 
 def load_run(path: Path, metric: Metric) -> RunRecord:
-    """Read one run directory; never raises for a broken run, it is returned with included=False."""
+    """Read one run directory; never raises for a broken run, it is returned with included=False and the
+    reason. A completed run counts when it has its identity (configuration and seed), an eval.csv that agrees
+    with its summary (or none), and finite numbers."""
     if not (path / SUMMARY).is_file():
         return RunRecord(path, "missing",
                          reason=f"no {SUMMARY} (the job never started or died before writing)")
@@ -146,39 +188,80 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
         return RunRecord(path, "unreadable",
                          reason=f"{SUMMARY} unreadable (not UTF-8 JSON, or not a JSON object)")
     status = str(summary.get("status", "?"))
-    run = RunRecord(path, status, summary=summary, evals=_read_evals(path))
+    run = RunRecord(path, status, summary=summary)
     if status != "completed":
-        detail = {"running": "unfinished (status 'running': still running, or killed)",
-                  "diverged": "diverged", "failed": "failed", "pruned": "pruned by the sweeper"}.get(status, status)
         error = summary.get("error")
-        run.reason = detail + (f": {error}" if error else "")
+        run.reason = _STATUS.get(status, status) + (f": {error}" if error else "")
         return run
-    run.ret, run.score = _metric_values(run, metric)
+    if run.configuration is None:
+        run.reason = (f"no settings_digest / data_fingerprint in {SUMMARY} (written before runs recorded their "
+                      "identity): its configuration is unknown, so it is never pooled with other runs")
+        return run
+    if not isinstance(run.seed, int) or isinstance(run.seed, bool):
+        run.reason = f"no integer seed in {SUMMARY} ({run.seed!r})"
+        return run
+    try:
+        run.evals = checked_evals(path, summary)
+        run.ret, run.score = _metric_values(run, metric)
+    except BadEvals as e:
+        run.evals, run.reason = None, str(e)
+        return run
     if run.ret is None:
-        run.reason = "completed without evaluations (dataset.env_id null or eval.episodes 0)"
-    elif not math.isfinite(run.ret) or (run.score is not None and not math.isfinite(run.score)):
-        run.reason = "non-finite evaluation"
-    else:
-        run.included = True
+        run.reason = run.reason or "completed without evaluations (dataset.env_id null or eval.episodes 0)"
+        return run
+    run.family = shared_settings_digest(path, summary, SWEPT)
+    if run.family is not None:
+        run.family += "/" + summary["data_fingerprint"]
+    run.included = True
     return run
 
 
 def _metric_values(run: RunRecord, metric: Metric) -> tuple[float | None, float | None]:
+    """The summary's own numbers (final or last-k with the run's k); only another k is computed from eval.csv
+    (which has been checked against the summary)."""
     s, df = run.summary, run.evals
-    if df is None or df.empty:  # eval.csv gone: the summary holds the final and last-k numbers
+    try:
         if metric.kind == "final":
-            return s.get("final_return"), s.get("final_normalized_score")
-        if metric.k is None:
-            return s.get("last_k_return"), s.get("last_k_normalized_score")
+            return number(s.get("final_return")), number(s.get("final_normalized_score"))
+        if metric.k is None or metric.k == s.get("last_k"):
+            return number(s.get("last_k_return")), number(s.get("last_k_normalized_score"))
+    except BadEvals as e:
+        raise BadEvals(f"{SUMMARY}: {e}") from None
+    if df is None:
+        run.reason = f"--k {metric.k} needs the run's eval.csv (gone; {SUMMARY} holds only its last {s.get('last_k')})"
         return None, None
-    k = 1 if metric.kind == "final" else int(metric.k or s.get("last_k") or 1)
-    score = _mean_tail(df["normalized_score"], k) if "normalized_score" in df.columns else None
-    return _mean_tail(df["return_mean"], k), score
+    tail = df.tail(metric.k)
+    if tail.empty:
+        return None, None
+    scores = tail["normalized_score"].dropna()
+    return float(tail["return_mean"].mean()), float(scores.mean()) if len(scores) else None
+
+
+def mark_duplicates(runs: list[RunRecord]) -> None:
+    """The same (configuration, seed) found in several directories (a sweep passed twice, a copy, a rerun beside
+    the original) counts once: the first in path order; the others are left out as duplicates of it."""
+    first: dict[tuple[str, int], RunRecord] = {}
+    for r in sorted(runs, key=lambda r: str(r.path)):
+        if not r.included:
+            continue
+        kept = first.setdefault((r.configuration, r.seed), r)
+        if kept is r:
+            continue
+        same = kept.score == r.score and kept.ret == r.ret
+        r.included, r.duplicate_of = False, kept.path
+        r.reason = (f"duplicate of {kept.path} (configuration {r.config_id}, seed {r.seed}): counted once"
+                    + ("" if same else f"; its number differs ({_num(r)} here, {_num(kept)} there)"))
+
+
+def _num(r: RunRecord) -> str:
+    return f"score {r.score:.4g}" if r.score is not None else f"return {r.ret:.4g}"
 
 
 def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[RunRecord], list[str]]:
     dirs, missing = find_run_dirs(paths)
-    return [load_run(d, metric) for d in dirs], missing
+    runs = [load_run(d, metric) for d in dirs]
+    mark_duplicates(runs)
+    return runs, missing
 
 
 BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
@@ -214,7 +297,7 @@ def sweep_gaps(paths: list[str | Path], run_dirs: list[Path] | None = None) -> l
     launched: dict[Path, frozenset[str]] = {}
     for d in run_dirs:
         try:
-            launched[Path(d)] = frozenset(map(str, yaml.safe_load((Path(d) / ".hydra" / "overrides.yaml").read_text())
+            launched[Path(d).resolve()] = frozenset(map(str, yaml.safe_load((Path(d) / ".hydra" / "overrides.yaml").read_text())
                                               or []))
         except (OSError, yaml.YAMLError, UnicodeDecodeError):
             pass
@@ -230,48 +313,6 @@ def sweep_gaps(paths: list[str | Path], run_dirs: list[Path] | None = None) -> l
         except Exception as e:  # noqa: BLE001 - a sweep whose grid cannot be expanded is reported, not fatal
             gaps.append(SweepGap(here, 0, [], f"grid not checked ({type(e).__name__}: {e})".splitlines()[0]))
             continue
-        below = {jobs for d, jobs in launched.items() if here in d.parents}
+        below = {jobs for d, jobs in launched.items() if here.resolve() in d.parents}
         gaps.append(SweepGap(here, len(grid), [job for job in grid if frozenset(job) not in below]))
     return gaps
-
-
-def runs_frame(runs: list[RunRecord]) -> pd.DataFrame:
-    """One row per run directory found: its settings, status, whether it counts and its numbers."""
-    cols = ["path", "dataset", "paper_row", "seed", "max_latent_action", "epsilon", "setting", "status",
-            "included", "reason", "return", "normalized_score"]
-    return pd.DataFrame([{"path": str(r.path), "dataset": r.dataset, "paper_row": paper_row(r.dataset),
-                          "seed": r.seed, "max_latent_action": r.mla, "epsilon": r.epsilon,
-                          "setting": r.setting, "status": r.status, "included": r.included,
-                          "reason": r.reason, "return": r.ret, "normalized_score": r.score} for r in runs],
-                        columns=cols)
-
-
-def report(runs: list[RunRecord], missing: list[str], metric: Metric, gaps: list[SweepGap] | None = None,
-           show: int = 10) -> str:
-    """The lines every command prints: what was found, which number counts, what was left out and why, and
-    which jobs of a grid sweep have no directory at all."""
-    used = sum(r.included for r in runs)
-    lines = [f"runs: {len(runs)} run directories found, {used} used; number per run: {metric.describe()}"]
-    lines += [f"  not found: {m}" for m in missing]
-    for r in runs:
-        if not r.included:
-            lines.append(f"  left out: {r.path} [{r.dataset} seed {r.seed}] {r.reason}")
-    for g in gaps or []:
-        if g.note:
-            lines.append(f"  sweep {g.root}: {g.note}")
-        elif g.missing:
-            lines.append(f"  missing: {len(g.missing)} of the {g.expected} jobs of the sweep in {g.root} have no "
-                         "run directory (not launched yet, refused before training, or deleted):")
-            for job in g.missing[:show]:
-                lines.append("    " + " ".join(o for o in job if not o.startswith(("+sweep=", "sweep="))))
-            if len(g.missing) > show:
-                lines.append(f"    ... and {len(g.missing) - show} more")
-    seen: dict[tuple, list[str]] = {}
-    for r in runs:
-        if r.included:
-            seen.setdefault((r.dataset, r.mla, r.epsilon, r.seed), []).append(str(r.path))
-    for (ds, mla, eps, seed), paths in seen.items():
-        if len(paths) > 1:  # e.g. one sweep passed twice, or a rerun beside the original: both count
-            lines.append(f"  warning: {ds} mla={mla:g} eps={eps:g} seed {seed} appears {len(paths)} times, all "
-                         f"counted: {', '.join(paths)}")
-    return "\n".join(lines)

@@ -111,12 +111,17 @@ def test_bad_options_are_one_line_errors(tiny, tmp_path, capsys):
         main(["mmd", "--sigmas", "a,b"])
 
 
-def test_nothing_found_does_not_crash(tmp_path, capsys):
+def test_nothing_usable_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     for command in ("tables", "sensitivity", "ablation", "curves", "aggregate"):
-        assert main([command, str(tmp_path / "empty"), str(tmp_path / "absent"), "--out", str(tmp_path / command)]) == 0
-    out = capsys.readouterr().out
-    assert "0 run directories found" in out and "nothing to plot" in out and "nothing to do" in out
+        out = tmp_path / command
+        assert main([command, str(tmp_path / "empty"), str(tmp_path / "absent"), "--out", str(out)]) == 2
+        assert not out.exists()  # nothing written, not even an empty folder
+    captured = capsys.readouterr()
+    assert "0 run directories found" in captured.out and "not found:" in captured.out
+    errors = captured.err.splitlines()
+    assert len(errors) == 5 and all(": error: no usable run in " in e for e in errors)
+    assert not list(tmp_path.glob(".*-new-*"))  # no staging folder left behind
 
 
 @pytest.mark.slow

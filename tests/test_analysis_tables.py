@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 from analysis.__main__ import main
 from analysis.runs import Metric, load_runs, paper_row
 from plas.data.scores import normalized_score
+from plas.train.run_dir import RunDirectory
 from plas.train.runner import Run
 
 
@@ -28,13 +29,18 @@ class _Data:
 
 
 def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla: float = 2.0, eps: float = 0.0,
-              status: str = "completed", last_k: int = 2, every: int = 10, error: str | None = None) -> Path:
-    """A run directory as plas writes it: .hydra/config.yaml, eval.csv and summary.json through the runner's
-    own methods (so a change to the runner's format shows up here), train_log.jsonl rows as the loop writes."""
+              status: str = "completed", last_k: int = 2, every: int = 10, error: str | None = None,
+              steps: int | None = None, actor_lr: float = 1e-4, baseline: float | None = 50.0,
+              behaviour: float | None = None, fingerprint: str | None = None, identity: bool = True) -> Path:
+    """A run directory as plas writes it: .hydra/config.yaml, then eval.csv and summary.json through the runner's
+    own Run.summary and RunDirectory (so a change to their format shows up here), train_log.jsonl rows as the loop
+    writes them. The settings digest is the runner's own over this config: runs that differ in steps, max latent
+    action, epsilon or actor_lr are different configurations. baseline: the decoder baseline's mean return (+ the
+    seed); behaviour: the data's behaviour return; identity=False: a summary from before runs had one."""
     cfg = OmegaConf.create({
         "seed": seed, "device": "cpu",
         "dataset": {"name": dataset, "env_id": "Hopper-v5"},
-        "policy": {"max_latent_action": mla, "steps": every * max(len(returns), 1)},
+        "policy": {"max_latent_action": mla, "steps": steps or every * max(len(returns), 1), "actor_lr": actor_lr},
         "perturbation": {"epsilon": eps}, "cvae": {"steps": 10, "latent_dim": None},
         "eval": {"last_k": last_k, "every": every},
     })
@@ -44,15 +50,25 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
         ref = normalized_score(dataset, 0.0) is not None
     except KeyError:
         ref = False
-    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"]))
-    evals = [{"step": every * (i + 1), "return_mean": float(r), "return_std": 1.0,
-              "normalized_score": normalized_score(dataset, r) if ref else None, "episodes": 2,
-              "wall_seconds": 1.0 + i} for i, r in enumerate(returns)]
+    score = (lambda r: normalized_score(dataset, r)) if ref else (lambda r: None)  # noqa: E731
+    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"],
+                                         fingerprint=fingerprint or f"fp-{dataset}"))
+    if baseline is not None:
+        b = baseline + seed
+        run.baseline = {"return_mean": b, "return_std": 1.0, "normalized_score": score(b), "episodes": 2,
+                        "returns": [b - 1, b + 1], "reused": False}
+    if behaviour is not None:
+        run.behaviour = {"returns": [behaviour], "normalized_scores": [score(behaviour)] if ref else None}
+    evals = [{"step": every * (i + 1), "return_mean": float(r), "return_std": 1.0, "normalized_score": score(r),
+              "episodes": 2, "wall_seconds": 1.0 + i} for i, r in enumerate(returns)]
     if evals:
         run.dir.write_evals(evals)
     for e in evals:
         run.dir.log({"phase": "policy", "step": e["step"], "train/critic_loss": 0.5, "train/actor_loss": -1.0})
-    run.summary(status, evals, False, evals[-1]["step"] if evals else 0, error, "abc")
+    summary = run.summary(status, evals, False, evals[-1]["step"] if evals else 0, error, f"cvae-{dataset}-{seed}")
+    if not identity:
+        RunDirectory(path).write_summary({k: v for k, v in summary.items()
+                                          if k not in ("settings_digest", "data_fingerprint")})
     return path
 
 
@@ -122,7 +138,7 @@ def test_tables_rows_means_stds_counts(runset, tmp_path, capsys):
     # Table 4/5 rows: the maze run
     t4, t5 = pd.read_csv(out / "table4.csv"), pd.read_csv(out / "table5.csv")
     m = _row(t4, "maze2d-umaze", "maze2d-umaze")
-    assert m["ours Latent mean"] == 110.0 and m["paper Latent"] == 102.6 and m["ours Latent config"] == "mla=1"
+    assert m["ours Latent mean"] == 110.0 and m["paper Latent"] == 102.6 and m["ours Latent config"] == "mla=1, 20 steps"
     assert _row(t5, "maze2d-umaze", "maze2d-umaze")["ours Latent mean"] == pytest.approx(norm("maze2d-umaze", 110))
     assert len(t4) == 24
     # every broken run is listed with its reason, and none counted
@@ -137,7 +153,7 @@ def test_tables_rows_means_stds_counts(runset, tmp_path, capsys):
     assert len(runs) == 15 and runs["included"].sum() == 9
     assert not any("collect_job" in p for p in runs["path"])
     md = (out / "table2.md").read_text()
-    assert "1333.3 ± 152.8 (n=3; mla=2)" in md and "Number per run: final evaluation" in md
+    assert "1333.3 ± 152.8 (n=3; mla=2, 20 steps; " in md and "Number per run: final evaluation" in md
     tex = (out / "table2.tex").read_text()
     assert r"\begin{tabular}" in tex and r"$\pm$" in tex
 
@@ -162,10 +178,11 @@ def test_best_configuration_is_picked_and_all_are_listed(tmp_path):
     main(["tables", str(root), "--out", str(out)])
     r = _row(pd.read_csv(out / "table2.csv"), "walker2d-medium", "walker2d-medium")
     assert r["ours Latent mean"] == pytest.approx(300.5)
-    assert r["ours Latent config"] == "mla=3" and r["ours Latent configs_seen"] == 2
+    assert r["ours Latent config"] == "mla=3, 10 steps" and r["ours Latent configs_seen"] == 2
     every = pd.read_csv(out / "table2_configs.csv")
-    assert sorted(every["config"]) == ["mla=0.5", "mla=3"]
-    assert every.set_index("config").loc["mla=0.5", "mean"] == pytest.approx(100.5)
+    assert sorted(every["config"]) == ["mla=0.5, 10 steps", "mla=3, 10 steps"]
+    assert every.set_index("config").loc["mla=0.5, 10 steps", "mean"] == pytest.approx(100.5)
+    assert list(every.set_index("config")["shown"]) == [False, True] or sorted(every["shown"]) == [False, True]
     # --mla keeps only the chosen value
     main(["tables", str(root), "--out", str(out), "--mla", "0.5"])
     assert _row(pd.read_csv(out / "table2.csv"), "walker2d-medium", "walker2d-medium")["ours Latent mean"] == 100.5

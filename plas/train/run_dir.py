@@ -7,6 +7,9 @@ import csv
 import json
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
+from plas.config import settings_digest
 from plas.utils import atomic_write_bytes, atomic_write_json
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "normalized_score", "episodes", "wall_seconds")
@@ -76,6 +79,20 @@ def configuration(summary: dict) -> str | None:
     if not isinstance(digest, str) or not isinstance(data, str) or not digest or not data:
         return None
     return f"{digest}/{data}"
+
+
+def shared_settings_digest(run_dir: Path, summary: dict, keys: tuple[str, ...]) -> str | None:
+    """The settings digest of the run's `.hydra/config.yaml` without `keys`: what the runs of a sweep over those
+    keys share (e.g. Figure 6's runs differ only in policy.max_latent_action). None when there is no readable
+    config, or when its full digest is not the summary's `settings_digest` (the config was edited, or another
+    version of plas digested it): then the run cannot be matched with others beyond its own configuration."""
+    try:
+        cfg = OmegaConf.load(Path(run_dir) / ".hydra" / "config.yaml")
+        if settings_digest(cfg) != summary.get("settings_digest"):
+            return None
+        return settings_digest(cfg, exclude=keys)
+    except Exception:  # noqa: BLE001 - any unreadable or unresolvable config just means "not matched"
+        return None
 
 
 def already_completed(run_dir: Path) -> dict | None:
