@@ -140,7 +140,9 @@ def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: s
         handles += [Line2D([], [], color="0.4", marker=MARKERS[i % len(MARKERS)], ms=3, lw=0, label=n)
                     for i, n in enumerate(order)]
     handles += _reference_handles(df, value, order)
-    _figure_legend(fig, handles, f"mean ± sd over {_seeds(stats['n'])} (dots: single seeds)", 3)
+    title = (f"mean ± sd over {_seeds(stats['n'])} (dots: single seeds)" if stats["n"].max() > 1
+             else "one seed per point (no sd)")
+    _figure_legend(fig, handles, title, 3)
     caption = (f"{ylabel.capitalize()} against the {AXIS[x]}; {header[0].lower() + header[1:]}. Points: mean ± "
                f"sample sd over {_seeds(stats['n'])}, dots: single seeds; dashed: BC (ours), the CVAE decoder alone "
                "at z = 0, mean over seeds; dotted: the data's behaviour return.")
@@ -191,8 +193,9 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
         ax.set_ylabel(ylabel)
     seeds = df.groupby("configuration").seed.nunique()
     handles = [Line2D([], [], color=colours[n], lw=1.2, label=n) for n in labels]
-    _figure_legend(fig, handles + _reference_handles(df, value, order),
-                   f"line: mean, band: ± sd over {_seeds(seeds)} of one configuration", 2)
+    title = (f"line: mean, band: ± sd over {_seeds(seeds)} of one configuration" if seeds.max() > 1
+             else "line: one seed per configuration (no band)")
+    _figure_legend(fig, handles + _reference_handles(df, value, order), title, 2)
     caption = (f"Learning curves: {ylabel} at every evaluation of each counted run; line: mean over the "
                f"{_seeds(seeds)} of one configuration, band: ± sample sd over them; dashed: BC (ours), the CVAE "
                "decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
