@@ -1,8 +1,9 @@
 """The import rules of plas, analysis and hydra_plugins, read from the source with `ast` (nothing is imported):
 
 - no import circles between modules;
-- the layers, lowest first: plas.config / plas.utils < plas.envs < plas.data < plas.algo < plas.train <
-  plas.sweeps < plas.cli (and hydra_plugins above them); a module imports its own layer or lower ones only;
+- the layers, lowest first: plas.config / plas.utils < plas.envs < plas.data < plas.algo < plas.train /
+  plas.policy < plas.sweeps < plas.cli / plas's __init__ (it re-exports load_policy) (and hydra_plugins above
+  them); a module imports its own layer or lower ones only;
 - plas.algo imports only torch, the standard library, plas.algo, plas.data.batch (the Batch type) and
   plas.config (the settings' types);
 - analysis reads run directories: of plas it imports plas.data.scores and plas.train.run_dir only;
@@ -25,13 +26,14 @@ PACKAGES = ("plas", "analysis", "hydra_plugins")
 # Lowest first; a module may import first-party modules of its own layer or a lower one. The longest matching
 # package decides a module's layer; a plas module or package missing here is reported (give it a layer).
 LAYERS = {
-    "plas": 0,  # plas/__init__.py only (the version), not everything under plas
+    "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports: load_policy), nothing below it
     "plas.config": 0,
     "plas.utils": 0,
     "plas.envs": 1,
     "plas.data": 2,
     "plas.algo": 3,
     "plas.train": 4,
+    "plas.policy": 4,  # the policy file: written by the runner, read by plas-eval and users
     "plas.sweeps": 5,
     "plas.cli": 6,
     "plas.__main__": 6,
@@ -56,6 +58,7 @@ HEAVY_EXTRAS = {
     "rliable": "the analysis extra (pulls arch and scipy); needs a compatibility shim at import",
     "d3rlpy": "the benchmark's comparison, installed in a virtual environment of its own",
     "psycopg2": "the sweeps extra (PostgreSQL storage for shared Optuna studies)",
+    "onnxruntime": "the export extra (checks an exported ONNX file)",
 }
 
 

@@ -27,7 +27,8 @@ from plas.config import CONFIG_DIR, SettingError, check_overrides, composition_e
 from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
 from plas.sweeps.job import multirun_job
-from plas.train.run_dir import OUR_FILES
+from plas.train.console import console_log
+from plas.train.run_dir import CONSOLE, OUR_FILES
 from plas.train.runner import run
 
 
@@ -43,8 +44,13 @@ def _discard_if_fresh(run_dir: Path) -> None:
 
 
 def task(cfg: DictConfig, on_eval=None) -> dict:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    with console_log([run_dir / CONSOLE]):  # in the job's own process, whichever launcher started it
+        return _task(cfg, run_dir, on_eval)
+
+
+def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     hc = HydraConfig.get()
-    run_dir = Path(hc.runtime.output_dir)
     try:
         summary = run(cfg, run_dir, on_eval=on_eval)
     except (SettingError, DatasetError, ValueError) as e:

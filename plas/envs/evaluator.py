@@ -19,9 +19,9 @@ from plas.envs.registry import make
 EVAL_SEED_OFFSET = 10_000  # evaluation resets are seeded apart from training's seed
 
 
-def make_env(env_id: str, max_episode_steps: int | None = None) -> gym.Env:
+def make_env(env_id: str, max_episode_steps: int | None = None, render_mode: str | None = None) -> gym.Env:
     """The env to evaluate in (gymnasium-robotics ids and dict observations, flattened as the data's)."""
-    return make(env_id, max_episode_steps)
+    return make(env_id, max_episode_steps, render_mode=render_mode)
 
 
 def env_dims(env: gym.Env) -> tuple[int, int, float]:
@@ -46,13 +46,16 @@ def inference_threads(device: torch.device, threads: int = 1) -> Iterator[None]:
 
 
 class Evaluator:
-    """Runs `episodes` episodes per call; episode i of every call starts from reset(seed=base + i)."""
+    """Runs `episodes` episodes per call; episode i of every call starts from reset(seed=base + i).
+    `episode_env(i)`, if given, makes episode i's env instead of make_env (e.g. one that renders and records it);
+    `lengths` holds the last call's episode lengths."""
 
     def __init__(self, env_id: str, episodes: int, seed: int, device: torch.device,
-                 max_episode_steps: int | None = None):
-        self.envs = [make_env(env_id, max_episode_steps) for _ in range(episodes)]
+                 max_episode_steps: int | None = None, episode_env: Callable[[int], gym.Env] | None = None):
+        self.envs = [episode_env(i) if episode_env else make_env(env_id, max_episode_steps) for i in range(episodes)]
         self.seed_base = seed + EVAL_SEED_OFFSET
         self.device = device
+        self.lengths = np.zeros(episodes, dtype=int)
 
     def __call__(self, policy: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
         with torch.inference_mode(), inference_threads(self.device):
@@ -63,6 +66,7 @@ class Evaluator:
         obs = np.stack([env.reset(seed=self.seed_base + i)[0] for i, env in enumerate(self.envs)])
         obs = obs.reshape(n, -1).astype(np.float32)
         returns = np.zeros(n)
+        self.lengths[:] = 0
         active = np.ones(n, dtype=bool)
         while active.any():
             idx = np.nonzero(active)[0]
@@ -70,6 +74,7 @@ class Evaluator:
             for j, i in enumerate(idx):
                 o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
                 returns[i] += r
+                self.lengths[i] += 1
                 obs[i] = np.asarray(o, dtype=np.float32).reshape(-1)
                 if terminated or truncated:
                     active[i] = False

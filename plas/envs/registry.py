@@ -163,11 +163,14 @@ def _minari_eval_spec(minari_id: str, root: str) -> gym.envs.registration.EnvSpe
     return dataset._eval_env_spec or dataset.spec.env_spec
 
 
-def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True) -> gym.Env:
+def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True,
+         render_mode: str | None = None) -> gym.Env:
     """The env for `env_id` (a Gymnasium id, a gymnasium-robotics id, one of PLAS_ENVS, or `minari:<dataset id>`
     for the evaluation env that a local Minari dataset records) with D4RL's (or the given) episode limit; dict
     observations flattened as the data's."""
-    kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    kwargs: dict = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    if render_mode:
+        kwargs["render_mode"] = render_mode
     if env_id.startswith(MINARI_PREFIX):
         spec = _minari_eval_spec(env_id[len(MINARI_PREFIX):], str(minari_datasets_root()))
         _ensure_registered(spec.id)

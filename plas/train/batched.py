@@ -21,8 +21,10 @@ from plas.algo.fast.batched import BatchedPolicyTrainer, own_storage
 from plas.algo.fast.policy import FastPolicyTrainer
 from plas.config import compose
 from plas.data.batch import TensorBuffer
+from plas.train.console import console_log
 from plas.train.loop import Diverged, check_finite, to_floats, train_loop
 from plas.train.prepare import RunInputs
+from plas.train.run_dir import CONSOLE
 from plas.train.runner import Run, evaluation_row, make_evaluator, policy_checkpoint
 from plas.utils import flush_denormals, set_seed
 
@@ -89,6 +91,11 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
         run = Run(cfg, d, inputs)
         run.dir.create()
         runs.append(run)
+    with console_log([r.dir.path / CONSOLE for r in runs]):  # the one process's output, in every member's dir
+        return _train_members(cfgs, runs, inputs)
+
+
+def _train_members(cfgs: list[DictConfig], runs: list[Run], inputs: RunInputs) -> list[dict]:
     for r in runs:
         r.summary("running", [], None, 0)
     c0, device = cfgs[0], runs[0].device
@@ -151,6 +158,7 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
             torch.save(own_storage(policy_checkpoint(trainers[k], steps, evals[k], generators[k])),
                        run.dir.checkpoint_path)
             torch.save(own_storage(trainers[k].policy.state_dict()), run.dir.final_policy_path)
+            run.write_policy(trainers[k].policy, evals[k])
             done[k], status[k] = steps, "completed"
         summaries.append(run.summary(status[k], evals[k], reused[k], done[k], errors[k], keys[k]))
     for evaluator in evaluators:

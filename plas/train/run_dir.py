@@ -15,7 +15,10 @@ EVALS = "eval.csv"
 TRAIN_LOG = "train_log.jsonl"
 CHECKPOINTS = "checkpoints"
 BASELINE = "decoder_baseline.json"
-OUR_FILES = (SUMMARY, EVALS, TRAIN_LOG, CHECKPOINTS, BASELINE)  # what a run writes itself (beside Hydra's .hydra/)
+POLICY = "policy.pt"  # the self-contained policy file (plas.policy)
+OUR_FILES = (SUMMARY, EVALS, TRAIN_LOG, CHECKPOINTS, BASELINE, POLICY)  # what a run writes itself (beside .hydra/)
+# Not among OUR_FILES: a command refused before training leaves no run directory, console.log included.
+CONSOLE = "console.log"
 
 
 class RunDirectory:
@@ -26,6 +29,7 @@ class RunDirectory:
         self.log_path = self.path / TRAIN_LOG
         self.checkpoint_path = self.path / CHECKPOINTS / "policy.pt"
         self.final_policy_path = self.path / CHECKPOINTS / "final_policy.pt"
+        self.policy_path = self.path / POLICY
 
     def create(self) -> None:
         (self.path / CHECKPOINTS).mkdir(parents=True, exist_ok=True)

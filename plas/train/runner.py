@@ -11,12 +11,13 @@ import torch
 from omegaconf import DictConfig
 
 from plas.algo import make_policy_trainer
-from plas.algo.networks import CVAE
+from plas.algo.networks import CVAE, LatentPolicy
 from plas.algo.plas import PolicyTrainer
 from plas.config import settings_digest
 from plas.data.batch import TensorBuffer
 from plas.data.sources import behaviour_returns
 from plas.envs.evaluator import Evaluator
+from plas.policy import save_policy
 from plas.train.baseline import decoder_baseline
 from plas.train.cvae_cache import cvae_phase
 from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
@@ -57,6 +58,7 @@ class Run:
         self.digest = settings_digest(cfg)
         self.provenance = provenance(self.device, now())
         self.baseline: dict | None = None  # the decoder's evaluation at z = 0, once the CVAE is there
+        self.cvae_key: str | None = None
         self.behaviour = behaviour_returns(cfg.dataset, inputs.files)
 
     def log_losses(self, phase: str):
@@ -95,7 +97,18 @@ class Run:
         return out
 
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
-        return cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
+        cvae, reused, self.cvae_key = cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
+        return cvae, reused, self.cvae_key
+
+    def write_policy(self, policy: LatentPolicy, evals: list[dict]) -> None:
+        """policy.pt: the trained policy with what acting and evaluating it as this run did need (plas.policy)."""
+        cfg, ds = self.cfg, self.cfg.dataset
+        save_policy(self.dir.policy_path, policy, env_id=None if ds.env_id is None else str(ds.env_id),
+                    max_episode_steps=ds.max_episode_steps, dataset=str(ds.name), seed=int(cfg.seed),
+                    eval_episodes=int(cfg.eval.episodes), reference_returns=list(self.inputs.ref or []) or None,
+                    settings_digest=self.digest, data_fingerprint=self.inputs.fingerprint, cvae_key=self.cvae_key,
+                    provenance=self.provenance, policy_steps=int(cfg.policy.steps),
+                    final_evaluation=evals[-1] if evals else None)
 
     def evaluate_baseline(self, cvae: CVAE, key: str, evaluator: Evaluator | None) -> None:
         """The decoder at z = 0 with the policy's evaluation episodes (reused with a reused CVAE)."""
@@ -142,6 +155,7 @@ class Run:
                    on_log=self.log_losses("policy"), save=save, on_step=evaluate)
         save(steps)
         torch.save(trainer.policy.state_dict(), self.dir.final_policy_path)
+        self.write_policy(trainer.policy, evals)
         return steps
 
     def execute(self) -> dict:
