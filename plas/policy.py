@@ -21,7 +21,7 @@ from plas.algo.networks import CVAE, LatentActor, LatentPolicy, Perturbation, fr
 from plas.envs.registry import make
 from plas.envs.spaces import obs_layout
 from plas.train.run_dir import POLICY
-from plas.utils import atomic_torch_save
+from plas.utils import atomic_torch_save, resolve_device
 
 FORMAT, VERSION = "plas-policy", 1
 # Besides the weights: what acting needs (sizes, bounds), what evaluating as the run did needs, and the identity
@@ -150,7 +150,7 @@ class Policy:
     `info` everything else the file records (env id, dataset, settings digest, provenance, ...)."""
 
     def __init__(self, record: dict, device: torch.device | str = "cpu"):
-        self.device = torch.device(device)
+        self.device = resolve_device(str(device))
         self.module = build(record, self.device)
         self.info = {k: v for k, v in record.items() if k not in ("actor", "decoder", "perturbation")}
         self.obs_dim, self.action_dim = int(record["obs_dim"]), int(record["action_dim"])
@@ -214,6 +214,7 @@ class Policy:
 
 
 def load_policy(path: str | Path, device: torch.device | str = "cpu") -> Policy:
-    """The policy in a policy file (or RUN_DIR/policy.pt) on `device`; PolicyFileError for anything else,
+    """The policy in a policy file (or RUN_DIR/policy.pt) on `device` (`cpu`, `cuda`, `cuda:1`, or `auto`: CUDA
+    where there is one); PolicyFileError for anything else,
     including a file holding pickled objects (read with torch.load(weights_only=True))."""
     return Policy(read_record(Path(path)), device)

@@ -10,6 +10,8 @@ from conftest import policy_trainer, write_d4rl_file
 from plas.algo.fast.batched import BatchedPolicyTrainer
 from plas.algo.networks import CVAE
 from plas.data.batch import TensorBuffer
+from plas.envs.evaluator import Evaluator
+from plas.policy import load_policy
 from plas.train.batched import compose_members, run_batched
 from plas.train.batched import member_overrides as _member_overrides
 
@@ -99,9 +101,17 @@ def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, m
     assert summaries[1]["cvae_reused"] is True  # the second member reuses the first one's CVAE
     alone = run(cfgs[1], tmp_path / "alone")
     for name in (".hydra/config.yaml", ".hydra/overrides.yaml", "eval.csv", "train_log.jsonl", "summary.json",
-                 "checkpoints/policy.pt", "checkpoints/final_policy.pt"):
+                 "checkpoints/policy.pt", "checkpoints/final_policy.pt", "policy.pt", "console.log"):
         assert (dirs[1] / name).is_file(), name
+    assert "batched policy phase: 2 members" in (dirs[0] / "console.log").read_text()
     s_b = json.loads((dirs[1] / "summary.json").read_text())
+    member = load_policy(dirs[1])  # the member's own weights, evaluated as its run's last evaluation was
+    assert member.info["max_latent_action"] == 2.0 and member.info["settings_digest"] == s_b["settings_digest"]
+    info = member.info
+    evaluator = Evaluator(info["env_id"], info["eval_episodes"], info["seed"], torch.device("cpu"),
+                          info["max_episode_steps"])
+    assert float(evaluator(member).mean()) == s_b["final_return"]
+    evaluator.close()
     assert s_b["max_latent_action"] == 2.0 and s_b["policy_steps_done"] == 50
     assert s_b["final_return"] == pytest.approx(alone["final_return"], rel=1e-4)
     sizes = [(d / "checkpoints" / "final_policy.pt").stat().st_size for d in (dirs[1], tmp_path / "alone")]

@@ -17,8 +17,9 @@ import torch
 from conftest import PLAS, write_d4rl_file
 
 import plas
+from plas.algo.networks import CVAE, LatentActor, LatentPolicy, Perturbation
 from plas.cli.eval import main
-from plas.policy import PolicyFileError
+from plas.policy import PolicyFileError, save_policy
 from plas.train.console import ConsoleFile
 
 EVAL = [sys.executable, "-m", "plas.cli.eval"]
@@ -251,3 +252,29 @@ def test_console_file_keeps_the_last_state_of_a_redrawn_line(tmp_path):
     now.write("stderr", "\rbar 1%\rbar 2%\rbar 3%")
     now.close()
     assert (tmp_path / "c.log").read_text().splitlines()[-1] == "bar 3%"
+
+
+def test_a_latent_plus_p_policy_round_trips_and_acts_on_dict_observations(tmp_path):
+    """Without a run: a policy with a perturbation layer saved and loaded acts as the network it came from, and
+    dict observations are flattened in the recorded layout's order."""
+    torch.manual_seed(0)
+    cvae = CVAE(5, 2, 4, [16, 16], max_action=2.0)
+    actor = LatentActor(5, 4, [8], max_latent_action=0.5)
+    policy = LatentPolicy(actor, cvae, Perturbation(5, 2, [8, 8], epsilon=0.05, max_action=2.0))
+    save_policy(tmp_path / "p.pt", policy, env_id=None, dataset="synthetic")
+    loaded = plas.load_policy(tmp_path / "p.pt")
+    assert loaded.info["epsilon"] == 0.05 and loaded.info["perturbation_hidden"] == [8, 8]
+    obs = np.random.default_rng(0).normal(size=(6, 5)).astype(np.float32)
+    with torch.no_grad():
+        expected = policy(torch.as_tensor(obs)).numpy()
+    assert np.array_equal(loaded.act(obs), expected)
+    # the same weights with a dict layout, as a goal-conditioned env's would be recorded
+    record = torch.load(tmp_path / "p.pt", weights_only=True)
+    record["obs_layout"] = [{"key": "achieved_goal", "shape": [2]}, {"key": "observation", "shape": [3]}]
+    torch.save(record, tmp_path / "dict.pt")
+    goal = plas.load_policy(tmp_path / "dict.pt")
+    as_dict = {"observation": obs[:, 2:], "achieved_goal": obs[:, :2]}
+    assert np.array_equal(goal.act(as_dict), expected)
+    np.testing.assert_allclose(goal.act({k: v[1] for k, v in as_dict.items()}), expected[1], atol=1e-6)
+    with pytest.raises(KeyError, match="lacks key 'achieved_goal'"):
+        goal.act({"observation": obs[:, 2:]})

@@ -43,6 +43,11 @@ def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_
     assert sorted(s["cvae_reused"] for s in done.values()) == [False, True, True]
     assert len({s["cvae_key"] for s in done.values()}) == 1
     assert len(list((tmp_path / "cvae_cache").glob("cvae-*.pt"))) == 1
+    # each job's console output (in a joblib worker process) is in its own run directory, with its policy file
+    for job in done:
+        console = (sweep / job / "console.log").read_text()
+        assert f"results in {sweep / job}" in console and "policy: 100%" in console, console
+        assert (sweep / job / "policy.pt").is_file()
     rows = table(sweep)
     assert len(rows) == 4
     assert sorted(r["status"] for r in rows) == ["completed"] * 3 + ["failed"]

@@ -1,4 +1,5 @@
-"""The console scripts (`plas`, `plas-batched`, `plas-sweep`, `plas-collect`) and their one error form."""
+"""The console scripts (`plas`, `plas-batched`, `plas-sweep`, `plas-collect`, `plas-eval`) and their one error
+form."""
 
 from __future__ import annotations
 
