@@ -48,6 +48,7 @@ hydra:
         plas-batched   several runs differing in seed / max latent action / epsilon, trained as one batched model
         plas-sweep     list a sweep, price it, summarise its results (summary, list, cost)
         plas-collect   make a D4RL-style dataset with D4RL's recipe (SAC, then medium / medium-replay / expert)
+        plas-eval      evaluate a run's policy.pt again, record MP4s, export it (TorchScript / ONNX)
         plas-analysis  the appendix's tables and figures from run directories (= python -m analysis)
         plas-bench     benchmarks (BENCHMARKS.md)
 
