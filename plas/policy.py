@@ -70,7 +70,7 @@ def save_policy(path: Path, policy: LatentPolicy, **run: object) -> None:
         "epsilon": 0.0 if pert is None else pert.epsilon,
         "actor_hidden": hidden_sizes(actor.net), "decoder_hidden": hidden_sizes(cvae.decoder),
         "perturbation_hidden": None if pert is None else hidden_sizes(pert.net),
-        "obs_layout": observation_layout(run.get("env_id"), obs_dim),  # type: ignore[arg-type]
+        "obs_layout": observation_layout(run.get("env_id"), obs_dim),
         "actor": _weights(actor), "decoder": _weights(cvae, "decoder."), "perturbation": _weights(pert),
         **run,
     }
@@ -102,11 +102,12 @@ def read_record(path: Path) -> dict:
     return record
 
 
-def _load(module: nn.Module, weights: dict, what: str, path: str, partial: bool = False) -> None:
-    result = module.load_state_dict(weights, strict=False, assign=True)
-    if result.unexpected_keys or (result.missing_keys and not partial):
-        raise PolicyFileError(f"{path}: the {what} weights do not fit its recorded sizes "
-                              f"(missing {result.missing_keys}, unexpected {result.unexpected_keys})")
+def _load(module: nn.Module, weights: dict, what: str, path: str) -> None:
+    try:
+        module.load_state_dict(weights, strict=True, assign=True)
+    except RuntimeError as e:  # missing, unexpected or mis-shaped tensors
+        raise PolicyFileError(f"{path}: the {what} weights do not fit the sizes it records "
+                              f"({' '.join(str(e).split())[:300]})") from None
 
 
 def build(record: dict, device: torch.device) -> LatentPolicy:

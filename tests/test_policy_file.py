@@ -278,3 +278,7 @@ def test_a_latent_plus_p_policy_round_trips_and_acts_on_dict_observations(tmp_pa
     np.testing.assert_allclose(goal.act({k: v[1] for k, v in as_dict.items()}), expected[1], atol=1e-6)
     with pytest.raises(KeyError, match="lacks key 'achieved_goal'"):
         goal.act({"observation": obs[:, 2:]})
+    record["actor"]["net.0.weight"] = torch.zeros(3, 3)
+    torch.save(record, tmp_path / "misshaped.pt")
+    with pytest.raises(PolicyFileError, match="the actor weights do not fit the sizes it records"):
+        plas.load_policy(tmp_path / "misshaped.pt")
