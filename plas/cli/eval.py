@@ -1,10 +1,11 @@
-"""The `plas-eval` command: evaluate a trained policy (a run directory or its policy.pt) as the run's own
-evaluations did, optionally recording videos, or export it as a TorchScript / ONNX module.
+"""The `plas-eval` command: evaluate a trained policy again, record videos of it, or export it.
 
-    plas-eval outputs/runs/hopper-medium/2026-12-12_10-00-00_seed0                     # the run's final evaluation again
+RUN is a run directory or its policy.pt; the evaluation is the run's own (same env, episodes, reset seeds):
+
+    plas-eval RUN                                        # the run's final evaluation again: the same returns
     plas-eval RUN --episodes 20 --seed 7 --json eval.json
-    plas-eval RUN --video videos/ --video-episodes 0,1                                  # MP4s (MUJOCO_GL=egl by default)
-    plas-eval RUN --export policy.ts --export policy.onnx                               # no evaluation
+    plas-eval RUN --video videos/ --video-episodes 0,1   # MP4s, headless (MUJOCO_GL=egl unless set)
+    plas-eval RUN --export policy.ts --export policy.onnx   # TorchScript / ONNX modules; no evaluation
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ CHECK_ROWS = 64  # observations an exported module is checked on against act()
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("policy", metavar="RUN_DIR_OR_POLICY_FILE")
     parser.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes)")
     parser.add_argument("--env-id", help="Gymnasium id to evaluate in (default: the run's env); same spaces only")
