@@ -20,7 +20,7 @@ import plas
 from plas.algo.networks import CVAE, LatentActor, LatentPolicy, Perturbation
 from plas.cli.eval import main
 from plas.policy import PolicyFileError, save_policy
-from plas.train.console import ConsoleFile
+from plas.train.console import ConsoleFile, console_log
 
 EVAL = [sys.executable, "-m", "plas.cli.eval"]
 
@@ -282,3 +282,19 @@ def test_a_latent_plus_p_policy_round_trips_and_acts_on_dict_observations(tmp_pa
     torch.save(record, tmp_path / "misshaped.pt")
     with pytest.raises(PolicyFileError, match="the actor weights do not fit the sizes it records"):
         plas.load_policy(tmp_path / "misshaped.pt")
+
+
+def test_console_log_tees_prints_logging_and_a_failures_traceback(tmp_path, capsys):
+    import logging
+
+    log = tmp_path / "console.log"
+    with pytest.raises(ValueError), console_log([log]):
+        print("a line")
+        print("to stderr", file=sys.stderr)
+        logging.getLogger("plas.test").warning("a record")
+        raise ValueError("the failure")
+    text = log.read_text()
+    assert text.startswith("a line\nto stderr\n") and "[plas.test][WARNING] - a record" in text
+    assert "Traceback" in text and "ValueError: the failure" in text
+    assert capsys.readouterr().out == "a line\n"  # the console itself still gets everything
+    assert sys.stdout is not None and not hasattr(sys.stdout, "sink")  # restored after the block
