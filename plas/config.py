@@ -73,9 +73,13 @@ RATE = Rule(lambda v: 0 < v <= 1, "must be in (0, 1]")
 LAYERS = Rule(lambda v: len(v) >= 1 and all(_is_int(h) and h > 0 for h in v),
               "must be a non-empty list of positive integers")
 NON_EMPTY = Rule(bool, "is empty", show=False)
-PRECISION = one_of("fp32", "bf16")
+PRECISION = one_of("fp32", "bf16", "tf32")
 IMPL = one_of("fast", "reference")
-PRECISION_DOC = "fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; BENCHMARKS.md)"
+PRECISION_DOC = ("fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; BENCHMARKS.md) | "
+                 "tf32 (CUDA only: float32 matmuls in TensorFloat-32)")
+CUDA_GRAPH = Rule(lambda v: v.lower() in ("auto", "true", "false"), "must be auto, true or false")
+CUDA_GRAPH_DOC = ("auto | true | false: capture the whole step (batch draw, update, Adam, targets) in a CUDA graph "
+                  "and replay it (auto = on where the run uses CUDA and impl is fast; plas.algo.fast.graphs)")
 IMPL_DOC = "fast (hand-written forward/backward, plas.algo.fast) | reference (the readable plas.algo.plas)"
 DEVICE = Rule(lambda v: v in ("auto", "cpu", "cuda") or v.startswith("cuda:"), "must be auto, cpu or cuda")
 
@@ -108,6 +112,7 @@ class CVAEConfig:
         Rule(lambda v: v is None or v >= 1, "must be null or a positive integer"))
     precision: str = setting("fp32", PRECISION_DOC, PRECISION)
     impl: str = setting("fast", IMPL_DOC, IMPL)
+    cuda_graph: str = setting("auto", CUDA_GRAPH_DOC, CUDA_GRAPH)
 
 
 @dataclass
@@ -131,6 +136,7 @@ class PolicyConfig:
              "group)", POSITIVE)
     precision: str = setting("fp32", PRECISION_DOC, PRECISION)
     impl: str = setting("fast", IMPL_DOC, IMPL)
+    cuda_graph: str = setting("auto", CUDA_GRAPH_DOC, CUDA_GRAPH)
 
 
 @dataclass
@@ -614,9 +620,13 @@ def composition_error(e: BaseException) -> str:
 # Keys that do not change a run's results: where files go, how often the log and checkpoints are written, which
 # of two implementations that agree to float rounding runs, and the hardware. The seed is recorded beside the
 # digest (runs that differ only in it are seeds of one configuration). The data's location is not a setting
-# of the result either: its content is, through the data fingerprint recorded beside the digest.
+# of the result either: its content is, through the data fingerprint recorded beside the digest. `cuda_graph`
+# neither: a replayed graph runs the uncaptured step's kernels in the same order on the same tensors, and its
+# random draws continue the same streams (the buffer's generator is registered with the graph), so the
+# results are the uncaptured step's to float rounding (tests/test_cuda.py compares them wherever CUDA exists).
 NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "cvae_cache_dir", "data_dir",
-                 "cvae.impl", "policy.impl", "dataset.path", "dataset.sources.path", "hydra", "sweep")
+                 "cvae.impl", "policy.impl", "cvae.cuda_graph", "policy.cuda_graph", "dataset.path",
+                 "dataset.sources.path", "hydra", "sweep")
 
 
 def _drop(tree: Any, parts: list[str]) -> None:

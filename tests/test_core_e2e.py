@@ -85,6 +85,8 @@ def test_interrupted_policy_phase_resumes_from_checkpoint(tmp_path, plas_env):
     (["dataset=walker2d-medium", "DATA"], "has obs size 11, but dataset.obs_dim is 17"),
     (["dataset=walker2d-medium", "DATA", "dataset.obs_dim=null", "dataset.action_dim=null"],
      "but env 'Walker2d-v5' has 17/6"),
+    (["dataset=hopper-medium", "DATA", "device=cpu", "cvae.cuda_graph=true"],
+     "setting 'cvae.cuda_graph' is true but the run is on cpu (CUDA graphs need device=cuda)"),
 ])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, args, message):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=100)

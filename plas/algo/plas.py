@@ -14,6 +14,7 @@ the training loop decides when to turn them into floats.
 from __future__ import annotations
 
 import copy
+from contextlib import contextmanager, nullcontext
 from typing import TYPE_CHECKING
 
 import torch
@@ -62,6 +63,33 @@ def _autocast(batch: Batch, precision: str):
     return torch.autocast(batch.state.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+@contextmanager
+def _tf32_matmuls():
+    # torch keeps this mode process-wide; set for the step only, so trainers of other precisions in the same
+    # process (the benchmark, plas-batched's tests) keep theirs. torch >= 2.9 refuses a mix of its old and new
+    # switches, so the new one is used where it exists.
+    m = torch.backends.cuda.matmul
+    new = hasattr(m, "fp32_precision")
+    before = m.fp32_precision if new else m.allow_tf32
+    if new:
+        m.fp32_precision = "tf32"
+    else:
+        m.allow_tf32 = True
+    try:
+        yield
+    finally:
+        if new:
+            m.fp32_precision = before
+        else:
+            m.allow_tf32 = before
+
+
+def matmul_mode(precision: str):
+    """The block's float32 matmuls on CUDA in TensorFloat-32 (10-bit mantissa inputs, float32 accumulation) for
+    `precision: tf32`; nothing for the others (CPU matmuls never use TF32)."""
+    return _tf32_matmuls() if precision == "tf32" else nullcontext()
+
+
 class CVAETrainer:
     """Phase 1: fit the CVAE to the dataset's (s, a) pairs (settings: `cvae.lr`, `cvae.kl_weight`,
     `cvae.precision`)."""
@@ -74,6 +102,10 @@ class CVAETrainer:
         self.optim = make_adam(self.params, float(settings.lr))
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        with matmul_mode(self.precision):
+            return self._update(batch)
+
+    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         # Reconstruct a from (s, z), z ~ q(z | s, a) by the reparameterisation trick; MSE + weighted KL.
         with _autocast(batch, self.precision):
             recon, mean, std = self.cvae(batch.state, batch.action)
@@ -132,6 +164,10 @@ class PolicyTrainer:
         return -self.critic.q1_value(batch.state, self.policy(batch.state)).mean()
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        with matmul_mode(self.precision):
+            return self._update(batch)
+
+    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         # Critic training
         with _autocast(batch, self.precision):
             critic_loss, q1 = self.critic_loss(batch)

@@ -3,6 +3,7 @@ side by side with d3rlpy 2.8.1 and a plain loop in the original code's style, as
 
     python -m plas.bench [--steps 200] [--repeats 5] [--threads N] [--d3rlpy-python PATH | --no-d3rlpy]
                          [--sections train,bounds,denormals,batched,eval,load] [--clock wall|cpu]
+    python -m plas.bench --suite gpu --json gpu.json     # one CUDA device, under 8 minutes (plas.bench.gpu)
 
 Training rates are gradient steps/s on synthetic Hopper-sized data (11-dim states, 3-dim actions, batch 100,
 the default (paper) network sizes of plas.config), medians over repeats. The candidates are measured
@@ -16,6 +17,7 @@ import argparse
 import json
 import os
 import resource
+import sys
 from pathlib import Path
 
 import torch
@@ -23,6 +25,7 @@ import torch
 from plas.bench.batched import bench_batched, print_batched
 from plas.bench.d3rlpy_client import D3RLPY_VENV, d3rlpy_for
 from plas.bench.evaluation import bench_eval, print_eval
+from plas.bench.gpu import BUDGET_S, run_suite
 from plas.bench.loading import bench_load, print_load
 from plas.bench.trainers import paper_sizes
 from plas.bench.training import (
@@ -46,7 +49,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, = cores)")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--suite", choices=("cpu", "gpu"), default="cpu",
+                        help="cpu: the sections below (default); gpu: the prepared CUDA measurement (plas.bench.gpu)")
+    parser.add_argument("--device", default=None, help="default: cpu (cpu suite), cuda (gpu suite)")
+    parser.add_argument("--budget-s", type=float, default=BUDGET_S,
+                        help=f"gpu suite: seconds for the whole suite, tests included (default {BUDGET_S:.0f})")
+    parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # gpu suite's logic on tiny sizes
     parser.add_argument("--d3rlpy-python", default=None,
                         help=f"interpreter with d3rlpy 2.8.1 (default: {D3RLPY_VENV}/bin/python, made if missing)")
     parser.add_argument("--no-d3rlpy", action="store_true")
@@ -64,6 +72,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--clock", choices=sorted(CLOCK), default="wall",
                         help="wall time, or the process's CPU time (only with --threads 1; training sections)")
     args = parser.parse_args(argv)
+    if args.suite == "gpu":
+        args.device = args.device or "cuda"
+        if not args.tiny and not (args.device.startswith("cuda") and torch.cuda.is_available()):
+            print(f"plas-bench: error: --suite gpu measures a CUDA device, and torch {torch.__version__} sees none "
+                  f"(torch.cuda.is_available() is {torch.cuda.is_available()}; device {args.device})",
+                  file=sys.stderr)
+            sys.exit(2)
+    args.device = args.device or "cpu"
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.clock == "cpu" and torch.get_num_threads() != 1:
@@ -82,6 +98,9 @@ def machine() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.suite == "gpu":
+        run_suite(args)
+        return
     flushed = False if args.no_flush_denormals else flush_denormals(True)
     sections = set(args.sections.split(","))
     device = torch.device(args.device)

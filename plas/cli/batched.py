@@ -46,7 +46,9 @@ def main(argv: list[str] | None = None) -> None:
     try:
         trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
                               [args.overrides + members[k] for k in todo]) if todo else []
-    except (SettingError, DatasetError) as e:
+    except (SettingError, DatasetError, ValueError) as e:
+        if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
+            raise
         fail("plas-batched", str(e))
     summaries = [done[k] if k in done else trained[todo.index(k)] for k in range(len(cfgs))]
     for d, m, s in zip(dirs, members, summaries, strict=True):

@@ -1,14 +1,17 @@
-"""The `plas-sweep` command: list what a sweep would run, price CVAE sharing, (re)build a sweep's summary."""
+"""The `plas-sweep` command: list what a sweep would run, price CVAE sharing, (re)build a sweep's summary, print a
+sweep as `plas-batched` commands (the jobs that share a dataset as members of one process)."""
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
 import pandas as pd
 import torch
 
+from plas.sweeps.batched import batched_commands
 from plas.sweeps.cost import compute_cost
 from plas.sweeps.grid import expand_sweep, resolve_jobs
 from plas.sweeps.summary import best_per_dataset, grouped, write_table
@@ -29,6 +32,11 @@ def main(argv: list[str] | None = None) -> int:
     co.add_argument("--repeats", type=int, default=3)
     co.add_argument("--threads", type=int, default=1,
                     help="torch threads per job (default 1: a sweep runs one job per core)")
+    bt = sub.add_parser("batched", help="the sweep as plas-batched commands, one process per group of jobs that "
+                                         "differ only in seed / max latent action / epsilon (printed, not run)")
+    bt.add_argument("name")
+    bt.add_argument("overrides", nargs="*", help="narrowing or shared settings, e.g. dataset=hopper-medium device=cuda")
+    bt.add_argument("--out", default=None, help="member k of group G writes OUT/G/k (default outputs/batched/NAME)")
     sm = sub.add_parser("summary", help="(re)build and print a multirun directory's summary table")
     sm.add_argument("sweep_dir")
     sm.add_argument("--by", default="dataset,max_latent_action,epsilon",
@@ -57,6 +65,14 @@ def main(argv: list[str] | None = None) -> int:
               f"unshared; CVAE phases {c['cvae_hours_shared']:.1f} h vs {c['cvae_hours_unshared']:.1f} h, policy "
               f"phases {c['policy_hours']:.1f} h ({c['threads']} threads, evaluation not counted): sharing saves "
               f"{100 * c['saved_fraction']:.0f}% of the sweep's gradient compute")
+        return 0
+    if a.cmd == "batched":
+        commands = batched_commands(a.name, a.overrides, a.out)
+        for cmd in commands:
+            print(shlex.join(cmd))
+        members = sum(len(c[c.index("--members") + 1].split(",")) for c in commands)  # the seed list's length
+        print(f"# {len(commands)} processes, {members} runs (run them one after another on a GPU, e.g. "
+              f"plas-sweep batched {a.name} | sh; plas-sweep summary on the --out directory collects them)")
         return 0
     sweep_dir = Path(a.sweep_dir)
     if not sweep_dir.is_dir():

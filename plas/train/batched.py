@@ -21,10 +21,11 @@ from plas.algo.fast.batched import BatchedPolicyTrainer, own_storage
 from plas.algo.fast.policy import FastPolicyTrainer
 from plas.config import compose
 from plas.data.batch import TensorBuffer
-from plas.train.loop import Diverged, check_finite, to_floats, train_loop
+from plas.train.loop import Diverged, check_finite, train_loop
+from plas.train.modes import check_device_settings, step_function
 from plas.train.prepare import RunInputs
 from plas.train.runner import Run, evaluation_row, make_evaluator, policy_checkpoint
-from plas.utils import flush_denormals, set_seed
+from plas.utils import flush_denormals, resolve_device, set_seed
 
 VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
 
@@ -78,6 +79,7 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
     """Train the members together; member k's directory gets the files of an ordinary run (no resume of an
     interrupted batched policy phase: it starts again; the CVAE phase resumes/reuses through the cache)."""
     inputs = RunInputs(cfgs[0])  # validates member 0; the others differ only in seed / mla / epsilon
+    check_device_settings(cfgs[0], resolve_device(str(cfgs[0].device)))  # before any directory is made
     if cfgs[0].flush_denormals:
         flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
     runs = []
@@ -116,10 +118,11 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
           f"{'one shared' if batched.shared_decoder else 'stacked'} decoder", flush=True)
 
     def on_log(step: int, metrics: dict[str, torch.Tensor]) -> str:
+        table = torch.stack(list(metrics.values())).tolist()  # (metrics, K): one host sync for all members
         for k, run in enumerate(runs):
             if status[k] != "running":
                 continue
-            values = to_floats({key: v[k] for key, v in metrics.items()})
+            values = {key: row[k] for key, row in zip(metrics, table, strict=True)}
             try:
                 check_finite("policy", step, values)
             except Diverged as e:  # this member stops counting; the others go on
@@ -141,9 +144,10 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
                 run.dir.write_evals(evals[k])
         return f"evaluated at {step}"
 
-    train_loop("policy", lambda: batched.update(buffer.sample_members(generators, batch_size)), steps=steps,
-               start_step=0, log_every=int(c0.log.every), checkpoint_every=int(c0.checkpoint.every),
-               on_log=on_log, on_step=on_step)
+    update = step_function(lambda: batched.update(buffer.sample_members(generators, batch_size)), c0, "policy",
+                           device, generators)
+    train_loop("policy", update, steps=steps, start_step=0, log_every=int(c0.log.every),
+               checkpoint_every=int(c0.checkpoint.every), on_log=on_log, on_step=on_step)
     batched.sync_optimizers()
     summaries = []
     for k, run in enumerate(runs):

@@ -15,6 +15,7 @@ from plas.algo import make_cvae, make_cvae_trainer
 from plas.algo.networks import CVAE
 from plas.data.batch import TensorBuffer
 from plas.train.loop import train_loop
+from plas.train.modes import step_function
 from plas.train.prepare import RunInputs
 from plas.utils import atomic_torch_save, file_lock, resolve_path
 
@@ -23,10 +24,12 @@ def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action
     """What a trained CVAE depends on: the data, the CVAE settings, the seed (and the device type, since
     CPU and CUDA runs draw different random numbers). `cvae.impl` counts only when it is `reference` (its
     results equal the fast path's to float rounding, not bit for bit), so the keys of CVAEs trained before the
-    setting existed, all by the fast path, are unchanged and their cache entries are still reused."""
+    setting existed, all by the fast path, are unchanged and their cache entries are still reused. `cvae.cuda_graph`
+    never counts (a captured step gives the uncaptured one's results: plas.config.NOT_IN_DIGEST)."""
     settings = OmegaConf.to_container(cfg.cvae, resolve=True)
     if settings.get("impl") == "fast":
         del settings["impl"]
+    settings.pop("cuda_graph", None)
     spec = {"data": fp, "cvae": settings, "seed": int(cfg.seed),
             "obs_dim": obs_dim, "action_dim": action_dim, "max_action": max_action}
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]
@@ -63,14 +66,20 @@ def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.devi
         trainer.load_state_dict(state["trainer"])
         buffer.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
+        if state.get("cuda_rng") is not None and device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], device)  # the reparameterisation noise's stream
         step = int(state["step"])
         print(f"[plas] CVAE phase: resuming from step {step} ({partial})", flush=True)
 
     def save(s: int) -> None:
         atomic_torch_save({"trainer": trainer.state_dict(), "step": s, "generator": buffer.generator.get_state(),
-                           "torch_rng": torch.get_rng_state()}, partial)
+                           "torch_rng": torch.get_rng_state(),
+                           "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None},
+                          partial)
 
     batch_size = int(cfg.cvae.batch_size)
-    train_loop("cvae", lambda: trainer.update(buffer.sample(batch_size)), steps=int(cfg.cvae.steps),
+    update = step_function(lambda: trainer.update(buffer.sample(batch_size)), cfg, "cvae", device,
+                           [buffer.generator])
+    train_loop("cvae", update, steps=int(cfg.cvae.steps),
                start_step=step, log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
                on_log=on_log, save=save)

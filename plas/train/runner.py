@@ -20,6 +20,7 @@ from plas.envs.evaluator import Evaluator
 from plas.train.baseline import decoder_baseline
 from plas.train.cvae_cache import cvae_phase
 from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
+from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
 from plas.train.provenance import now, provenance
 from plas.train.run_dir import RunDirectory, already_completed
@@ -53,6 +54,8 @@ class Run:
         self.cfg, self.inputs, self.on_eval = cfg, inputs, on_eval
         self.dir = RunDirectory(run_dir)
         self.device = resolve_device(str(cfg.device))
+        check_device_settings(cfg, self.device)
+        use_device(self.device)
         self.start = time.time()
         self.digest = settings_digest(cfg)
         self.provenance = provenance(self.device, now())
@@ -137,7 +140,9 @@ class Run:
             return f"eval={row['return_mean']:.1f}" + (f" ({score:.1f})" if score is not None else "")
 
         batch_size = int(cfg.policy.batch_size)
-        train_loop("policy", lambda: trainer.update(buffer.sample(batch_size)), steps=steps, start_step=step,
+        update = step_function(lambda: trainer.update(buffer.sample(batch_size)), cfg, "policy", self.device,
+                               [buffer.generator])
+        train_loop("policy", update, steps=steps, start_step=step,
                    log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
                    on_log=self.log_losses("policy"), save=save, on_step=evaluate)
         save(steps)

@@ -12,7 +12,7 @@ import torch
 from plas.algo.fast.kernels import flatten_layers, grad_buffers, pairs
 from plas.algo.fast.policy import FastPolicyTrainer, PolicyStepKernel
 from plas.algo.networks import linear_layers
-from plas.algo.plas import make_adam
+from plas.algo.plas import make_adam, matmul_mode
 from plas.data.batch import Batch
 
 
@@ -109,7 +109,7 @@ class BatchedPolicyTrainer:
         Returns (K,) tensors: member k's losses are those its own run would log."""
         if isinstance(batch, list):
             batch = self.stack_batches(batch)
-        with torch.no_grad():
+        with torch.no_grad(), matmul_mode(self.members[0].precision):
             c, a, q = self.kernel.step(*batch)
         return {"train/critic_loss": c, "train/actor_loss": a, "train/q1_mean": q}
 

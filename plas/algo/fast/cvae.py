@@ -2,7 +2,7 @@
 
 Computes exactly the loss and gradients of `plas.algo.plas.CVAETrainer.update` (tests compare them on fixed
 inputs), then the same fused Adam step; `precision: bf16` runs the matmuls in bfloat16 on working copies of the
-float32 weights.
+float32 weights, `precision: tf32` the float32 matmuls in TensorFloat-32 on CUDA.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from plas.algo.fast.kernels import (
     weight_grad,
 )
 from plas.algo.networks import CVAE, linear, linear_layers
-from plas.algo.plas import CVAETrainer
+from plas.algo.plas import CVAETrainer, matmul_mode
 from plas.data.batch import Batch
 
 
@@ -44,7 +44,7 @@ class FastCVAETrainer(CVAETrainer):
         self._n_enc = len(linear_layers(cvae.encoder))
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        with torch.no_grad():
+        with torch.no_grad(), matmul_mode(self.precision):
             loss, recon_loss, kl = self._fast_step(batch.state, batch.action)
         return {"train/cvae_loss": loss, "train/recon_loss": recon_loss, "train/kl": kl}
 

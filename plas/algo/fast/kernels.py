@@ -20,7 +20,7 @@ import torch
 from plas.algo.networks import Layer, linear
 
 _aten = torch.ops.aten
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "tf32")  # tf32: fp32 tensors, matmul_mode of plas.algo.plas
 
 
 class AdamStep:
@@ -130,8 +130,8 @@ def mlp_backward(acts: Sequence[torch.Tensor], layers: Sequence[Layer], grad_out
 
 
 class WorkingCopy:
-    """The tensors the fast path multiplies with: the parameters themselves in fp32; in bf16 mode, bf16
-    copies refreshed after every optimiser step (the optimiser keeps fp32 master weights and states)."""
+    """The tensors the fast path multiplies with: the parameters themselves in fp32 (and tf32); in bf16 mode,
+    bf16 copies refreshed after every optimiser step (the optimiser keeps fp32 master weights and states)."""
 
     def __init__(self, tensors: Sequence[torch.Tensor], precision: str):
         if precision not in PRECISIONS:

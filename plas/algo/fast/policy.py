@@ -22,7 +22,7 @@ from plas.algo.fast.kernels import (
     pairs,
 )
 from plas.algo.networks import CVAE, linear_layers
-from plas.algo.plas import PolicyTrainer, critic_target
+from plas.algo.plas import PolicyTrainer, critic_target, matmul_mode
 from plas.data.batch import Batch
 
 
@@ -168,7 +168,7 @@ class FastPolicyTrainer(PolicyTrainer):
             critic_param_grads=c_grads, precision=self.precision)
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        with torch.no_grad():
+        with torch.no_grad(), matmul_mode(self.precision):
             c, a, q = self.kernel.step(*(x.unsqueeze(0) for x in batch))
         return {"train/critic_loss": c[0], "train/actor_loss": a[0], "train/q1_mean": q[0]}
 
