@@ -16,7 +16,7 @@ counters on the device and both kernels read only device tensors, so the kernels
 
 Following PyTorch's CUDA graphs notes: the first `warmup` steps run eagerly on a side stream (they create the
 optimiser states, cuBLAS workspaces and allocator pools the capture needs; they are real training steps), the
-next call captures the step, then replays it to perform it, and every later call replays. The default CUDA
+next call captures the step on that same stream, then replays it to perform it, and every later call replays. The default CUDA
 generator (the CVAE's reparameterisation noise) is registered by torch itself.
 
 Caveats: the returned tensors are the graph's outputs, overwritten by the next step (read them before calling
@@ -76,7 +76,8 @@ class GraphedStep(Generic[T]):
         for g in self.generators:
             graph.register_generator_state(g)
         try:
-            with torch.cuda.graph(graph):
+            # on the warm-up's stream: the cuBLAS workspace and allocator state made there are the capture's
+            with torch.cuda.graph(graph, stream=self._side):
                 out = self.step()
         except RuntimeError as e:
             raise RuntimeError(f"CUDA graph capture of the training step failed ({e}); "
