@@ -46,10 +46,11 @@ hydra:
 
       == Other commands (each has --help) ==
         plas-batched   several runs differing in seed / max latent action / epsilon, trained as one batched model
-        plas-sweep     list a sweep, price it, summarise its results (summary, list, cost)
+        plas-sweep     list a sweep, price it, summarise its results, print it as plas-batched commands
+                       (list, cost, summary, batched)
         plas-collect   make a D4RL-style dataset with D4RL's recipe (SAC, then medium / medium-replay / expert)
         plas-analysis  the appendix's tables and figures from run directories (= python -m analysis)
-        plas-bench     benchmarks (BENCHMARKS.md)
+        plas-bench     benchmarks (BENCHMARKS.md; --suite gpu: the prepared measurement of a CUDA device)
 
       Tab completion: eval "$$(plas -sc install=bash)"   (zsh: install=zsh; fish: install=fish)
       Hydra's own options: plas --hydra-help

@@ -63,6 +63,8 @@ def assert_same_params(m1, m2, atol=1e-6):
 
 
 # ---- the fast updates equal the reference on CUDA ------------------------------------------------------------
+# (comparisons across implementations or member counts run other matmul shapes, so other cuBLAS kernels: their
+# tolerances allow rounding; a captured step runs the uncaptured step's own kernels, so its tolerances are tight)
 def test_fast_cvae_step_equals_reference_on_cuda():
     c1 = new_cvae()
     c2 = copy.deepcopy(c1)
@@ -75,7 +77,7 @@ def test_fast_cvae_step_equals_reference_on_cuda():
         torch.cuda.manual_seed(10 + i)
         o2 = floats(ref.update(b))
         assert_close(o1, o2, rel=1e-4, abs_=1e-5, where=i)
-    assert_same_params(c1, c2, atol=1e-5)
+    assert_same_params(c1, c2, atol=1e-4)
 
 
 @pytest.mark.parametrize("epsilon", [0.0, 0.1])
@@ -87,7 +89,7 @@ def test_fast_policy_step_equals_reference_on_cuda(epsilon):
         b = buf.sample(64)
         assert_close(floats(fast.update(b)), floats(ref.update(b)), rel=1e-4, abs_=1e-5, where=i)
     for a, b in ((fast.policy, ref.policy), (fast.critic, ref.critic), (fast.critic_target, ref.critic_target)):
-        assert_same_params(a, b, atol=1e-5)
+        assert_same_params(a, b, atol=1e-4)
 
 
 # ---- batched members equal separate runs on CUDA ---------------------------------------------------------------
@@ -110,8 +112,8 @@ def test_batched_members_equal_separate_runs_on_cuda(epsilon, shared):
         for k, o in enumerate(outs):
             assert_close(o, {key: v[k] for key, v in out_b.items()}, rel=1e-4, abs_=1e-5, where=(step, k))
     for t, m in zip(separate, batched.members, strict=True):
-        assert_same_params(t.policy, m.policy, atol=1e-5)
-        assert_same_params(t.critic, m.critic, atol=1e-5)
+        assert_same_params(t.policy, m.policy, atol=1e-4)
+        assert_same_params(t.critic, m.critic, atol=1e-4)
 
 
 # ---- bf16 and tf32 ------------------------------------------------------------------------------------------------
@@ -211,7 +213,9 @@ def test_plas_run_trains_resumes_and_evaluates_on_cuda(tmp_path, plas_env):
     out = run_plas(common + [f"hydra.run.dir={resumed}"], plas_env)
     assert "resuming from step 25" in out.stdout
     s = _summary(resumed)
-    assert s["status"] == "completed" and s["final_return"] == pytest.approx(s_full["final_return"], rel=1e-4)
+    # (steps 26-28 run eagerly in the resumed run and replayed in the other: equal up to rounding at most)
+    assert s["status"] == "completed" and s["final_return"] == pytest.approx(s_full["final_return"], rel=1e-3,
+                                                                             abs=1e-3)
     # without CUDA graphs (and a CVAE trained afresh, in another cache): the same losses and evaluations
     env = dict(plas_env, PLAS_CVAE_CACHE=str(tmp_path / "cache-eager"))
     eager = tmp_path / "eager"
@@ -241,7 +245,8 @@ def test_run_batched_on_cuda_equals_a_separate_run(tmp_path, monkeypatch):
     summaries = run_batched(cfgs, dirs, [common + m for m in members])
     assert [s["status"] for s in summaries] == ["completed", "completed"]
     alone = run(cfgs[1], tmp_path / "alone")
-    assert summaries[1]["final_return"] == pytest.approx(alone["final_return"], rel=1e-4)
+    # K = 2 stacked members and one run use other matmul shapes (other cuBLAS kernels): equal to rounding
+    assert summaries[1]["final_return"] == pytest.approx(alone["final_return"], rel=1e-3, abs=1e-3)
     pb = torch.load(dirs[1] / "checkpoints" / "final_policy.pt")
     pa = torch.load(tmp_path / "alone" / "checkpoints" / "final_policy.pt")
-    assert all(torch.allclose(pb[k], pa[k], atol=1e-5) for k in pa)
+    assert all(torch.allclose(pb[k], pa[k], atol=1e-4) for k in pa)

@@ -43,7 +43,7 @@ BATCH = 100
 FIGURE6 = {"runs": 144, "cvaes": 36, "cvae_steps": 500_000, "policy_steps": 500_000, "eval_every": 5000,
            "members_per_process": 12}
 BUDGET_S = 470.0  # the whole suite, tests included: under 8 minutes
-MEASURE_S = 240.0  # the measurements stop starting new rows after this; the tests get the rest
+MEASURE_S = 200.0  # the measurements stop starting new rows after this; the tests get the rest
 
 
 class Clock:
@@ -108,9 +108,29 @@ def _graphed(step, gens, graph: bool):
     return GraphedStep(step, gens) if graph else step
 
 
+def _phase_label(r: dict) -> str:
+    return f"{r['phase']} {r['precision']} graph={'on' if r['cuda_graph'] else 'off'}"
+
+
+def _members_label(r: dict) -> str:
+    return f"K={r['members']} ({r['cvaes']} CVAE) {r['precision']} graph={'on' if r['cuda_graph'] else 'off'}"
+
+
+class _Rows(list):
+    """Rows that print themselves as they come (a log cut short still shows them)."""
+
+    def __init__(self, label):
+        super().__init__()
+        self.label = label
+
+    def append(self, row: dict) -> None:
+        super().append(row)
+        print(_line(row, self.label(row)), flush=True)
+
+
 def bench_phases(device, buffer, sizes: dict, timing: dict, clock: Clock) -> list[dict]:
     """Steps/s of a single run's CVAE and policy steps in every precision, with and without a CUDA graph."""
-    rows = []
+    rows = _Rows(_phase_label)
     for phase in ("cvae", "policy"):
         for precision in PRECISIONS:
             for graph in (False, True):
@@ -128,13 +148,13 @@ def bench_phases(device, buffer, sizes: dict, timing: dict, clock: Clock) -> lis
                         t = policy_trainer(device, cvae, precision=precision, hidden=sizes["policy"])
                     return _graphed(lambda: t.update(buf.sample(BATCH)), [buf.generator], graph)
                 rows.append(_measure(row, make, device, timing, clock))
-    return rows
+    return list(rows)
 
 
 def bench_members(device, buffer, sizes: dict, timing: dict, clock: Clock) -> list[dict]:
     """Member-steps/s of K policies trained as one batched model (plas-batched): one shared CVAE, except K = 12,
     Figure 6's runs of one dataset (4 max latent actions x 3 seeds: 3 CVAEs, stacked decoders)."""
-    rows = []
+    rows = _Rows(_members_label)
     for k in MEMBERS:
         n_cvaes = 3 if k == FIGURE6["members_per_process"] else 1
         for precision, graph in MEMBER_MODES:
@@ -157,7 +177,7 @@ def bench_members(device, buffer, sizes: dict, timing: dict, clock: Clock) -> li
             if "steps_per_s" in row:
                 row["member_steps_per_s"] = k * row["steps_per_s"]
             rows.append(row)
-    return rows
+    return list(rows)
 
 
 def _env(length: int) -> gym.Env:
@@ -301,7 +321,7 @@ def run_suite(args) -> dict:
     sizes = ({"cvae": TINY, "policy": TINY} if tiny else
              {"cvae": list(CVAEConfig().hidden), "policy": list(PolicyConfig().hidden)})
     timing = ({"warmup": 5, "seconds": 0.0, "min_steps": 2} if tiny else
-              {"warmup": 20, "seconds": 1.5, "min_steps": 200})
+              {"warmup": 20, "seconds": 1.0, "min_steps": 200})
     res: dict = {"suite": "gpu", "device": device_name(device), "torch": torch.__version__, "tiny": tiny,
                  "sizes": paper_sizes() if not tiny else f"tiny {TINY}", "batch": BATCH, "budget_s": args.budget_s}
 
@@ -312,16 +332,11 @@ def run_suite(args) -> dict:
 
     print(f"== gpu suite: {res['device']}, torch {torch.__version__}, {res['sizes']}, batch {BATCH}", flush=True)
     buffer = synthetic_buffer(device)
+    print(f"\n== one run's steps/s ({res['sizes']})", flush=True)
     res["phases"] = bench_phases(device, buffer, sizes, timing, clock)
-    print(f"\n== one run's steps/s ({res['sizes']})")
-    for r in res["phases"]:
-        print(_line(r, f"{r['phase']} {r['precision']} graph={'on' if r['cuda_graph'] else 'off'}"))
     save()
+    print("\n== batched policies (plas-batched): K members in one process", flush=True)
     res["members"] = bench_members(device, buffer, sizes, timing, clock)
-    print("\n== batched policies (plas-batched): K members in one process")
-    for r in res["members"]:
-        print(_line(r, f"K={r['members']} ({r['cvaes']} CVAE) {r['precision']} graph="
-                       f"{'on' if r['cuda_graph'] else 'off'}"))
     save()
     episodes, length = (2, 10) if tiny else (EPISODES, LENGTH)
     try:
