@@ -26,7 +26,7 @@ PACKAGES = ("plas", "analysis", "hydra_plugins")
 # Lowest first; a module may import first-party modules of its own layer or a lower one. The longest matching
 # package decides a module's layer; a plas module or package missing here is reported (give it a layer).
 LAYERS = {
-    "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports: load_policy), nothing below it
+    "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports lazily: load_policy)
     "plas.config": 0,
     "plas.utils": 0,
     "plas.envs": 1,
@@ -160,7 +160,11 @@ def check(root: Path, packages=PACKAGES) -> tuple[dict[str, Path], dict[str, set
                 target = resolve(name)
                 top = name.split(".")[0]
                 at = f"{where}:{line}: {module} imports {name}"
-                if in_function and not (top in HEAVY_EXTRAS or (_under(module, PLUGINS) and _under(name, "plas"))):
+                # allowed inside functions: heavy optional extras, the Hydra plugins' imports of plas, and
+                # plas/__init__.py's PEP 562 __getattr__ (plas.load_policy without torch on every plas import)
+                lazy_api = module == "plas" and name == "plas.policy"
+                if in_function and not (top in HEAVY_EXTRAS or lazy_api
+                                        or (_under(module, PLUGINS) and _under(name, "plas"))):
                     problems.append(f"{at} inside a function (lazy imports are for HEAVY_EXTRAS only: move it to "
                                     "the top of the module)")
                 if target is None:  # third-party or standard library
