@@ -28,6 +28,9 @@ class _Data:
         return 1000
 
 
+MODES = {"impl": "fast", "precision": "fp32", "cuda_graph": "auto"}  # the device-dependent settings Run checks
+
+
 def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla: float = 2.0, eps: float = 0.0,
               status: str = "completed", last_k: int = 2, every: int = 10, error: str | None = None,
               steps: int | None = None, actor_lr: float = 1e-4, baseline: float | None = 50.0,
@@ -40,8 +43,9 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
     cfg = OmegaConf.create({
         "seed": seed, "device": "cpu",
         "dataset": {"name": dataset, "env_id": "Hopper-v5"},
-        "policy": {"max_latent_action": mla, "steps": steps or every * max(len(returns), 1), "actor_lr": actor_lr},
-        "perturbation": {"epsilon": eps}, "cvae": {"steps": 10, "latent_dim": None},
+        "policy": {"max_latent_action": mla, "steps": steps or every * max(len(returns), 1), "actor_lr": actor_lr,
+                   **MODES},
+        "perturbation": {"epsilon": eps}, "cvae": {"steps": 10, "latent_dim": None, **MODES},
         "eval": {"last_k": last_k, "every": every},
     })
     (path / ".hydra").mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,10 @@
+- dataset=hopper-medium-replay
+- source=local
+- cvae.steps=15000
+- policy.steps=10000
+- eval.every=1000
+- eval.episodes=10
+- eval.last_k=3
+- checkpoint.every=2000
+- seed=2
+- policy.max_latent_action=1

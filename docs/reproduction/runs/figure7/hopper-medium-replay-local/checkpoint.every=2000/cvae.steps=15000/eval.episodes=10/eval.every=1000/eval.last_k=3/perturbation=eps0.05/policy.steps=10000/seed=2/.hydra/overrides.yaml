@@ -1,0 +1,11 @@
+- dataset=hopper-medium-replay
+- perturbation=eps0.05
+- seed=2
+- +sweep=figure7
+- source=local
+- cvae.steps=15000
+- policy.steps=10000
+- eval.every=1000
+- eval.episodes=10
+- eval.last_k=3
+- checkpoint.every=2000

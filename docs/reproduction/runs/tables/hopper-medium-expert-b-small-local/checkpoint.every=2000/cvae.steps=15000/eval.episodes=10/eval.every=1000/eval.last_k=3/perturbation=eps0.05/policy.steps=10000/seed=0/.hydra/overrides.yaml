@@ -1,0 +1,11 @@
+- dataset=hopper-medium-expert-b
+- perturbation=eps0.05
+- seed=0
+- +sweep=tables2-3
+- source=local-small
+- cvae.steps=15000
+- policy.steps=10000
+- eval.every=1000
+- eval.episodes=10
+- eval.last_k=3
+- checkpoint.every=2000
