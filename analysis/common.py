@@ -17,7 +17,7 @@ matplotlib.use("Agg")  # files only, never a window: the commands run on headles
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from analysis.runs import RunRecord, paper_row, short_id  # noqa: E402
+from analysis.runs import RunRecord, paper_row, short_id, shown  # noqa: E402
 
 KEYS = ["paper_row", "dataset", "setting"]
 FORMATS = ("png", "pdf", "svg")
@@ -49,7 +49,7 @@ def included_frame(runs: list[RunRecord]) -> pd.DataFrame:
              "family": r.family_key, "family_id": short_id(r.family) if r.family else r.config_id,
              "cvae_key": r.summary.get("cvae_key"), "baseline_return": r.baseline[0],
              "baseline_score": r.baseline[1], "behaviour_return": r.behaviour[0],
-             "behaviour_score": r.behaviour[1], "path": str(r.path)} for r in runs if r.included]
+             "behaviour_score": r.behaviour[1], "path": shown(r.path)} for r in runs if r.included]
     cols = ["paper_row", "dataset", "setting", "seed", "max_latent_action", "epsilon", "policy_steps", "return",
             "normalized_score", "configuration", "config_id", "config", "family", "family_id", "cvae_key",
             "baseline_return", "baseline_score", "behaviour_return", "behaviour_score", "path"]

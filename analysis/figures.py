@@ -11,7 +11,7 @@ import seaborn as sns
 from matplotlib.lines import Line2D
 
 from analysis.common import NothingUsable, included_frame, panel_grid, save_figure, seed_stats
-from analysis.runs import RunRecord
+from analysis.runs import RunRecord, shown
 
 # The paper's names for the swept settings (Figure 6's x axis is "max latent action", Figure 7's "max
 # perturbation", with epsilon its symbol in the text).
@@ -159,10 +159,10 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
     for r in runs:
         if not r.included or r.evals is None or r.evals.empty:
             continue
-        info = frame.loc[str(r.path)].to_dict()
+        info = frame.loc[shown(r.path)].to_dict()
         for step, ret, score in zip(r.evals["step"], r.evals["return_mean"], r.evals["normalized_score"],
                                     strict=True):
-            rows.append({**info, "path": str(r.path), "step": int(step), "return": ret,
+            rows.append({**info, "path": shown(r.path), "step": int(step), "return": ret,
                          "normalized_score": None if pd.isna(score) else score})
     df = pd.DataFrame(rows)
     if df.empty:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from analysis.runs import Metric, RunRecord, SweepGap, paper_row
+from analysis.runs import Metric, RunRecord, SweepGap, paper_row, shown
 
 
 def runs_frame(runs: list[RunRecord]) -> pd.DataFrame:
@@ -14,11 +14,11 @@ def runs_frame(runs: list[RunRecord]) -> pd.DataFrame:
     cols = ["path", "configuration", "config_id", "dataset", "paper_row", "seed", "max_latent_action", "epsilon",
             "setting", "policy_steps", "status", "included", "reason", "duplicate_of", "return", "normalized_score",
             "baseline_return", "baseline_score", "git_commit"]
-    return pd.DataFrame([{"path": str(r.path), "configuration": r.configuration, "config_id": r.config_id,
+    return pd.DataFrame([{"path": shown(r.path), "configuration": r.configuration, "config_id": r.config_id,
                           "dataset": r.dataset, "paper_row": paper_row(r.dataset), "seed": r.seed,
                           "max_latent_action": r.mla, "epsilon": r.epsilon, "setting": r.setting,
                           "policy_steps": r.policy_steps, "status": r.status, "included": r.included,
-                          "reason": r.reason, "duplicate_of": str(r.duplicate_of or ""), "return": r.ret,
+                          "reason": r.reason, "duplicate_of": shown(r.duplicate_of), "return": r.ret,
                           "normalized_score": r.score, "baseline_return": r.baseline[0],
                           "baseline_score": r.baseline[1], "git_commit": r.git_commit} for r in runs],
                         columns=cols)

@@ -132,6 +132,18 @@ def short_id(configuration: str | None) -> str:
     return f"{digest[:8]}/{data[:8]}"
 
 
+def shown(path) -> str:
+    """A run's path as the CSVs give it: relative to the current directory when it lies below it (so that the
+    files made from a checkout's runs are the same in every clone of it), else absolute."""
+    if not path:
+        return ""
+    path = Path(path)
+    try:
+        return os.path.relpath(path) if path.resolve().is_relative_to(Path.cwd().resolve()) else str(path)
+    except ValueError:
+        return str(path)
+
+
 def paper_row(dataset: str) -> str:
     """The paper's row name for a run's dataset. hopper-medium-expert-b is the paper's '(b)' and
     hopper-medium-expert its '(a)'; -local / -small data and D4RL versions map to the same row."""
