@@ -640,6 +640,54 @@ def settings_digest(cfg: DictConfig, exclude: Sequence[str] = ()) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+# ---- a sweep's identity ------------------------------------------------------------------------------------
+SWEEP_DIGEST = "plas.sweep_digest"  # the resolver sweeps/sweep/*.yaml name their fixed directory tree with
+
+
+def sweep_axes(params: Any, overrides: Sequence[str]) -> tuple[list[str], list[str]]:
+    """A sweep's task overrides as its sweeper takes them (`hydra.sweeper.params`, then the command line, which
+    wins for the same key): its axes (the keys swept in either; a plain command-line value that narrows a swept
+    key is still that axis) and the fixed overrides, the same for every job."""
+    parser = OverridesParser.create()
+    merged: dict[str, str] = {}
+    axes: list[str] = []
+    for line in [f"{k}={v}" for k, v in (params or {}).items()] + list(overrides):
+        o = parser.parse_override(line)
+        if o.is_hydra_override():
+            continue
+        key = o.key_or_group + (f"@{o.package}" if o.package else "")
+        merged[key] = line
+        if o.is_sweep_override() and key not in axes:
+            axes.append(key)
+    return axes, [line for key, line in merged.items() if key not in axes]
+
+
+def sweep_digest(params: Any, overrides: Sequence[str], config_name: str = "config") -> str:
+    """The identity of the settings a sweep's jobs share: settings_digest of the config composed from its fixed
+    overrides, every axis left at its default. Narrowing or widening an axis keeps it (a narrowed run lands in
+    the full sweep's tree); any other setting (experiment=debug, policy.steps=50) changes it."""
+    _, fixed = sweep_axes(params, overrides)
+    return settings_digest(compose(fixed, config_name))
+
+
+def _sweep_digest_resolver(*, _root_: DictConfig) -> str:
+    # Resolved first on the sweep's own config (the sweeper reads hydra.sweep.dir before it launches anything)
+    # and kept in that config's resolver cache, which Hydra copies into every job's config (load_sweep_config,
+    # as for ${now:...}): all jobs get the sweep's value, never one computed from their own axis values.
+    # (OmegaConf's use_cache does not combine with _root_, hence the cache by hand.)
+    cache = OmegaConf.get_cache(_root_).setdefault(SWEEP_DIGEST, {})
+    if "" not in cache:
+        hc = _root_.hydra
+        params = hc.sweeper.get("params")
+        params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
+        cache[""] = sweep_digest(params, list(hc.overrides.task), str(hc.job.config_name))
+    return cache[""]
+
+
+if not OmegaConf.has_resolver(SWEEP_DIGEST):
+    OmegaConf.register_new_resolver(SWEEP_DIGEST, _sweep_digest_resolver)
+
+
 def describe() -> str:
     """Every setting, one line each: key, type, default, doc line (the schema is the documentation)."""
     rows = []

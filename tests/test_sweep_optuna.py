@@ -14,8 +14,11 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from plas.config import compose, sweep_digest
 from plas.sweeps.search import (
+    CONFIGURATION_ATTR,
     ERROR_ATTR,
+    IDENTITY_ATTRS,
     SWEEPER_TARGET,
     SearchError,
     make_pruner,
@@ -91,8 +94,19 @@ def search_cmd(tmp_path: Path, *extra: str) -> list[str]:
             "seed=0", "eval.episodes=1", f"hydra.sweep.dir={tmp_path / 'search'}", *extra]
 
 
-def load(tmp_path: Path, name: str = "mla-hopper-medium-seed0") -> optuna.Study:
-    return optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path / 'search' / 'optuna.db'}")
+def load(tmp_path: Path) -> optuna.Study:
+    """The search's study: the one in its SQLite file (its name ends with the settings digest)."""
+    storage = f"sqlite:///{tmp_path / 'search' / 'optuna.db'}"
+    [name] = optuna.get_all_study_names(storage)
+    return optuna.load_study(study_name=name, storage=storage)
+
+
+def search_identity(tmp_path: Path) -> tuple[str, dict]:
+    """The study name and recorded identity that `search_cmd`'s search has, resolved as the sweeper does."""
+    overrides = [o for o in search_cmd(tmp_path)[len(PLAS) + 1:] if not o.startswith("hydra.")]
+    name = str(compose(overrides, return_hydra_config=True).hydra.sweeper.study_name)
+    digest = sweep_digest({"policy.max_latent_action": "interval(0.25, 3.0)"}, overrides)
+    return name, {IDENTITY_ATTRS[0]: digest, IDENTITY_ATTRS[1]: "final_normalized_score"}
 
 
 def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.Study, optuna.trial.FrozenTrial]:
@@ -118,7 +132,16 @@ def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.St
 
 
 def test_sqlite_search_really_prunes_and_records_a_failed_trial_and_goes_on(tmp_path, plas_env):
-    prune_and_fail(tmp_path, plas_env)
+    _, study, _ = prune_and_fail(tmp_path, plas_env)
+    name, identity = search_identity(tmp_path)
+    assert study.study_name == name and study.user_attrs == identity
+    assert {t.user_attrs.get(CONFIGURATION_ATTR) is not None for t in study.trials} == {True, False}  # pruned: its run; refused: none
+    # A search with other settings under the same study name (here given explicitly) is refused in one line
+    # naming both digests, and adds no trial.
+    r = subprocess.run(search_cmd(tmp_path, "policy.steps=40", f"hydra.sweeper.study_name={name}"), env=plas_env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0 and f"plas_settings_digest {identity[IDENTITY_ATTRS[0]]}" in r.stderr, r.stderr[-3000:]
+    assert "its trials are not added to that study" in r.stderr and len(load(tmp_path).trials) == 2
 
 
 @pytest.mark.slow
@@ -137,14 +160,22 @@ def test_sqlite_search_resumes_and_refuses_a_changed_space(tmp_path, plas_env):
                         text=True, timeout=600)
     assert r3.returncode != 0 and "keep the search space to continue the study" in r3.stderr
     assert len(load(tmp_path).trials) == 2
+    # Other settings are another study (its name carries their digest), which this directory's trials are not.
+    r4 = subprocess.run(search_cmd(tmp_path, "policy.steps=40", "hydra.sweeper.n_trials=3"), env=plas_env,
+                        capture_output=True, text=True, timeout=600)
+    assert r4.returncode != 0 and "give it its own hydra.sweep.dir" in r4.stderr, r4.stderr[-3000:]
+    assert len(load(tmp_path).trials) == 2
 
 
 @pytest.mark.slow
 def test_a_dead_workers_trial_goes_stale_and_is_rerun_in_its_own_directory(tmp_path, plas_env):
     (tmp_path / "search").mkdir()
     url = f"sqlite:///{tmp_path / 'search' / 'optuna.db'}"
-    study = optuna.create_study(study_name="mla-hopper-medium-seed0", direction="maximize",
+    name, identity = search_identity(tmp_path)
+    study = optuna.create_study(study_name=name, direction="maximize",
                                 storage=make_storage(url, heartbeat_interval=1, grace_period=2, max_retries=2))
+    for k, v in identity.items():  # as the worker recorded it when it created the study
+        study.set_user_attr(k, v)
     dead = study.ask()  # a worker asked this trial, heartbeat once, then died
     value = dead.suggest_float("policy.max_latent_action", 0.25, 3.0)
     study._storage.record_heartbeat(dead._trial_id)

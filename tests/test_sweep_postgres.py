@@ -73,7 +73,8 @@ def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> Non
                               stderr=subprocess.STDOUT, text=True) for w in ("a", "b")]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], "\n".join(o[-2000:] for o in outs)
-    study = optuna.load_study(study_name="mla-hopper-medium-seed0", storage=storage)
+    [name] = optuna.get_all_study_names(storage)  # both workers' study: its name ends with their settings digest
+    study = optuna.load_study(study_name=name, storage=storage)
     trials = study.get_trials()
     # the two workers together ran the study's budget (one more at most, when both asked at the same moment)
     assert 3 <= sum(counts_towards_budget(t) for t in trials) <= 4
@@ -86,7 +87,7 @@ def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> Non
                        timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert f"{len(trials)} trials so far, target 4" in r.stdout
-    after = optuna.load_study(study_name="mla-hopper-medium-seed0", storage=storage).get_trials()
+    after = optuna.load_study(study_name=name, storage=storage).get_trials()
     assert [(t.number, t.state) for t in after[:len(trials)]] == [(t.number, t.state) for t in trials]
     assert sorted(t.params["policy.max_latent_action"] for t in after) == sorted(GRID)
     for t in after:

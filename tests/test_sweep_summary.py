@@ -1,75 +1,169 @@
-"""The per-multirun summary table and its aggregations, on fixed job directories written by the test."""
+"""The per-multirun summary table and its views by configuration, on a tree of job directories written as runs
+write them (composed configs, their settings digests, RunDirectory's summary.json): debug, short, real,
+duplicated, other-data, Optuna and old identity-less runs of one dataset are never pooled, each (configuration,
+seed) counts once and the table says so."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
 import pandas as pd
 import pytest
+import yaml
+from omegaconf import OmegaConf
 
 from plas.cli.sweep import main
+from plas.config import compose, config_context, settings_digest
 from plas.sweeps.cost import compute_cost
-from plas.sweeps.summary import FAILED_DIR, best_per_dataset, grouped, write_table
+from plas.sweeps.summary import FAILED_DIR, best_per_dataset, grouped, overview, write_table
 from plas.sweeps.summary import sweep_rows as collect
+from plas.train.run_dir import RunDirectory
+
+DATA, OTHER_DATA = "11501c2ae5339d90cfda60f44cf53adb", "0f0f0f0f0f0f0f0f0f0f0f0f0f0f0f0f"
+REAL = ["dataset=hopper-medium"]
+DEBUG = ["experiment=debug", "dataset=hopper-medium"]
+SHORT = ["dataset=hopper-medium", "policy.steps=50"]
 
 
-def job(sweep: Path, dataset: str, mla: float, seed: int, score: float | None, status: str = "completed") -> None:
-    d = sweep / dataset / f"max_latent_action=mla{mla:g}" / f"seed={seed}"
+@functools.cache
+def composed(overrides: tuple[str, ...]):
+    return compose(list(overrides))
+
+
+def job(tree: Path, name: str, overrides: list[str], seed: int, score: float | None, status: str = "completed",
+        data: str = DATA) -> str:
+    """A job directory as a run leaves it: Hydra's .hydra/config.yaml and overrides.yaml, and summary.json
+    (RunDirectory's writer) with the composed config's settings digest. Returns the digest."""
+    cfg = composed(tuple(overrides)).copy()
+    cfg.seed = seed
+    d = tree / name
     (d / ".hydra").mkdir(parents=True)
-    (d / ".hydra" / "overrides.yaml").write_text(
-        f"- dataset={dataset}\n- max_latent_action=mla{mla:g}\n- seed={seed}\n- +sweep=tables4-5\n")
-    (d / "summary.json").write_text(json.dumps({
-        "dataset": dataset, "seed": seed, "max_latent_action": mla, "epsilon": 0.0, "status": status,
-        "final_normalized_score": score, "last_k_normalized_score": score, "final_return": score,
-        "cvae_reused": seed != 0, "policy_steps_done": 10, "policy_steps": 10, "wall_seconds": 1.0, "error": None}))
+    OmegaConf.save(cfg, d / ".hydra" / "config.yaml")
+    (d / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([*overrides, f"seed={seed}", "+sweep=figure6"]))
+    digest = settings_digest(cfg)
+    RunDirectory(d).write_summary({
+        "settings_digest": digest, "data_fingerprint": data, "cvae_key": "k", "dataset": str(cfg.dataset.name),
+        "seed": seed, "max_latent_action": float(cfg.policy.max_latent_action),
+        "epsilon": float(cfg.perturbation.epsilon), "status": status, "final_normalized_score": score,
+        "last_k_normalized_score": score, "final_return": score, "cvae_reused": seed != 0,
+        "policy_steps_done": int(cfg.policy.steps), "policy_steps": int(cfg.policy.steps), "wall_seconds": 1.0,
+        "error": None})
+    return digest
 
 
-@pytest.fixture
-def sweep(tmp_path):
-    s = tmp_path / "sweep"
-    for seed, (a, b) in enumerate([(10.0, 30.0), (20.0, 10.0), (30.0, 35.0)]):
-        job(s, "pen-human", 0.5, seed, a)  # mean 20
-        job(s, "pen-human", 1.0, seed, b)  # mean 25 (best)
-    job(s, "door-human", 0.5, 0, 4.0)
-    job(s, "door-human", 1.0, 0, 2.0)
-    job(s, "door-human", 1.0, 1, None, status="running")  # killed: in the table, not in the means
-    (s / FAILED_DIR).mkdir()
-    (s / FAILED_DIR / "x.json").write_text(json.dumps({"job": "door-human/x", "status": "failed",
-                                                       "overrides": "policy.max_latent_action=-1", "error": "bad"}))
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    s = tmp_path_factory.mktemp("tree") / "sweeps"
+    with config_context():
+        for seed, (a, b, c, e) in enumerate([(10.0, 30.0, 50.0, 60.0), (20.0, 10.0, 52.0, 60.0),
+                                             (30.0, 35.0, 54.0, 60.0)]):
+            job(s, f"real/max_latent_action=mla0.5/seed={seed}", [*REAL, "max_latent_action=mla0.5"], seed, a)
+            job(s, f"real/max_latent_action=mla1/seed={seed}", [*REAL, "max_latent_action=mla1"], seed, b)
+            # the debug runs of the same sweep: 50 steps, tiny networks, their own (better!) scores
+            job(s, f"debug/max_latent_action=mla0.5/seed={seed}", [*DEBUG, "max_latent_action=mla0.5"], seed, c)
+            job(s, f"debug/max_latent_action=mla1/seed={seed}", [*DEBUG, "max_latent_action=mla1"], seed, e)
+        job(s, "short/max_latent_action=mla1/seed=0", [*SHORT, "max_latent_action=mla1"], 0, 99.0)
+        # the same configuration and seed again (a copied or re-run directory), another score: counted once
+        job(s, "rerun/max_latent_action=mla1/seed=0", [*REAL, "max_latent_action=mla1"], 0, 1000.0)
+        # the same settings on other data: another configuration
+        job(s, "otherdata/max_latent_action=mla1/seed=0", [*REAL, "max_latent_action=mla1"], 0, 5.0, data=OTHER_DATA)
+        # an Optuna trial with the real settings: one seed, a high score; it must not win a "best of"
+        job(s, "optuna/trial-0000", [*REAL, "policy.max_latent_action=1.37"], 0, 80.0)
+        job(s, "real/max_latent_action=mla2/seed=0", [*REAL, "max_latent_action=mla2"], 0, None, status="running")
+    old = s / "old" / "max_latent_action=mla1" / "seed=0"  # made before runs recorded their identity
+    old.mkdir(parents=True)
+    (old / "summary.json").write_text(json.dumps({
+        "dataset": "hopper-medium", "seed": 0, "max_latent_action": 1.0, "epsilon": 0.0, "status": "completed",
+        "final_normalized_score": 7.0, "policy_steps": 10}))
+    (s / "real" / FAILED_DIR).mkdir()  # the record of a job refused before training, in its own sweep dir
+    (s / "real" / FAILED_DIR / "x.json").write_text(json.dumps({
+        "job": "max_latent_action=mla3/seed=0", "status": "failed", "overrides": "policy.max_latent_action=-1",
+        "error": "bad"}))
     return s
 
 
-def test_table_has_one_row_per_job_with_settings_status_and_score(sweep):
-    rows = collect(sweep)
-    assert len(rows) == 10
-    write_table(sweep)
-    df = pd.read_csv(sweep / "summary.csv")
-    assert len(df) == 10 and df["status"].value_counts().to_dict() == {"completed": 8, "running": 1, "failed": 1}
-    row = df[df["job"] == "pen-human/max_latent_action=mla1/seed=2"].iloc[0]
-    assert row["final_normalized_score"] == 35.0 and row["max_latent_action"] == 1.0
-    assert row["overrides"] == "dataset=pen-human max_latent_action=mla1 seed=2"  # the sweep selector left out
-    md = (sweep / "summary.md").read_text()
-    assert "10 jobs: 8 completed, 1 failed, 1 running" in md and md.count("\n| ") == 11
+def test_table_has_one_row_per_job_with_identity_status_and_score(tree):
+    assert len(collect(tree)) == 19
+    write_table(tree)
+    df = pd.read_csv(tree / "summary.csv")
+    assert len(df) == 19 and df["status"].value_counts().to_dict() == {"completed": 17, "running": 1, "failed": 1}
+    row = df[df["job"] == "real/max_latent_action=mla1/seed=2"].iloc[0]
+    assert row["final_normalized_score"] == 35.0 and row["max_latent_action"] == 1.0 and row["policy_steps"] == 500000
+    assert row["overrides"] == "dataset=hopper-medium max_latent_action=mla1 seed=2"  # the sweep selector left out
+    assert row["data_fingerprint"] == DATA and len(row["settings_digest"]) == 16 and pd.isna(row["duplicate_of"])
+    dup = df[df["job"] == "rerun/max_latent_action=mla1/seed=0"].iloc[0]
+    assert dup["duplicate_of"] == "real/max_latent_action=mla1/seed=0"
+    assert dup["settings_digest"] == df[df["job"] == dup["duplicate_of"]].iloc[0]["settings_digest"]
+    assert df[df["job"] == "real/max_latent_action=mla3/seed=0"].iloc[0]["status"] == "failed"
+    assert pd.isna(df[df["job"] == "old/max_latent_action=mla1/seed=0"].iloc[0]["settings_digest"])
+    md = (tree / "summary.md").read_text()
+    assert "19 jobs: 17 completed, 1 failed, 1 running" in md and md.count("\n| ") == 20
+    assert "7 configurations" in md and "duplicate: rerun/" in md and "not pooled: 1 completed runs" in md
 
 
-def test_means_over_seeds_and_the_best_max_latent_action_per_dataset(sweep):
-    write_table(sweep)
-    df = pd.read_csv(sweep / "summary.csv")
-    g = grouped(df, ["dataset", "max_latent_action"])
-    pen = g[g["dataset"] == "pen-human"].set_index("max_latent_action")
-    assert pen.loc[0.5, "mean"] == pytest.approx(20.0) and pen.loc[1.0, "mean"] == pytest.approx(25.0)
-    assert pen.loc[1.0, "count"] == 3
-    best = best_per_dataset(df, "max_latent_action").set_index("dataset")
-    assert best.loc["pen-human", "max_latent_action"] == 1.0 and best.loc["pen-human", "mean"] == pytest.approx(25)
-    assert best.loc["door-human", "max_latent_action"] == 0.5  # the running job's missing score is not a 0
+def test_runs_are_pooled_only_within_a_configuration_each_seed_once(tree):
+    write_table(tree)
+    g = grouped(pd.read_csv(tree / "summary.csv"), ["dataset", "max_latent_action", "policy_steps"])
+    assert len(g) == 7  # real x2, debug x2, short, other data, the Optuna trial; the old run is in none
+    cell = g.set_index(["policy_steps", "max_latent_action", "data_fingerprint"])
+    assert tuple(cell.loc[(500000, 1.0, DATA), ["mean", "seeds"]]) == (25.0, 3)  # not 4: the re-run counts once
+    assert tuple(cell.loc[(500000, 0.5, DATA), ["mean", "seeds"]]) == (20.0, 3)
+    debug = g[(g["policy_steps"] == 50) & (g["seeds"] == 3)]
+    assert sorted(debug["mean"]) == [52.0, 60.0]  # the debug runs: a configuration of their own
+    assert g[g["policy_steps"] == 50]["seeds"].sum() == 7  # debug 3 + 3, short 1
+    assert tuple(cell.loc[(500000, 1.0, OTHER_DATA), ["mean", "seeds"]]) == (5.0, 1)
+    assert g["settings_digest"].nunique() == 6 and g["seeds"].sum() == 15  # 16 runs with identity, 1 duplicate
 
 
-def test_summary_command(sweep, capsys):
-    assert main(["summary", str(sweep), "--best", "max_latent_action"]) == 0
+def test_best_of_picks_among_configurations_with_the_most_seeds_per_family(tree):
+    df = pd.DataFrame(collect(tree))
+    best, left_out = best_per_dataset(df, "max_latent_action", tree)
+    real = best[(best["seeds"] == 3) & (best["mean"] < 50)].iloc[0]
+    # the real sweep's family: mla 1 (mean 25 over 3 seeds) beats 0.5; the Optuna trial (80, one seed) is left out
+    assert real["max_latent_action"] == 1.0 and real["mean"] == 25.0
+    assert real["chosen"] == "best mean of 2 configurations with 3 seeds (1 with fewer seeds not considered)"
+    debug = best[(best["seeds"] == 3) & (best["mean"] >= 50)].iloc[0]  # the debug family is its own row, never a candidate of the real one
+    assert debug["max_latent_action"] == 1.0 and debug["mean"] == 60.0 and debug["seeds"] == 3
+    assert len(best) == 4  # real, debug, short (one configuration), the real settings on other data
+    assert best["others"].nunique() == 3 and len(left_out) == 0
+    # a run whose .hydra/config.yaml is not its own settings is left out, not guessed
+    edited = tree / "short" / "max_latent_action=mla1" / "seed=0" / ".hydra" / "config.yaml"
+    text = edited.read_text()
+    try:
+        edited.write_text(text.replace("steps: 50\n", "steps: 51\n"))
+        best2, left_out2 = best_per_dataset(df, "max_latent_action", tree)
+        assert list(left_out2["job"]) == ["short/max_latent_action=mla1/seed=0"] and len(best2) == 3
+    finally:
+        edited.write_text(text)
+
+
+def test_overview_names_duplicates_and_runs_without_identity(tree):
+    lines = overview(pd.DataFrame(collect(tree)))
+    assert lines[1].startswith("7 configurations (settings digest / data fingerprint) among 16 completed runs")
+    [dup] = [line for line in lines if line.startswith("duplicate:")]
+    assert "rerun/max_latent_action=mla1/seed=0 is the same configuration" in dup
+    assert "counted once, as real/max_latent_action=mla1/seed=0" in dup
+    assert lines[-1].endswith("(made before runs recorded them): old/max_latent_action=mla1/seed=0")
+
+
+def test_summary_command(tree, capsys):
+    assert main(["summary", str(tree)]) == 0
     out = capsys.readouterr().out
-    assert "10 jobs: 8 completed, 1 failed, 1 running" in out and "pen-human" in out
-    assert main(["summary", str(sweep.parent / "missing")]) == 2
+    assert "19 jobs: 17 completed, 1 failed, 1 running" in out and "duplicate: rerun/" in out
+    assert "one row per configuration" in out and "not pooled: 1 completed runs" in out
+    table = out[out.index("one row per configuration"):out.index("table: ")].splitlines()[1:]
+    assert len(table) == 8 and "seeds" in table[0]  # header + the 7 configurations
+    assert main(["summary", str(tree), "--best", "max_latent_action"]) == 0
+    out = capsys.readouterr().out
+    assert "best mean of 2 configurations with 3 seeds (1 with fewer seeds not considered)" in out
+    with pytest.raises(SystemExit) as e:
+        main(["summary", str(tree.parent / "missing")])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit):
+        main(["summary", str(tree), "--by", "nonsense"])
+    assert "no column 'nonsense'" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -20,7 +20,9 @@ class PlasOptunaSweeperConf:
     _target_: str = "hydra_plugins.plas_optuna_sweeper.optuna_sweeper.PlasOptunaSweeper"
     defaults: List[Any] = field(default_factory=lambda: [{"sampler": "tpe"}, {"pruner": "median"}])
     # Study name and storage together identify the study: the same pair continues it (resume, more workers).
-    study_name: str = "plas"
+    # The default ends with the digest of the settings the trials share (plas.config.sweep_digest); a study
+    # continued with other settings or another objective is refused (plas/sweeps/search.py).
+    study_name: str = "plas-${plas.sweep_digest:}"
     # null = SQLite file optuna.db in hydra.sweep.dir; or any SQLAlchemy URL (postgresql://user@host/db)
     storage: Optional[str] = None
     direction: str = "maximize"

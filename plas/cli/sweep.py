@@ -9,9 +9,18 @@ from pathlib import Path
 import pandas as pd
 import torch
 
+from plas.cli import fail
 from plas.sweeps.cost import compute_cost
-from plas.sweeps.grid import expand_sweep, resolve_jobs
-from plas.sweeps.summary import best_per_dataset, grouped, write_table
+from plas.sweeps.grid import expand_sweep, resolve_jobs, sweep_tree
+from plas.sweeps.summary import (
+    BEST_KEYS,
+    TABLE_COLUMNS,
+    best_per_dataset,
+    grouped,
+    overview,
+    sweep_rows,
+    write_table,
+)
 
 
 # ---- the command -------------------------------------------------------------------------------------
@@ -31,9 +40,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="torch threads per job (default 1: a sweep runs one job per core)")
     sm = sub.add_parser("summary", help="(re)build and print a multirun directory's summary table")
     sm.add_argument("sweep_dir")
-    sm.add_argument("--by", default="dataset,max_latent_action,epsilon",
-                    help="group completed jobs by these columns (mean/std/count over seeds)")
-    sm.add_argument("--best", metavar="KEY", help="per dataset, the KEY value with the best mean score")
+    sm.add_argument("--by", default="dataset,max_latent_action,epsilon,policy_steps",
+                    help="columns shown beside each configuration (settings digest / data fingerprint), whose "
+                         "completed runs are pooled: mean/std/number of seeds")
+    sm.add_argument("--best", metavar="KEY", choices=sorted(BEST_KEYS),
+                    help="per dataset, among configurations that differ only in KEY, the KEY value with the best "
+                         "mean score (among those with the most seeds)")
     sm.add_argument("--score", default="final_normalized_score")
     a = ap.parse_args(argv)
     if a.cmd == "list":
@@ -45,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for i, job in enumerate(jobs):
                 print(f"#{i:<4d} {' '.join(job)}")
-        print(f"{len(jobs)} jobs (nothing was run; the exact list with run directories: "
-              f"plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
+        print(f"{len(jobs)} jobs in {sweep_tree(a.name, a.overrides)} (nothing was run; the exact list with run "
+              f"directories: plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
         return 0
     if a.cmd == "cost":
         torch.set_num_threads(a.threads)
@@ -60,17 +72,28 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     sweep_dir = Path(a.sweep_dir)
     if not sweep_dir.is_dir():
-        print(f"plas-sweep: error: no directory {sweep_dir}", file=sys.stderr)
-        return 2
+        fail("plas-sweep", f"no directory {sweep_dir}")
+    by = [c for c in a.by.split(",") if c]
+    if unknown := [c for c in [*by, a.score] if c not in TABLE_COLUMNS]:
+        fail("plas-sweep", f"--by/--score: no column {unknown[0]!r} in the summary table ({', '.join(TABLE_COLUMNS)})")
     write_table(sweep_dir)
-    df = pd.read_csv(sweep_dir / "summary.csv")
-    print((sweep_dir / "summary.md").read_text().split("\n\n")[1])
-    if len(df):
-        table = best_per_dataset(df, a.best, a.score) if a.best else grouped(df, a.by.split(","), a.score)
-        print(table.to_string(index=False))
+    df = pd.DataFrame(sweep_rows(sweep_dir), columns=list(TABLE_COLUMNS))
+    print("\n".join(overview(df)))
+    with pd.option_context("display.width", 200, "display.max_columns", None):
+        if a.best:
+            best, left_out = best_per_dataset(df, a.best, sweep_dir, a.score)
+            print(f"best {a.best} per dataset and family of configurations that differ only in it (same data), by "
+                  f"mean {a.score}; 'others' is the digest of the family's other settings:")
+            print(best.to_string(index=False) if len(best) else "(no configuration)")
+            if len(left_out):
+                print(f"left out of --best: {len(left_out)} runs whose .hydra/config.yaml is missing or does not give "
+                      f"their settings digest: {', '.join(left_out['job'])}")
+        elif len(df):
+            table = grouped(df, by, a.score)
+            print(f"one row per configuration; mean/std of {a.score} over its seeds:")
+            print(table.to_string(index=False) if len(table) else "(no completed run with a settings digest)")
     print(f"table: {sweep_dir / 'summary.csv'} and summary.md")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

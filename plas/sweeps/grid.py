@@ -1,11 +1,12 @@
-"""What a sweep in sweeps/ would run: its jobs as Hydra's basic sweeper expands them, and each job's settings."""
+"""What a sweep in sweeps/ would run: its jobs as Hydra's basic sweeper expands them, each job's settings, and
+the directory tree they go to."""
 
 from __future__ import annotations
 
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
-from plas.config import compose, config_context
+from plas.config import compose, config_context, sweep_axes
 
 
 # ---- listing -----------------------------------------------------------------------------------------
@@ -31,3 +32,10 @@ def resolve_jobs(name: str, jobs: list[list[str]]) -> list[dict]:
                             "policy_hidden": list(c.policy.hidden), "policy_steps": int(c.policy.steps),
                             "policy_batch": int(c.policy.batch_size), "perturbation_hidden": list(c.perturbation.hidden)})
     return out
+
+
+def sweep_tree(name: str, overrides: list[str] = ()) -> str:
+    """The directory `plas -m +sweep=NAME OVERRIDES` writes to (hydra.sweep.dir), its settings digest included:
+    the sweep composed with its fixed overrides (what Hydra composes before it launches the jobs)."""
+    _, fixed = sweep_axes({}, overrides)
+    return str(compose([f"+sweep={name}", *fixed], return_hydra_config=True).hydra.sweep.dir)

@@ -1,5 +1,6 @@
-"""One job of a multirun: hand an Optuna trial's reporting hook to the run, record a failure that left no
-summary.json, and refresh the sweep's summary table whatever happens (other jobs' rows are kept)."""
+"""One job of a multirun: refuse a job directory that holds a run of other settings, hand an Optuna trial's
+reporting hook to the run, record a failure that left no summary.json, and refresh the sweep's summary table
+whatever happens (other jobs' rows are kept)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,24 @@ from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 
+from plas.config import settings_digest
 from plas.sweeps.search import SWEEPER_TARGET, trial_hook
 from plas.sweeps.summary import FAILED_DIR, job_name, write_table
-from plas.train.run_dir import SUMMARY
+from plas.train.run_dir import SUMMARY, read_summary
+
+
+class OtherSettings(Exception):
+    """The job's directory holds a run of other settings: it is neither skipped as done nor resumed."""
+
+
+def check_same_settings(cfg, run_dir: Path) -> None:
+    """A job directory already holding a run (completed, or interrupted with its checkpoint) of another settings
+    digest would otherwise be skipped as done, or resumed, with that run's results: refuse it. (A sweep's own
+    tree carries its settings digest; this catches an explicit hydra.sweep.dir shared by two settings.)"""
+    theirs = (read_summary(run_dir) or {}).get("settings_digest")
+    if theirs and theirs != (mine := settings_digest(cfg)):
+        raise OtherSettings(f"{run_dir} holds a run of other settings (settings digest {theirs}; this job's is "
+                            f"{mine}): it is neither skipped nor resumed; give this sweep its own hydra.sweep.dir")
 
 
 # ---- one job of a multirun ---------------------------------------------------------------------------
@@ -22,6 +38,7 @@ def multirun_job(cfg, task):
     run_dir, sweep_dir = Path(hc.runtime.output_dir), Path(str(hc.sweep.dir))
     record = sweep_dir / FAILED_DIR / (job_name(run_dir, sweep_dir).replace("/", "__") + ".json")
     try:
+        check_same_settings(cfg, run_dir)
         hook = None
         if str(hc.sweeper.get("_target_", "")) == SWEEPER_TARGET:
             hook = trial_hook(hc)

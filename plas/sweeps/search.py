@@ -3,6 +3,7 @@ pruner), the sweeper's ask-launch-tell loop, and the job-side hook that reports 
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import random
@@ -23,7 +24,9 @@ from omegaconf import DictConfig, OmegaConf
 from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from plas.config import sweep_digest
 from plas.train.loop import Pruned
+from plas.train.run_dir import configuration
 
 log = logging.getLogger(__name__)
 # Heartbeats, retries and Trial(study, trial_id) are marked experimental; they are what multi-worker needs.
@@ -52,6 +55,11 @@ SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomS
 # A trial whose job really ran and failed carries this user attribute; a trial failed by the heartbeat check
 # (its worker died) does not, so it does not count towards n_trials and is re-run.
 ERROR_ATTR = "plas_error"
+# What a study searches with, recorded when it is created and checked when it is continued: the digest of the
+# settings its trials share (all but the searched keys) and the objective.
+IDENTITY_ATTRS = ("plas_settings_digest", "plas_objective")
+CONFIGURATION_ATTR = "plas_configuration"  # each trial's run: '<settings digest>/<data fingerprint>'
+STUDY_FILE = "study.json"  # in the sweep directory: the study whose trial directories it holds
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # which sweeper process ran a trial
 
 
@@ -158,6 +166,23 @@ def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
         t.state == TrialState.FAIL and ERROR_ATTR in t.user_attrs)
 
 
+def check_study_identity(study: optuna.Study, identity: dict[str, str], name: str, url: str) -> None:
+    """A continued study must search with the same settings and objective (IDENTITY_ATTRS): a 50-step debug
+    search is never added to a 3,000-step study of the same name. A new study records them."""
+    have = {k: study.user_attrs.get(k) for k in IDENTITY_ATTRS}
+    if have == identity:
+        return
+    if all(v is None for v in have.values()) and not study.get_trials(deepcopy=False):
+        for k, v in identity.items():
+            study.set_user_attr(k, v)
+        return
+    theirs = ", ".join(f"{k} {have[k]}" for k in IDENTITY_ATTRS)
+    mine = ", ".join(f"{k} {identity[k]}" for k in IDENTITY_ATTRS)
+    raise SearchError(f"study '{name}' in {url} was searched with {theirs}; this command has {mine}: its trials are "
+                      "not added to that study (the default study_name carries the settings digest; or set a new "
+                      "hydra.sweeper.study_name)")
+
+
 # ---- the sweeper's loop ------------------------------------------------------------------------------
 class Search:
     """Ask a batch of trials, launch them with whatever launcher is configured, tell Optuna the outcome;
@@ -175,6 +200,25 @@ class Search:
         self.pruner = make_pruner(sweeper.pruner)
         self.in_flight: set[int] = set()
         self._stop = threading.Event()
+        self.identity = {IDENTITY_ATTRS[0]: sweep_digest(sweeper.params, arguments, str(cfg.hydra.job.config_name)),
+                         IDENTITY_ATTRS[1]: str(sweeper.objective)}
+
+    def _claim_sweep_dir(self) -> None:
+        """The sweep directory holds one study's trial directories (trial-NNNN): a second study there would find
+        the first one's runs in its trials' directories."""
+        try:
+            theirs = json.loads((self.sweep_dir / STUDY_FILE).read_text())
+        except (OSError, ValueError):
+            return
+        if isinstance(theirs, dict) and theirs.get("study_name") != str(self.s.study_name):
+            digest = IDENTITY_ATTRS[0]
+            raise SearchError(f"hydra.sweep.dir {self.sweep_dir} holds the trials of study '{theirs.get('study_name')}' "
+                              f"({digest} {theirs.get(digest)}); this search is study '{self.s.study_name}' ({digest} "
+                              f"{self.identity[digest]}): give it its own hydra.sweep.dir")
+
+    def _record_sweep_dir(self) -> None:
+        (self.sweep_dir / STUDY_FILE).write_text(json.dumps({"study_name": str(self.s.study_name), **self.identity},
+                                                            indent=1))
 
     def _check_same_space(self, study: optuna.Study) -> None:
         """A continued study must search the same space (Optuna refuses a changed distribution mid-study)."""
@@ -203,17 +247,21 @@ class Search:
     def run(self) -> list:
         s = self.s
         if type(s.launcher).__name__ == "ListLauncher":  # hydra/launcher=list: describe, touch no study
-            print(f"[plas-optuna] would run study '{s.study_name}' in {self.url} up to {s.n_trials} trials, "
+            print(f"[plas-optuna] would run study '{s.study_name}' ({IDENTITY_ATTRS[0]} "
+                  f"{self.identity[IDENTITY_ATTRS[0]]}) in {self.url} up to {s.n_trials} trials, "
                   f"{s.n_jobs} at a time, searching {', '.join(f'{k}={d}' for k, d in self.space.items())}"
                   f"{' with ' + ' '.join(self.fixed) if self.fixed else ''}; sampler {s.sampler.name}, pruner "
                   f"{s.pruner.name}; nothing was run", flush=True)
             return []
         self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
+        self._claim_sweep_dir()
         self.storage = make_storage(self.url, s.heartbeat_interval, s.grace_period, s.max_retries)
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
         study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
                                     pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        check_study_identity(study, self.identity, str(s.study_name), self.url)
         self._check_same_space(study)
+        self._record_sweep_dir()
         print(f"[plas-optuna] study '{s.study_name}' in {self.url}: {len(study.trials)} trials so far, target "
               f"{s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}", flush=True)
         hb = None
@@ -276,6 +324,8 @@ class Search:
             error = f"{type(ret._return_value).__name__}: {ret._return_value}"  # the job's exception
         else:
             summary = ret.return_value if isinstance(ret.return_value, dict) else {}
+            if configuration(summary):
+                trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
             status = summary.get("status")
             if status == "pruned":
                 study.tell(trial, state=TrialState.PRUNED, skip_if_finished=True)
@@ -296,12 +346,30 @@ class Search:
     def _report(self, study: optuna.Study) -> None:
         df = study.trials_dataframe(attrs=("number", "value", "state", "params", "user_attrs", "duration"))
         df.to_csv(self.sweep_dir / "trials.csv", index=False)
-        try:
-            best = study.best_trial
-            print(f"[plas-optuna] best of {len(study.trials)} trials: #{best.number} {best.params} "
-                  f"-> {best.value:.3f}; all trials in {self.sweep_dir / 'trials.csv'}", flush=True)
-        except ValueError:
-            print(f"[plas-optuna] no completed trial yet; trials in {self.sweep_dir / 'trials.csv'}", flush=True)
+        where = f"all trials in {self.sweep_dir / 'trials.csv'}"
+        best = best_configuration(study)
+        if best is None:
+            print(f"[plas-optuna] no completed trial yet; {where}", flush=True)
+            return
+        print(f"[plas-optuna] best of {best['configurations']} configurations ({best['trials']} completed trials): "
+              f"{best['params']} -> {best['value']:.3f} (mean of its {best['n']} trial(s), {best['numbers']}; "
+              f"configuration {best['configuration']}); {where}", flush=True)
+
+
+def best_configuration(study: optuna.Study) -> dict | None:
+    """The best of the study's completed trials grouped by configuration (trials that drew the same values run
+    the same settings and seed: one configuration, its value the mean of theirs), or None before any."""
+    groups: dict[str, list[optuna.trial.FrozenTrial]] = {}
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.value is not None]
+    for t in done:
+        groups.setdefault(t.user_attrs.get(CONFIGURATION_ATTR) or f"trial {t.number}", []).append(t)
+    if not groups:
+        return None
+    sign = 1 if study.direction == optuna.study.StudyDirection.MAXIMIZE else -1
+    key, trials = max(groups.items(), key=lambda kv: sign * sum(t.value for t in kv[1]) / len(kv[1]))
+    return {"configuration": key, "params": trials[0].params, "value": sum(t.value for t in trials) / len(trials),
+            "n": len(trials), "numbers": ", ".join(f"#{t.number}" for t in trials), "trials": len(done),
+            "configurations": len(groups)}
 
 
 # ---- the job's side ----------------------------------------------------------------------------------

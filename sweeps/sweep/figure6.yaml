@@ -15,7 +15,10 @@ hydra:
       seed: 0,1,2
   sweep:
     # Fixed, not time-stamped: re-running the command skips completed jobs and resumes interrupted ones.
-    dir: outputs/sweeps/figure6
+    # The last level is the digest of the settings the jobs share (plas.config.sweep_digest: everything
+    # but the axes), so a debug or short run of this sweep (experiment=debug, policy.steps=50) gets its
+    # own tree and a narrowed one (dataset=hopper-medium seed=0) this one.
+    dir: outputs/sweeps/figure6/${plas.sweep_digest:}
     subdir: ${dataset.name}/${hydra.job.override_dirname}
   job:
     config:

@@ -13,7 +13,7 @@ hydra:
       perturbation: eps0,eps0.01,eps0.05,eps0.1,eps0.2,eps0.5
       seed: 0,1,2
   sweep:
-    dir: outputs/sweeps/figure7
+    dir: outputs/sweeps/figure7/${plas.sweep_digest:}  # fixed, one tree per shared settings (figure6.yaml)
     subdir: ${dataset.name}/${hydra.job.override_dirname}
   job:
     config:

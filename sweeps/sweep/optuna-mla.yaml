@@ -4,13 +4,15 @@
 #   plas -m +sweep=optuna-mla dataset=hopper-medium seed=0
 #   the paper's discrete values:  ... hydra/sweeper/sampler=grid 'policy.max_latent_action=choice(0.5,1,2,3)'
 #   several workers / machines:   ... hydra.sweeper.storage=postgresql://user@host/optuna  (run it N times)
-# Re-running the same command continues the study (same name and storage) up to n_trials.
+# Re-running the same command continues the study (same name and storage) up to n_trials. The name ends with
+# the digest of the settings the trials share (everything but the searched keys: plas.config.sweep_digest),
+# so a search with other settings (experiment=debug, policy.steps=50) is another study in another directory.
 defaults:
   - override /hydra/sweeper: plas_optuna
 
 hydra:
   sweeper:
-    study_name: mla-${dataset.name}-seed${seed}
+    study_name: mla-${dataset.name}-seed${seed}-${plas.sweep_digest:}
     objective: final_normalized_score
     direction: maximize
     n_trials: 20

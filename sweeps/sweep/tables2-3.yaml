@@ -13,7 +13,7 @@ hydra:
       perturbation: eps0,eps0.05
       seed: 0,1,2
   sweep:
-    dir: outputs/sweeps/tables2-3
+    dir: outputs/sweeps/tables2-3/${plas.sweep_digest:}  # fixed, one tree per shared settings (figure6.yaml)
     subdir: ${dataset.name}/${hydra.job.override_dirname}
   job:
     config:

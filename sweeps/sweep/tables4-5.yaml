@@ -17,7 +17,7 @@ hydra:
       max_latent_action: mla0.5,mla1,mla2
       seed: 0,1,2
   sweep:
-    dir: outputs/sweeps/tables4-5
+    dir: outputs/sweeps/tables4-5/${plas.sweep_digest:}  # fixed, one tree per shared settings (figure6.yaml)
     subdir: ${dataset.name}/${hydra.job.override_dirname}
   job:
     config:
