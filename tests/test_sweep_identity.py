@@ -17,7 +17,14 @@ from omegaconf import OmegaConf
 from plas.config import compose, config_context, settings_digest, sweep_axes, sweep_digest
 from plas.sweeps.grid import sweep_tree
 from plas.sweeps.job import OtherSettings, check_same_settings
-from plas.sweeps.search import IDENTITY_ATTRS, SearchError, check_study_identity, make_storage
+from plas.sweeps.search import (
+    CONFIGURATION_ATTR,
+    IDENTITY_ATTRS,
+    SearchError,
+    best_configuration,
+    check_study_identity,
+    make_storage,
+)
 from plas.train.run_dir import RunDirectory
 
 
@@ -80,6 +87,21 @@ def test_a_study_is_continued_only_with_its_own_settings_and_objective(tmp_path)
     old.tell(old.ask(), 1.0)
     with pytest.raises(SearchError, match="plas_settings_digest None"):
         check_study_identity(old, mine, "old", url)
+
+
+def test_the_study_reports_its_best_configuration_not_its_best_trial(tmp_path):
+    study = optuna.create_study(study_name="s", storage=make_storage(f"sqlite:///{tmp_path / 'o.db'}"),
+                                direction="maximize")
+    assert best_configuration(study) is None
+    for value, config in [(1.0, "a/d"), (3.4, "a/d"), (2.5, "b/d")]:
+        trial = study.ask({"m": optuna.distributions.FloatDistribution(0, 1)})
+        trial.set_user_attr(CONFIGURATION_ATTR, config)
+        study.tell(trial, value)
+    study.tell(study.ask(), state=optuna.trial.TrialState.FAIL)  # not completed: not a candidate
+    # 'a/d' drew the same settings twice (one configuration, mean 2.2): 'b/d' is the best configuration
+    best = best_configuration(study)
+    assert (best["configuration"], best["value"], best["n"], best["configurations"], best["trials"]) == (
+        "b/d", 2.5, 1, 2, 3)
 
 
 def test_a_job_directory_holding_a_run_of_other_settings_is_refused(tmp_path):

@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     sm.add_argument("--best", metavar="KEY", choices=sorted(BEST_KEYS),
                     help="per dataset, among configurations that differ only in KEY, the KEY value with the best "
                          "mean score (among those with the most seeds)")
-    sm.add_argument("--score", default="final_normalized_score")
+    sm.add_argument("--score", default="final_normalized_score",
+                    choices=["final_normalized_score", "last_k_normalized_score", "final_return"])
     a = ap.parse_args(argv)
     if a.cmd == "list":
         jobs = expand_sweep(a.name, a.overrides)
@@ -74,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     if not sweep_dir.is_dir():
         fail("plas-sweep", f"no directory {sweep_dir}")
     by = [c for c in a.by.split(",") if c]
-    if unknown := [c for c in [*by, a.score] if c not in TABLE_COLUMNS]:
-        fail("plas-sweep", f"--by/--score: no column {unknown[0]!r} in the summary table ({', '.join(TABLE_COLUMNS)})")
+    if unknown := [c for c in by if c not in TABLE_COLUMNS]:
+        fail("plas-sweep", f"--by: no column {unknown[0]!r} in the summary table ({', '.join(TABLE_COLUMNS)})")
     write_table(sweep_dir)
     df = pd.DataFrame(sweep_rows(sweep_dir), columns=list(TABLE_COLUMNS))
     print("\n".join(overview(df)))
@@ -94,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             print(table.to_string(index=False) if len(table) else "(no completed run with a settings digest)")
     print(f"table: {sweep_dir / 'summary.csv'} and summary.md")
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())
