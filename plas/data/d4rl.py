@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from plas.data.transitions import DatasetError, Transitions
+from plas.data.transitions import MAGNITUDE_LIMIT, DatasetError, Transitions
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
 
@@ -55,22 +55,66 @@ def read_hdf5(path: Path) -> dict[str, np.ndarray]:
     except OSError as e:
         raise DatasetError(f"{path}: not a readable HDF5 file ({e})") from None
     with f:
-        if "complete" in f.attrs and not bool(f.attrs["complete"]):
+        if "complete" in f.attrs and not _is_true(f.attrs["complete"]):
             raise DatasetError(f"{path}: the file is marked incomplete (an interrupted collection); re-run it")
         for key in REQUIRED_KEYS:
             if key not in f:
                 raise DatasetError(f"{path}: missing key '{key}' (D4RL layout needs {', '.join(REQUIRED_KEYS)})")
-        data = {k: np.asarray(f[k][()]) for k in REQUIRED_KEYS}
+        data = {k: _read_key(f, k, path) for k in REQUIRED_KEYS}
         for key in ("timeouts", "next_observations"):
             if key in f:
-                data[key] = np.asarray(f[key][()])
+                data[key] = _read_key(f, key, path)
     return validate_arrays(data, str(path))
 
 
+def _is_true(flag) -> bool:
+    """An HDF5 attribute as a flag: plas writes a bool; anything but a single true value counts as false."""
+    flag = np.asarray(flag)
+    return flag.shape == () and flag.dtype.kind in "biuf" and bool(flag)
+
+
+def _read_key(f: h5py.File, key: str, path: Path) -> np.ndarray:
+    """One key's array; a group, a link that leads nowhere or data that cannot be read is a DatasetError."""
+    link = f.get(key, getlink=True)
+    try:
+        node = f[key]
+    except (KeyError, OSError):  # h5py raises KeyError for a dangling soft or external link
+        to = f"{link.filename}:{link.path}" if isinstance(link, h5py.ExternalLink) else getattr(link, "path", "?")
+        raise DatasetError(f"{path}: key '{key}' is a link to {to}, which cannot be opened") from None
+    if not isinstance(node, h5py.Dataset):
+        what = "a group" if isinstance(node, h5py.Group) else f"a {type(node).__name__}"
+        raise DatasetError(f"{path}: key '{key}' is {what}, not an array (D4RL layout: one array per key)")
+    try:
+        return np.asarray(node[()])
+    except (OSError, ValueError, TypeError) as e:  # damaged chunks, a compression filter h5py lacks
+        raise DatasetError(f"{path}: key '{key}' cannot be read ({str(e).splitlines()[0]})") from None
+
+
+def _dtype_words(dtype: np.dtype) -> str:
+    if dtype.kind in "SUO":
+        return f"strings or objects (dtype {dtype})"
+    if dtype.kind == "c":
+        return f"complex numbers (dtype {dtype})"
+    if dtype.kind == "V":
+        return f"{'compound records' if dtype.names else 'opaque bytes'} (dtype {dtype})"
+    return f"values of dtype {dtype}"
+
+
+# bool, signed and unsigned integers, floats: the dtypes whose values are numbers the float32 tensors can hold
+NUMERIC_KINDS = "biuf"
+
+
 def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+    for key, arr in data.items():
+        if arr.dtype.kind not in NUMERIC_KINDS:
+            raise DatasetError(f"{where}: key '{key}' holds {_dtype_words(arr.dtype)}; D4RL layout needs real "
+                               "numbers (floats, integers or booleans)")
     for key in ("observations", "actions") + (("next_observations",) if "next_observations" in data else ()):
         if data[key].ndim != 2:
             raise DatasetError(f"{where}: key '{key}' must be 2-D (N, dim), got shape {data[key].shape}")
+        if data[key].shape[1] == 0:
+            raise DatasetError(f"{where}: key '{key}' has width 0 (shape {data[key].shape}); it needs at least "
+                               "one column")
     n = len(data["observations"])
     if n < 2:
         raise DatasetError(f"{where}: key 'observations' has {n} rows; a dataset needs at least 2")
@@ -88,11 +132,44 @@ def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.nda
     if "next_observations" in data and data["next_observations"].shape[1] != data["observations"].shape[1]:
         raise DatasetError(f"{where}: key 'next_observations' has width {data['next_observations'].shape[1]}, "
                            f"'observations' has {data['observations'].shape[1]}")
-    for key in ("observations", "actions", "rewards", "next_observations"):
-        if key in data and not np.isfinite(data[key]).all():
-            bad = int((~np.isfinite(data[key])).any(axis=tuple(range(1, data[key].ndim))).sum())
-            raise DatasetError(f"{where}: key '{key}' has NaN or inf values in {bad} rows")
+    for key, arr in data.items():
+        _check_finite(arr, key, where)
+    for key in ("terminals", "timeouts"):
+        if key in data:
+            flags = data[key]
+            bad = ~((flags == 0) | (flags == 1))
+            if bad.any():
+                raise DatasetError(f"{where}: key '{key}' must hold 0/1 (or false/true) values; {int(bad.sum())} "
+                                   f"rows hold others (e.g. {flags[bad][0].item()!r})")
+    for key in ("observations", "next_observations"):
+        if key in data and data[key].dtype.kind in "iuf":
+            big = float(np.abs(data[key].astype(np.float64, copy=False)).max())
+            if big > MAGNITUDE_LIMIT:
+                raise DatasetError(f"{where}: key '{key}' has values up to {big:.3g} in magnitude, beyond "
+                                   f"{MAGNITUDE_LIMIT:.0e}, where the networks' squared values overflow float32 and "
+                                   "training cannot stay finite (rescale the observations)")
     return data
+
+
+def _rows(bad: np.ndarray) -> int:
+    """How many rows of a boolean array of flags hold at least one True."""
+    return int(bad.any(axis=tuple(range(1, bad.ndim))).sum()) if bad.ndim > 1 else int(bad.sum())
+
+
+def _check_finite(arr: np.ndarray, key: str, where: str) -> None:
+    """Every value finite, also once cast to float32 (what training uses): a float64 value beyond float32's
+    range would become inf there."""
+    if arr.dtype.kind != "f":
+        return
+    finite = np.isfinite(arr)
+    if not finite.all():
+        raise DatasetError(f"{where}: key '{key}' has NaN or inf values in {_rows(~finite)} rows")
+    if arr.dtype.itemsize > 4:
+        with np.errstate(over="ignore"):
+            too_big = ~np.isfinite(arr.astype(np.float32))
+        if too_big.any():
+            raise DatasetError(f"{where}: key '{key}' has values beyond float32's range (|x| > 3.4e38) in "
+                               f"{_rows(too_big)} rows")
 
 
 def episode_ends(data: dict[str, np.ndarray], max_episode_steps: int | None) -> np.ndarray:

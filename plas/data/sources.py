@@ -19,8 +19,8 @@ from plas.data.collect.recipe import LEVELS, collect_for_dataset, load_config
 from plas.data.d4rl import locate, read_hdf5, to_transitions
 from plas.data.d4rl_write import make_random_dataset
 from plas.data.scores import reference_scores
-from plas.data.transitions import DatasetError, Transitions
-from plas.utils import resolve_path
+from plas.data.transitions import DatasetError, Transitions, check_action_box
+from plas.utils import resolve_path, unwritable
 
 
 def reference_returns(ds: DictConfig, announce: bool = False) -> tuple[float, float] | None:
@@ -150,6 +150,9 @@ def _minari_dir(src: DictConfig) -> tuple[str, Path] | None:
 
 def generate(ds: DictConfig, path: Path) -> None:
     gen = ds.generate
+    problem = unwritable(path.parent)
+    if problem:
+        raise DatasetError(f"dataset '{ds.name}': {path} is missing and cannot be made there: {problem}")
     if gen.collect is not None:  # D4RL's recipe with a SAC behaviour agent (plas-collect's settings)
         collect_for_dataset(ds, path)
         return
@@ -169,11 +172,12 @@ def load_transitions(ds: DictConfig) -> tuple[Transitions, list[str]]:
     parts, files = [], []
     for (name, path), src in zip(source_files(ds), ds.sources or [ds], strict=True):
         if _minari_dir(src):
-            parts.append(minari.load(ds, src))
+            part = minari.load(ds, src)
         else:
             raw = read_hdf5(path)
             check_env(ds, name, path)
-            parts.append(to_transitions(raw, str(ds.transitions), ds.max_episode_steps, str(path)))
+            part = to_transitions(raw, str(ds.transitions), ds.max_episode_steps, str(path))
+        parts.append(check_action_box(part, float(ds.max_action), bool(ds.clip_actions), str(path)))
         files.append(str(path))
         if parts[0].obs_dim != parts[-1].obs_dim or parts[0].action_dim != parts[-1].action_dim:
             raise DatasetError(f"dataset '{ds.name}': source '{name}' ({path}) has obs/action dims "

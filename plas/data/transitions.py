@@ -1,4 +1,5 @@
-"""Transitions (s, a, r, s', terminal) as numpy arrays, and the one error type for bad data."""
+"""Transitions (s, a, r, s', terminal) as numpy arrays, the one error type for bad data, and the checks that
+need the run's settings (the action box, the scale of the returns)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,11 @@ import numpy as np
 
 class DatasetError(ValueError):
     """A dataset problem found before training; the message is one line naming the file and the key."""
+
+
+# float32 holds up to 3.4e38, so values whose squares (MSE losses, Adam's second moments) must stay finite are
+# bounded near 1.8e19; this limit leaves a margin of 100 below that for the batch sums and the layers' gains.
+MAGNITUDE_LIMIT = 1e18
 
 
 @dataclass
@@ -34,3 +40,35 @@ class Transitions:
     def concatenate(parts: list[Transitions]) -> Transitions:
         return Transitions(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                              ("observations", "actions", "rewards", "next_observations", "terminals")))
+
+
+def check_action_box(t: Transitions, max_action: float, clip: bool, where: str) -> Transitions:
+    """Actions must lie in [-max_action, max_action] (the decoder's tanh cannot reach beyond); outside it the
+    data is refused, or clipped into it where `clip` (dataset.clip_actions), saying how many rows were."""
+    outside = (np.abs(t.actions) > max_action).any(axis=1)
+    n = int(outside.sum())
+    if n == 0:
+        return t
+    if not clip:
+        raise DatasetError(f"{where}: key 'actions' has {n} of {len(t)} transitions outside the action box "
+                           f"[-{max_action:g}, {max_action:g}] (dataset.max_action; largest |a| "
+                           f"{float(np.abs(t.actions).max()):.4g}): set dataset.clip_actions=true to clip them into "
+                           "it, or dataset.max_action to the data's bound")
+    print(f"[plas] {where}: clipped the actions of {n} of {len(t)} transitions into [-{max_action:g}, {max_action:g}] "
+          "(dataset.clip_actions=true)", flush=True)
+    t.actions = np.clip(t.actions, -max_action, max_action)
+    return t
+
+
+def check_reward_scale(rewards: np.ndarray, discount: float, where: str) -> None:
+    """The returns' scale, |r| up to 1 / (1 - discount) times over (or over the whole data without discounting),
+    must stay within MAGNITUDE_LIMIT, or the critic's squared errors overflow float32 and training cannot stay
+    finite."""
+    if len(rewards) == 0:
+        return
+    big = float(np.abs(rewards).max())
+    horizon = 1.0 / (1.0 - discount) if discount < 1 else float(len(rewards))
+    if big * horizon > MAGNITUDE_LIMIT:
+        raise DatasetError(f"{where}: key 'rewards' has |r| up to {big:.3g}; with policy.discount {discount:g} the "
+                           f"returns reach {big * horizon:.3g}, beyond {MAGNITUDE_LIMIT:.0e}, where the critic's "
+                           "squared errors overflow float32 and training cannot stay finite (rescale the rewards)")

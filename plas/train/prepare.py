@@ -8,7 +8,7 @@ from omegaconf import DictConfig
 
 from plas.config import SettingError, validate
 from plas.data.sources import fingerprint, load_transitions, reference_returns
-from plas.data.transitions import DatasetError
+from plas.data.transitions import DatasetError, check_reward_scale
 from plas.envs.evaluator import env_dims, make_env
 
 
@@ -21,6 +21,7 @@ class RunInputs:
         self.cfg = cfg
         ds = cfg.dataset
         self.data, self.files = load_transitions(ds)
+        check_reward_scale(self.data.rewards, float(cfg.policy.discount), ", ".join(self.files))
         self.max_action = float(ds.max_action)
         self.ref = reference_returns(ds, announce=True)
         self.evaluate = bool(ds.env_id) and cfg.eval.episodes > 0
