@@ -19,6 +19,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import math
 import re
 import types
 import typing
@@ -36,7 +37,15 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
 from hydra.errors import OverrideParseException
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
-from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
+from omegaconf.errors import (
+    ConfigAttributeError,
+    ConfigKeyError,
+    InterpolationToMissingValueError,
+    OmegaConfBaseException,
+    ValidationError,
+)
+
+from plas.utils import resolve_path
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 SCHEMA_NAME = "plas_schema"  # the ConfigStore entry conf/config.yaml starts from
@@ -82,6 +91,10 @@ CUDA_GRAPH_DOC = ("auto | true | false: capture the whole step (batch draw, upda
                   "and replay it (auto = on where the run uses CUDA and impl is fast; plas.algo.fast.graphs)")
 IMPL_DOC = "fast (hand-written forward/backward, plas.algo.fast) | reference (the readable plas.algo.plas)"
 DEVICE = Rule(lambda v: v in ("auto", "cpu", "cuda") or v.startswith("cuda:"), "must be auto, cpu or cuda")
+# numpy seeds from [0, 2**32 - 1], and a run seeds its policy phase with seed + 1
+SEED_MAX = 2**32 - 2
+SEED = Rule(lambda v: 0 <= v <= SEED_MAX, f"must be in [0, {SEED_MAX}] (numpy's seed range; the policy phase "
+                                          "seeds with seed + 1)")
 
 
 def setting(default: Any = MISSING, doc: str = "", rule: Rule | None = None, *,
@@ -193,7 +206,7 @@ class GenerateConfig:
                                   "`collect` (medium, medium-replay, ...)")
     transitions: int | None = setting(None, "transitions of a random-level file",
                                       Rule(lambda v: v is None or v >= 1, "must be null or >= 1"))
-    seed: int = setting(0, "seed of the data collection")
+    seed: int = setting(0, "seed of the data collection", SEED)
     collect: dict[str, Any] | None = setting(
         None, "plas-collect settings (keys of conf/collect.yaml) for D4RL's recipe with a SAC behaviour "
               "agent; null = random level only")
@@ -230,9 +243,12 @@ class DatasetConfig:
                                             "file's own next_observations)",
                                one_of("qlearning", "next_observations"))
     max_episode_steps: int | None = setting(None, "episode limit of the eval env (the step at the limit is a "
-                                                  "time-out); null = the env's own")
+                                                  "time-out); null = the env's own",
+                                            Rule(lambda v: v is None or v >= 1, "must be null or >= 1"))
     max_action: float = setting(1.0, "actions lie in [-max_action, max_action] (checked against the env)",
                                 POSITIVE)
+    clip_actions: bool = setting(False, "clip the data's actions outside [-max_action, max_action] into it (the "
+                                        "rows clipped are counted on the console); false = refuse such data")
     obs_dim: int | None = setting(None, "observation size, checked against the data; null = the data's")
     action_dim: int | None = setting(None, "action size, checked against the data; null = the data's")
     ref_min_score: float | None = setting(None, "return of 0 normalised score; null (with ref_max_score) = "
@@ -248,7 +264,7 @@ class DatasetConfig:
 class Config:
     """A PLAS run (the `plas` command's config): the base of conf/config.yaml."""
 
-    seed: int = setting(0, "seed of every random number generator of the run", NON_NEGATIVE)
+    seed: int = setting(0, "seed of every random number generator of the run", SEED)
     device: str = setting("auto", "auto | cpu | cuda | cuda:N (auto = cuda when available)", DEVICE)
     flush_denormals: bool = setting(True, "CPU kernels treat subnormal floats (< 1.2e-38) as 0 (faster; "
                                           "BENCHMARKS.md)")
@@ -407,6 +423,8 @@ def _check_value(path: str, s: Setting, value: Any, shown: Any = None, required:
     shown = value if shown is None else shown
     if not _fits(value, s.type):
         raise SettingError(f"setting '{path}' must be {_kind(s)}, got {shown!r}")
+    if isinstance(value, float) and not math.isfinite(value):  # no rate, bound, weight or score is infinite
+        raise SettingError(f"setting '{path}' must be a finite number, got {_show(shown)}")
     if rules and s.rule is not None and not s.rule.ok(value):
         got = f", got {_show(shown)}" if s.rule.show else ""
         raise SettingError(f"setting '{path}' {s.rule.says}{got}")
@@ -428,16 +446,24 @@ def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 
 
-def _child(node: Any, name: str) -> Any:
+def _child(node: Any, name: str, path: str | None = None) -> Any:
     """A group's value for a key: MISSING where absent or `???`, _UNRESOLVABLE for an interpolation that
-    cannot be resolved here (e.g. minari:${dataset.minari_id} while the id is unset: its user reports it)."""
+    cannot be resolved here (e.g. minari:${dataset.minari_id} while the id is unset: its user reports it).
+    With the key's `path` in the whole config, any other interpolation that fails (an unknown key, an unset
+    environment variable without a default, a resolver's error) is refused."""
     if isinstance(node, DictConfig):
         if name not in node.keys() or OmegaConf.is_missing(node, name):
             return MISSING
         try:
             return node[name]
-        except OmegaConfBaseException:
+        except InterpolationToMissingValueError:
             return _UNRESOLVABLE
+        except OmegaConfBaseException as e:
+            if path is None:
+                return _UNRESOLVABLE
+            raw = OmegaConf.to_container(node, resolve=False).get(name)
+            reason = str(e).strip().splitlines()[0].rstrip(".") if str(e).strip() else type(e).__name__
+            raise SettingError(f"setting '{path}' is {_show(raw)}, which cannot be resolved: {reason}") from None
     value = node.get(name, MISSING)
     return MISSING if value == MISSING else value
 
@@ -452,7 +478,7 @@ def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, r
             raise SettingError(_unknown(_join(path, str(k))))
     for f in fields(owner):
         s = SETTINGS[_join(skey, f.name)]
-        value = _child(node, f.name)
+        value = _child(node, f.name, _join(path, f.name))
         if value is MISSING:
             if required and s.rule is not None:
                 key = _join(path, f.name)
@@ -462,6 +488,20 @@ def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, r
             _check_value(_join(path, f.name), s, value, required=required, rules=rules)
 
 
+def _check_directories(cfg: DictConfig) -> None:
+    """The directories plas writes to are directories (or can be made): neither they nor a folder on their
+    path is a file. Whether they are writable is checked where plas is about to write (the CVAE cache may be
+    read-only when it already holds the run's CVAE)."""
+    for key in ("cvae_cache_dir", "data_dir"):
+        path = resolve_path(cfg[key])
+        for p in (path, *path.parents):
+            if p.exists() or p.is_symlink():
+                if not p.is_dir():
+                    where = "" if p == path else f" ({p}, on its path, is not)"
+                    raise SettingError(f"setting '{key}' must name a directory, got {path}{where}")
+                break
+
+
 def _check_references(cfg: DictConfig) -> None:
     ref = (cfg.dataset.ref_min_score, cfg.dataset.ref_max_score)
     if (ref[0] is None) != (ref[1] is None) or (ref[0] is not None and not ref[1] > ref[0]):
@@ -469,7 +509,8 @@ def _check_references(cfg: DictConfig) -> None:
                            f"or numbers with max > min; got {ref}")
 
 
-CROSS_CHECKS: tuple[Callable[[DictConfig], None], ...] = (_check_references,)  # rules that tie two keys
+# the rules beyond one value: two keys tied, the file system
+CROSS_CHECKS: tuple[Callable[[DictConfig], None], ...] = (_check_references, _check_directories)
 
 
 def validate(cfg: DictConfig) -> None:
@@ -524,6 +565,8 @@ def _check_setting_value(key: str, s: Setting, value: Any, rules: bool) -> None:
     """A command-line value, converted as Hydra does (merged into the setting's group), then checked (its
     type, its keys, and where `rules` its rule)."""
     parent = key.rpartition(".")[0]
+    if not _typed_as(value, _unwrap(s.type)[0]):
+        raise SettingError(f"setting '{key}' must be {_kind(s)}, got {value!r}")
     try:
         node = OmegaConf.merge(OmegaConf.structured(s.owner), {s.name: value})
     except ConfigKeyError as e:
@@ -533,6 +576,21 @@ def _check_setting_value(key: str, s: Setting, value: Any, rules: bool) -> None:
     converted = _child(node, s.name)
     if converted is not MISSING and converted is not _UNRESOLVABLE:
         _check_value(key, s, converted, shown=value, required=False, rules=rules)
+
+
+def _typed_as(value: Any, base: Any) -> bool:
+    """Whether a command-line value of a number or flag setting is written as one: OmegaConf would turn
+    seed='3' into 3 and flush_denormals=1 into true, which the command line should not mean. Null and
+    interpolations (${...}) are left to the schema's checks."""
+    if value is None or (isinstance(value, str) and "${" in value):
+        return True
+    if base is bool:
+        return isinstance(value, bool)
+    if base is int:
+        return _is_int(value)
+    if base is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return True
 
 
 def _hydra_ready():
@@ -590,10 +648,11 @@ def compose(overrides: Sequence[str] = (), config_name: str = "config",
         return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
 
 
-def composition_error(e: BaseException) -> str:
+def composition_error(e: BaseException, settings: Sequence[str] | None = None, listed_in: str = "") -> str:
     """One line for an error Hydra or OmegaConf raised while composing (a config file's unknown key or wrong
     value, a missing config, ...): the schema's words where the error names a key, else the error's first
-    paragraph and its cause's first line."""
+    paragraph and its cause's first line. For another config than the schema's (plas-collect's), `settings`
+    are its keys, for the near miss of an unknown one, and `listed_in` says where they are listed."""
     chain: list[BaseException] = []
     x: BaseException | None = e
     while x is not None and all(x is not c for c in chain):
@@ -604,8 +663,11 @@ def composition_error(e: BaseException) -> str:
     for x in chain:
         key = getattr(x, "full_key", None)
         if isinstance(x, (ConfigKeyError, ConfigAttributeError)) and key:
-            return _unknown(str(key)) + where
-        if isinstance(x, ValidationError) and key and (s := setting_for(str(key))) is not None:
+            if settings is None:
+                return _unknown(str(key)) + where
+            near = difflib.get_close_matches(str(key), list(settings), n=1, cutoff=0.75)
+            return f"unknown setting '{key}' ({f'did you mean {near[0]!r}?' if near else listed_in})" + where
+        if isinstance(x, ValidationError) and key and settings is None and (s := setting_for(str(key))) is not None:
             return f"setting '{key}' must be {_kind(s)}, got {getattr(x, 'value', None)!r}" + where
     parts: list[str] = []
     for x in chain[:2]:

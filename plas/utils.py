@@ -92,6 +92,20 @@ def flush_denormals(on: bool = True) -> bool:
     return _denormals_flushed_everywhere() if on else True
 
 
+def unwritable(directory: Path) -> str | None:
+    """Why files cannot be made in `directory` (made first where missing), or None when they can: the nearest
+    folder on its path that exists must be a directory that this process may write into."""
+    directory = Path(directory)
+    for p in (directory, *directory.parents):
+        if p.exists() or p.is_symlink():
+            if not p.is_dir():
+                return f"{p} is not a directory"
+            if not os.access(p, os.W_OK | os.X_OK):
+                return f"{p} is not writable"
+            return None
+    return None
+
+
 def atomic_write_bytes(path: Path, write) -> None:
     """Write through a temporary file in the same folder, then rename: readers never see half a file."""
     path = Path(path)
