@@ -58,6 +58,24 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
+def state_tensors(modules: dict[str, nn.Module], optimisers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
+    """Every parameter of the modules and every floating-point state of the optimisers, by name
+    ('critic.weights.0', 'critic optimiser exp_avg_sq of critic.weights.0'): what the training loop's
+    divergence check looks at."""
+    out: dict[str, torch.Tensor] = {}
+    names: dict[int, str] = {}
+    for prefix, module in modules.items():
+        for name, param in module.named_parameters(prefix=prefix):
+            out[name] = param.detach()
+            names.setdefault(id(param), name)
+    for label, optim in optimisers.items():
+        for param, state in optim.state.items():
+            for key, value in state.items():
+                if torch.is_tensor(value) and value.is_floating_point() and value.dim() > 0:  # not Adam's step
+                    out[f"{label} {key} of {names.get(id(param), tuple(param.shape))}"] = value
+    return out
+
+
 def _autocast(batch: Batch, precision: str):
     """bf16 matmuls with float32 weights, losses and optimiser states (the opt-in `precision: bf16`)."""
     return torch.autocast(batch.state.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
@@ -114,6 +132,9 @@ class CVAETrainer:
         loss.backward()
         self.optim.step()
         return {"train/cvae_loss": loss.detach(), "train/recon_loss": recon_loss.detach(), "train/kl": kl.detach()}
+
+    def named_tensors(self) -> dict[str, torch.Tensor]:
+        return state_tensors({"cvae": self.cvae}, {"cvae optimiser": self.optim})
 
     def state_dict(self) -> dict:
         return {"cvae": self.cvae.state_dict(), "optim": self.optim.state_dict()}
@@ -187,6 +208,12 @@ class PolicyTrainer:
         polyak_update(self.policy_target, self.policy, self.tau)
         return {"train/critic_loss": critic_loss.detach().float(), "train/actor_loss": actor_loss.detach().float(),
                 "train/q1_mean": q1.detach().float().mean()}
+
+    def named_tensors(self) -> dict[str, torch.Tensor]:
+        """The networks, their targets, the optimisers' states and the frozen decoder they act through."""
+        return state_tensors({"policy": self.policy, "policy_target": self.policy_target, "critic": self.critic,
+                              "critic_target": self.critic_target, "cvae": self.cvae},
+                             {"actor optimiser": self.actor_optim, "critic optimiser": self.critic_optim})
 
     def state_dict(self) -> dict:
         return {"policy": self.policy.state_dict(), "policy_target": self.policy_target.state_dict(),

@@ -22,11 +22,11 @@ from plas.algo.fast.policy import FastPolicyTrainer
 from plas.config import compose
 from plas.data.batch import TensorBuffer
 from plas.train.console import console_log
-from plas.train.loop import Diverged, check_finite, train_loop
+from plas.train.loop import Diverged, check_finite, check_tensors, train_loop
 from plas.train.modes import check_device_settings, step_function
 from plas.train.prepare import RunInputs
 from plas.train.run_dir import CONSOLE
-from plas.train.runner import Run, evaluation_row, make_evaluator, policy_checkpoint
+from plas.train.runner import Run, check_cache_dir, evaluation_row, make_evaluator, policy_checkpoint
 from plas.utils import flush_denormals, resolve_device, set_seed
 
 VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
@@ -82,6 +82,8 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
     interrupted batched policy phase: it starts again; the CVAE phase resumes/reuses through the cache)."""
     inputs = RunInputs(cfgs[0])  # validates member 0; the others differ only in seed / mla / epsilon
     check_device_settings(cfgs[0], resolve_device(str(cfgs[0].device)))  # before any directory is made
+    for cfg in cfgs:  # each member's CVAE (seeds differ)
+        check_cache_dir(cfg, inputs)
     if cfgs[0].flush_denormals:
         flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
     runs = []
@@ -132,6 +134,7 @@ def _train_members(cfgs: list[DictConfig], runs: list[Run], inputs: RunInputs) -
             values = {key: row[k] for key, row in zip(metrics, table, strict=True)}
             try:
                 check_finite("policy", step, values)
+                check_tensors("policy", step, batched.member_tensors(k), {key: v[k] for key, v in metrics.items()})
             except Diverged as e:  # this member stops counting; the others go on
                 status[k], errors[k] = "diverged", str(e)
                 print(f"[plas] member {k}: {e}", flush=True)

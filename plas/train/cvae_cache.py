@@ -82,4 +82,4 @@ def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.devi
                            [buffer.generator])
     train_loop("cvae", update, steps=int(cfg.cvae.steps),
                start_step=step, log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
-               on_log=on_log, save=save)
+               on_log=on_log, save=save, tensors=trainer.named_tensors)

@@ -13,19 +13,19 @@ from omegaconf import DictConfig
 from plas.algo import make_policy_trainer
 from plas.algo.networks import CVAE, LatentPolicy
 from plas.algo.plas import PolicyTrainer
-from plas.config import settings_digest
+from plas.config import SettingError, settings_digest
 from plas.data.batch import TensorBuffer
 from plas.data.sources import behaviour_returns
 from plas.envs.evaluator import Evaluator
 from plas.policy import save_policy
 from plas.train.baseline import decoder_baseline
-from plas.train.cvae_cache import cvae_phase
+from plas.train.cvae_cache import cvae_key, cvae_phase
 from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
 from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
 from plas.train.provenance import now, provenance
 from plas.train.run_dir import RunDirectory, already_completed
-from plas.utils import atomic_torch_save, flush_denormals, resolve_device, set_seed
+from plas.utils import atomic_torch_save, flush_denormals, resolve_device, resolve_path, set_seed, unwritable
 
 
 def make_evaluator(cfg: DictConfig, inputs: RunInputs, device: torch.device) -> Evaluator | None:
@@ -157,7 +157,7 @@ class Run:
                                [buffer.generator])
         train_loop("policy", update, steps=steps, start_step=step,
                    log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
-                   on_log=self.log_losses("policy"), save=save, on_step=evaluate)
+                   on_log=self.log_losses("policy"), save=save, on_step=evaluate, tensors=trainer.named_tensors)
         save(steps)
         torch.save(trainer.policy.state_dict(), self.dir.final_policy_path)
         self.write_policy(trainer.policy, evals)
@@ -195,6 +195,17 @@ class Run:
         return self.summary("completed", evals, cvae_reused, step, None, key)
 
 
+def check_cache_dir(cfg: DictConfig, inputs: RunInputs) -> None:
+    """The CVAE cache must take the run's CVAE, unless it already holds it (a read-only shared cache then
+    serves): one line naming the setting before anything is written."""
+    cache = resolve_path(cfg.cvae_cache_dir)
+    d = inputs.data
+    key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
+    problem = unwritable(cache)
+    if problem and not (cache / f"cvae-{key}.pt").is_file():
+        raise SettingError(f"setting 'cvae_cache_dir' ({cache}): {problem}, and it does not hold this run's CVAE")
+
+
 def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
     """Validate and load (raising SettingError / DatasetError before anything is written), then train.
     on_eval(step, eval_row, evaluation_index), if given, sees each evaluation and may raise Pruned."""
@@ -203,6 +214,7 @@ def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
         print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
         return done
     inputs = RunInputs(cfg)
+    check_cache_dir(cfg, inputs)
     if cfg.flush_denormals:
         flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
     return Run(cfg, run_dir, inputs, on_eval).execute()

@@ -113,24 +113,41 @@ class BatchedPolicyTrainer:
             c, a, q = self.kernel.step(*batch)
         return {"train/critic_loss": c, "train/actor_loss": a, "train/q1_mean": q}
 
-    def sync_optimizers(self) -> None:
-        """Copy the stacked Adam states into each member's own optimiser, so `member.state_dict()` is the
-        checkpoint a separate run would have written."""
+    def _member_states(self, k: int):
+        """(role, member k's parameter, its slice of the stacked Adam state) for each parameter with a state."""
+        m = self.members[k]
         for stacked_optim, role in ((self.actor_optim, "actor"), (self.critic_optim, "critic")):
             twin = role == "critic"
             stacked = self.actor_params if role == "actor" else self.critic_params
-            for k, m in enumerate(self.members):
-                params = (flatten_layers(linear_layers(m.policy.actor)) +
-                          (flatten_layers(linear_layers(m.policy.perturbation)) if m.policy.perturbation is not None else [])
-                          if role == "actor" else flatten_layers(m.critic.layers()))
-                optim = m.actor_optim if role == "actor" else m.critic_optim
-                for sp, p in zip(stacked, params, strict=True):
-                    st = stacked_optim.state.get(sp)
-                    if not st:
-                        continue
+            params = (flatten_layers(linear_layers(m.policy.actor)) +
+                      (flatten_layers(linear_layers(m.policy.perturbation)) if m.policy.perturbation is not None else [])
+                      if role == "actor" else flatten_layers(m.critic.layers()))
+            for sp, p in zip(stacked, params, strict=True):
+                st = stacked_optim.state.get(sp)
+                if st:
                     sl = slice(2 * k, 2 * k + 2) if twin else k
-                    optim.state[p] = {"step": st["step"].clone(), "exp_avg": st["exp_avg"][sl].clone(),
-                                      "exp_avg_sq": st["exp_avg_sq"][sl].clone()}
+                    yield role, p, {"step": st["step"], "exp_avg": st["exp_avg"][sl],
+                                    "exp_avg_sq": st["exp_avg_sq"][sl]}
+
+    def member_tensors(self, k: int) -> dict[str, torch.Tensor]:
+        """Member k's state by name, as `named_tensors()` of a separate run names it: its networks (views into
+        the stacks) and its slices of the stacked optimiser states (the divergence check of one member)."""
+        m = self.members[k]
+        names = {id(p): n for prefix, module in (("policy", m.policy), ("critic", m.critic))
+                 for n, p in module.named_parameters(prefix=prefix)}
+        out = {n: t for n, t in m.named_tensors().items() if " " not in n}  # parameters; optimisers' below
+        for role, p, state in self._member_states(k):
+            for key in ("exp_avg", "exp_avg_sq"):
+                out[f"{role} optimiser {key} of {names.get(id(p), tuple(p.shape))}"] = state[key]
+        return out
+
+    def sync_optimizers(self) -> None:
+        """Copy the stacked Adam states into each member's own optimiser, so `member.state_dict()` is the
+        checkpoint a separate run would have written."""
+        for k, m in enumerate(self.members):
+            for role, p, state in self._member_states(k):
+                optim = m.actor_optim if role == "actor" else m.critic_optim
+                optim.state[p] = {key: value.clone() for key, value in state.items()}
 
 
 def own_storage(obj):
