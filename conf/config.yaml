@@ -56,5 +56,5 @@ hydra:
       Tab completion: eval "$$(plas -sc install=bash)"   (zsh: install=zsh; fish: install=fish)
       Hydra's own options: plas --hydra-help
   callbacks:
-    composed:   # until the run starts, Hydra's errors are reported by `plas` in one line (plas/cli/train.py)
-      _target_: plas.cli.train.ComposingDone
+    composed:   # until the job starts, Hydra's errors are reported by `plas` in one line (plas/cli/composing.py)
+      _target_: plas.cli.composing.ComposingDone

@@ -1,5 +1,6 @@
 """The `plas-batched` command: several runs that differ only in seed, max latent action or epsilon, trained in
-one process as one batched model (`plas.train.batched`); member k's run directory is OUT/<k>.
+one process as one batched model (`plas.train.batched`); member k's run directory is OUT/<k>. Exit code 3
+when a member diverged.
 
     plas-batched --members policy.max_latent_action=0.5,1,2,3 --out outputs/batched/fig6 dataset=hopper-medium
 """
@@ -10,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from plas.cli import fail
+from plas.cli import DIVERGED_EXIT, fail
 from plas.config import SettingError, check_overrides
 from plas.data.transitions import DatasetError
 from plas.train.batched import VARYING, compose_members, run_batched
@@ -55,6 +56,8 @@ def main(argv: list[str] | None = None) -> None:
         score = s.get("final_normalized_score")
         print(f"[plas] {' '.join(m)}: {s['status']}, final return {s['final_return']}, normalized score "
               f"{score if score is None else round(score, 2)}; results in {d}", flush=True)
+    if any(s["status"] == "diverged" for s in summaries):
+        sys.exit(DIVERGED_EXIT)
 
 
 if __name__ == "__main__":

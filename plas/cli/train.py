@@ -3,12 +3,12 @@
 Before Hydra composes anything, the command line's overrides are checked against the schema (plas.config:
 unknown keys, also with `+`, with the key that was meant; unknown group options; types; ranges), and what
 Hydra itself refuses while composing (a config file's unknown key, a malformed override, ...) is reported the
-same way: one line `plas: error: ...`, exit code 2, and no run directory left behind.
+same way: one line `plas: error: ...`, exit code 2, and no run directory left behind. A run that diverges
+ends with exit code 3 (DIVERGED_EXIT) once its summary.json records it.
 """
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -16,14 +16,12 @@ from pathlib import Path
 import hydra
 from hydra._internal.utils import get_args_parser
 from hydra.core.hydra_config import HydraConfig
-from hydra.errors import HydraException
-from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig
-from omegaconf.errors import OmegaConfBaseException
 
-from plas.cli import fail
-from plas.config import CONFIG_DIR, SettingError, check_overrides, composition_error
+from plas.cli import DIVERGED_EXIT, fail
+from plas.cli.composing import COMPOSING, run_app
+from plas.config import CONFIG_DIR, SettingError, check_overrides
 from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
 from plas.sweeps.job import multirun_job
@@ -63,6 +61,9 @@ def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     print(f"[plas] {summary['status']}: dataset {summary['dataset']}; results in {run_dir}", flush=True)
     for line in end_lines(summary, cfg):
         print(f"[plas]   {line}", flush=True)
+    if summary["status"] == "diverged" and hc.mode != RunMode.MULTIRUN:  # a sweep records it and goes on
+        print(f"plas: {summary.get('error')}", file=sys.stderr)
+        sys.exit(DIVERGED_EXIT)
     return summary
 
 
@@ -85,47 +86,6 @@ def end_lines(summary: dict, cfg: DictConfig) -> list[str]:
     return lines
 
 
-class _Composing:
-    """From `plas` starting until its config is composed and the run (or sweep) starts, Hydra raises its errors
-    (HYDRA_FULL_ERROR) instead of printing them its own way, so that `main` reports them in one line; from then
-    on Hydra reports errors as usual (a job's own failure keeps its traceback)."""
-
-    VAR = "HYDRA_FULL_ERROR"
-
-    def __init__(self) -> None:
-        self.active, self.saved = False, None
-
-    def __enter__(self) -> _Composing:
-        self.active, self.saved = True, os.environ.get(self.VAR)
-        os.environ[self.VAR] = "1"
-        return self
-
-    def done(self) -> None:
-        if self.active:
-            self.active = False
-            if self.saved is None:
-                os.environ.pop(self.VAR, None)
-            else:
-                os.environ[self.VAR] = self.saved
-
-    def __exit__(self, *exc) -> None:
-        self.done()
-
-
-COMPOSING = _Composing()
-
-
-class ComposingDone(Callback):
-    """The Hydra callback (conf/config.yaml: hydra.callbacks) that ends `COMPOSING` when the run or the sweep
-    starts: after the config is composed, before any run directory is made."""
-
-    def on_run_start(self, config: DictConfig, **kwargs) -> None:
-        COMPOSING.done()
-
-    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        COMPOSING.done()
-
-
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def app(cfg: DictConfig):
     COMPOSING.done()  # (ComposingDone has, unless hydra.callbacks was overridden)
@@ -137,7 +97,9 @@ def app(cfg: DictConfig):
 def schema_overrides(argv: list[str]) -> list[str] | None:
     """The overrides of a `plas` command line (parsed as Hydra parses it), or None where another config or an
     extra config directory is named (the schema and conf/'s group options may not be what applies)."""
-    args = get_args_parser().parse_args(argv)
+    parser = get_args_parser()
+    parser.error = lambda message: fail("plas", message)  # argparse's usage + error, in the one-line form
+    args = parser.parse_args(argv)
     if args.config_name not in (None, "config") or args.config_path or args.config_dir or args.shell_completion:
         return None
     return list(args.overrides)
@@ -164,13 +126,7 @@ def main() -> None:
             check_overrides(overrides)
         except SettingError as e:
             fail("plas", str(e))
-    with COMPOSING:
-        try:
-            app()
-        except (HydraException, OmegaConfBaseException) as e:
-            if COMPOSING.saved == "1" or not COMPOSING.active:  # asked for Hydra's full error, or a job's own
-                raise
-            fail("plas", composition_error(e))
+    run_app("plas", app)
 
 
 if __name__ == "__main__":
