@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
+import math
 import shutil
 import time
 from importlib.metadata import PackageNotFoundError, version
@@ -12,10 +14,18 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from plas.config import CONFIG_DIR
-from plas.data.collect.record import concat, cut, rollout
+from plas.data.collect.preflight import (
+    CollectError,
+    check_disk_space,
+    check_out,
+    check_work_dir,
+    row_bytes,
+    used,
+)
+from plas.data.collect.record import concat, cut, make_env, rollout
 from plas.data.collect.sac import TrainingRun
 from plas.data.d4rl import read_hdf5
 from plas.data.d4rl_write import write_d4rl_hdf5
@@ -27,8 +37,72 @@ LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 CONFIG_FILE = Path(CONFIG_DIR) / "collect.yaml"
 
 
-class CollectError(ValueError):
-    """A bad collection setting, reported as one line before anything is trained or written."""
+# numpy seeds from [0, 2**32 - 1]; the SAC run reseeds with seed + its step count on resume
+SEED_LIMIT = 2**32 - 1
+OPEN_GROUPS = ("envs", "sizes")  # conf/collect.yaml's groups that take new keys (an env, a size)
+
+
+def _check_keys(node: dict, ref: dict, prefix: str = "") -> None:
+    """Every key is one of conf/collect.yaml's (new ones only under envs and sizes)."""
+    for key, value in node.items():
+        path = f"{prefix}{key}"
+        if key not in ref:
+            near = difflib.get_close_matches(path, list(_keys(ref, prefix)), n=1, cutoff=0.75)
+            hint = f"did you mean '{near[0]}'?" if near else "conf/collect.yaml lists every setting"
+            raise CollectError(f"unknown setting '{path}' ({hint})")
+        if isinstance(value, dict) and isinstance(ref[key], dict) and path not in OPEN_GROUPS:
+            _check_keys(value, ref[key], f"{path}.")
+
+
+def _keys(ref: dict, prefix: str = ""):
+    for key, value in ref.items():
+        yield f"{prefix}{key}"
+        if isinstance(value, dict):
+            yield from _keys(value, f"{prefix}{key}.")
+
+
+def _number(cfg: DictConfig, key: str, ok, says: str, optional: bool = False) -> None:
+    value = OmegaConf.select(cfg, key)
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not ok(value):
+        raise CollectError(f"setting '{key}' must be {'null or ' if optional else ''}a finite number {says}, "
+                           f"got {value!r}")
+
+
+def check_settings(cfg: DictConfig) -> None:
+    """The settings' keys, types and ranges that Plan does not derive names from."""
+    _check_keys({k: v for k, v in OmegaConf.to_container(cfg, resolve=False).items() if k != "hydra"},
+                load_config_container())
+    for key in ("seed", "max_episode_steps", "medium.max_steps", "expert.max_steps", "eval.every",
+                "eval.episodes", "checkpoint.every", "agent.learning_starts", "agent.batch_size",
+                "agent.buffer_size", "agent.train_freq", "agent.gradient_steps", "agent.torch_threads"):
+        value = OmegaConf.select(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if key == "seed" else 1):
+            raise CollectError(f"setting '{key}' must be a {'non-negative' if key == 'seed' else 'positive'} "
+                               f"integer, got {value!r}")
+    steps = max(int(cfg.medium.max_steps), int(cfg.expert.max_steps))
+    if int(cfg.seed) + steps > SEED_LIMIT:
+        raise CollectError(f"setting 'seed' must be at most {SEED_LIMIT - steps} (numpy's seed range, less the "
+                           f"{steps} SAC steps the run reseeds with), got {cfg.seed}")
+    _number(cfg, "medium.fraction", lambda v: 0 < v <= 1, "in (0, 1]")
+    _number(cfg, "agent.learning_rate", lambda v: v > 0, "> 0")
+    _number(cfg, "agent.tau", lambda v: 0 < v <= 1, "in (0, 1]")
+    _number(cfg, "agent.gamma", lambda v: 0 <= v <= 1, "in [0, 1]")
+    for key in ("medium.target_return", "expert.target_return"):
+        _number(cfg, key, lambda v: True, "", optional=True)
+    arch = OmegaConf.select(cfg, "agent.net_arch")
+    if not isinstance(arch, ListConfig) or not arch or not all(_positive_int(h) for h in arch):
+        raise CollectError(f"setting 'agent.net_arch' must be a non-empty list of positive integers, got {arch!r}")
+    if not isinstance(cfg.progress, bool):
+        raise CollectError(f"setting 'progress' must be true or false, got {cfg.progress!r}")
+    device = cfg.agent.device
+    if not isinstance(device, str) or not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
+        raise CollectError(f"setting 'agent.device' must be auto, cpu or cuda, got {device!r}")
+
+
+def _positive_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
 
 
 class Plan:
@@ -45,12 +119,7 @@ class Plan:
             raise CollectError(f"setting 'size' must be one of {', '.join(cfg.sizes)}, got '{size}'")
         if str(cfg.medium.at_budget) not in ("error", "use"):
             raise CollectError(f"setting 'medium.at_budget' must be error or use, got '{cfg.medium.at_budget}'")
-        for key in ("seed", "max_episode_steps", "medium.max_steps", "expert.max_steps", "eval.every",
-                    "eval.episodes", "checkpoint.every", "agent.learning_starts", "agent.batch_size",
-                    "agent.buffer_size"):
-            value = OmegaConf.select(cfg, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if key == "seed" else 1):
-                raise CollectError(f"setting '{key}' must be a positive integer, got {value!r}")
+        check_settings(cfg)
         for lvl in ("random", "medium", "expert"):
             n = cfg.sizes[size].get(lvl)
             if isinstance(n, bool) or not isinstance(n, int) or n < 2:
@@ -117,14 +186,40 @@ def versions() -> dict[str, str]:
     return out
 
 
+def space_needed(plan: Plan) -> list[tuple[Path, int, str]]:
+    """(folder, bytes, what for) of everything the collection writes, less what an interrupted one left: the
+    dataset (and, for medium-expert, its two parts) beside `out`; the SAC run's records of every step, its
+    copy of the medium replay data and the rollouts' chunks in `work_dir`."""
+    c = plan.cfg
+    try:
+        env = make_env(plan.env_id, plan.max_episode_steps)
+    except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
+        raise CollectError(f"setting 'envs.{plan.env}.env_id': cannot make env '{plan.env_id}' ({e})") from None
+    row = row_bytes(env)
+    env.close()
+    n = {lvl: int(c.sizes[plan.size].get(lvl)) for lvl in ("random", "medium", "expert")}
+    sac = {"random": 0, "medium": int(c.medium.max_steps), "medium-replay": int(c.medium.max_steps),
+           "expert": int(c.expert.max_steps)}
+    sac["medium-expert"] = max(sac["medium"], sac["expert"])
+    data = {**n, "medium-replay": sac["medium-replay"], "medium-expert": 2 * (n["medium"] + n["expert"])}
+    rollouts = {**n, "medium-replay": 0, "medium-expert": n["medium"] + n["expert"]}
+    work = row * (2 * sac[plan.level] + rollouts[plan.level]) + (10_000_000 if sac[plan.level] else 0)
+    work -= used(plan.run_folder) + used(_rollout_dir(plan))
+    return [(plan.out.parent, row * data[plan.level], f"{data[plan.level]} transitions of data"),
+            (plan.work_dir, work, "the SAC run's records and rollouts" if sac[plan.level] else "the rollout")]
+
+
 def collect(cfg: DictConfig) -> Path:
     """Make the dataset `cfg` describes (reusing a complete file, a finished or interrupted SAC run and an
-    interrupted rollout); returns its path."""
+    interrupted rollout); returns its path. Its output path, work folder and the disk space it needs are
+    checked first."""
     plan = Plan(cfg)
-    if is_complete(plan.out):
+    if check_out(plan.out, plan.env_id, plan.level, plan.size):
         print(f"[plas-collect] {plan.out} exists and is complete; nothing to do (delete it to make it again)",
               flush=True)
         return plan.out
+    check_work_dir(plan.work_dir)
+    check_disk_space(space_needed(plan))
     start = time.time()
     # medium-expert's parts first: each takes the run's lock itself (flock does not nest)
     parts = [collect(plan.with_level(lvl).cfg) for lvl in ("medium", "expert")] if plan.level == "medium-expert" \
@@ -263,6 +358,18 @@ def _num(value):
     if isinstance(value, str):
         return None if value == "null" else float(value)
     return float(value)
+
+
+def load_config_container() -> dict:
+    """conf/collect.yaml's keys and values (without its hydra: block), unresolved."""
+    ref = OmegaConf.to_container(OmegaConf.load(CONFIG_FILE), resolve=False)
+    ref.pop("hydra", None)
+    return ref
+
+
+def collect_keys() -> list[str]:
+    """Every key of conf/collect.yaml (dotted), for the near miss of an unknown one."""
+    return list(_keys(load_config_container()))
 
 
 def load_config(overrides: dict | None = None) -> DictConfig:
