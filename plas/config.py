@@ -40,6 +40,7 @@ from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import (
     ConfigAttributeError,
     ConfigKeyError,
+    InterpolationResolutionError,
     InterpolationToMissingValueError,
     OmegaConfBaseException,
     ValidationError,
@@ -248,7 +249,8 @@ class DatasetConfig:
     max_action: float = setting(1.0, "actions lie in [-max_action, max_action] (checked against the env)",
                                 POSITIVE)
     clip_actions: bool = setting(False, "clip the data's actions outside [-max_action, max_action] into it (the "
-                                        "rows clipped are counted on the console); false = refuse such data")
+                                        "transitions clipped are counted on the console); false = refuse such "
+                                        "data")
     obs_dim: int | None = setting(None, "observation size, checked against the data; null = the data's")
     action_dim: int | None = setting(None, "action size, checked against the data; null = the data's")
     ref_min_score: float | None = setting(None, "return of 0 normalised score; null (with ref_max_score) = "
@@ -470,7 +472,7 @@ def _child(node: Any, name: str, path: str | None = None) -> Any:
 
 def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, rules: bool = True) -> None:
     """Each key of a group of settings is a field of `owner`; each value fits; where `required`, each field
-    with a rule is set."""
+    with a rule or without a default is set."""
     for k in node.keys():
         if not path and k == "hydra":  # Hydra's own node (a config composed with return_hydra_config)
             continue
@@ -480,7 +482,7 @@ def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, r
         s = SETTINGS[_join(skey, f.name)]
         value = _child(node, f.name, _join(path, f.name))
         if value is MISSING:
-            if required and s.rule is not None:
+            if required and (s.rule is not None or s.default is MISSING):
                 key = _join(path, f.name)
                 raise SettingError(f"setting '{key}' is missing (set it with {key}=...)")
             continue
@@ -493,7 +495,10 @@ def _check_directories(cfg: DictConfig) -> None:
     path is a file. Whether they are writable is checked where plas is about to write (the CVAE cache may be
     read-only when it already holds the run's CVAE)."""
     for key in ("cvae_cache_dir", "data_dir"):
-        path = resolve_path(cfg[key])
+        value = OmegaConf.select(cfg, key, default=None, throw_on_missing=False)
+        if not isinstance(value, str):
+            continue
+        path = resolve_path(value)
         for p in (path, *path.parents):
             if p.exists() or p.is_symlink():
                 if not p.is_dir():
@@ -667,6 +672,8 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
                 return _unknown(str(key)) + where
             near = difflib.get_close_matches(str(key), list(settings), n=1, cutoff=0.75)
             return f"unknown setting '{key}' ({f'did you mean {near[0]!r}?' if near else listed_in})" + where
+        if isinstance(x, InterpolationResolutionError) and key:  # e.g. hydra.run.dir=${nope}
+            return f"setting '{key}' cannot be resolved: {str(x).strip().splitlines()[0]}" + where
         if isinstance(x, ValidationError) and key and settings is None and (s := setting_for(str(key))) is not None:
             return f"setting '{key}' must be {_kind(s)}, got {getattr(x, 'value', None)!r}" + where
     parts: list[str] = []

@@ -194,8 +194,9 @@ def test_every_float_setting_is_in_the_inf_corpus():
     ("seed=${nope}", "setting 'seed' is '${nope}', which cannot be resolved"),
     ("policy.tau=${policy.nope}", "setting 'policy.tau' is '${policy.nope}', which cannot be resolved"),
     ("policy.actor_lr=${cvae.kl_weight}", None),  # a good interpolation resolves
+    ("cvae_cache_dir=???", "setting 'cvae_cache_dir' is missing (set it with cvae_cache_dir=...)"),
 ])
-def test_interpolation_errors_are_refused_before_the_run(override, line, monkeypatch):
+def test_interpolation_errors_and_missing_values_are_refused_before_the_run(override, line, monkeypatch):
     monkeypatch.delenv("PLAS_TEST_UNSET_VARIABLE", raising=False)
     check_overrides([override])  # resolved only in the whole config
     cfg = compose(["experiment=debug", override])
@@ -250,7 +251,7 @@ def test_an_unwritable_cvae_cache_is_refused_unless_it_holds_the_cvae(tmp_path, 
 
 # ---- through the real command ----------------------------------------------------------------------------
 @pytest.mark.parametrize("case", ["NaN terminal", "actions outside the box", "interpolation", "run dir is a file",
-                                  "argparse"])
+                                  "argparse", "no such config"])
 def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp_path, plas_env, case):
     faults = {f[0]: f for f in DATA_FAULTS}
     afile = tmp_path / "afile"
@@ -261,6 +262,7 @@ def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp
         "interpolation": (["cvae_cache_dir=${nope}"], "setting 'cvae_cache_dir' is '${nope}', which cannot be"),
         "run dir is a file": ([f"hydra.run.dir={afile}/sub"], "cannot write the run directory (hydra.run.dir)"),
         "argparse": (["--no-such-option"], "unrecognized arguments: --no-such-option"),
+        "no such config": (["--config-name=nope"], "Cannot find primary config 'nope'"),  # Hydra's own
     }.get(case, ([], None))
     if words is None:
         name, change, key, words = faults[case]

@@ -69,6 +69,7 @@ def run_app(prog: str, app: Callable[[], object], settings: Sequence[str] | None
         except (HydraException, OmegaConfBaseException, OSError) as e:
             if COMPOSING.saved == "1" or not COMPOSING.active:  # asked for Hydra's full error, or a job's own
                 raise
-            if isinstance(e, OSError):  # making the run directory or writing its .hydra/ record
+            if isinstance(e, OSError) and not isinstance(e, HydraException):  # (a missing config is both)
+                # making the run directory or writing its .hydra/ record
                 fail(prog, f"cannot write the run directory (hydra.run.dir): {e.filename}: {e.strerror}")
             fail(prog, composition_error(e, settings, listed_in))

@@ -142,8 +142,8 @@ def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.nda
                 raise DatasetError(f"{where}: key '{key}' must hold 0/1 (or false/true) values; {int(bad.sum())} "
                                    f"rows hold others (e.g. {flags[bad][0].item()!r})")
     for key in ("observations", "next_observations"):
-        if key in data and data[key].dtype.kind in "iuf":
-            big = float(np.abs(data[key].astype(np.float64, copy=False)).max())
+        if key in data:
+            big = max(abs(float(data[key].max())), abs(float(data[key].min())))  # no copy of a large array
             if big > MAGNITUDE_LIMIT:
                 raise DatasetError(f"{where}: key '{key}' has values up to {big:.3g} in magnitude, beyond "
                                    f"{MAGNITUDE_LIMIT:.0e}, where the networks' squared values overflow float32 and "
