@@ -128,15 +128,15 @@ def test_clip_actions_clips_only_when_asked_and_says_how_many(tmp_path, capsys):
 
 def test_reward_scale_depends_on_the_discount(tmp_path):
     """The returns' scale is |r| / (1 - discount), or |r| times the data's length without discounting; above
-    1e18 the data is refused."""
-    path = corpus_file(tmp_path, "r16", _replace("rewards", np.full(N, 2e16, np.float32)))
-    with pytest.raises(DatasetError, match=r"policy.discount 0.99 the returns reach 2e\+18"):
+    1e12 the data is refused."""
+    path = corpus_file(tmp_path, "r", _replace("rewards", np.full(N, 2e10, np.float32)))
+    with pytest.raises(DatasetError, match=r"policy.discount 0.99 the returns reach 2e\+12, beyond 1e\+12"):
         RunInputs(data_config(path))
-    RunInputs(data_config(corpus_file(tmp_path, "r14", _replace("rewards", np.full(N, 1e14, np.float32)))))
-    big = corpus_file(tmp_path, "r17", _replace("rewards", np.full(N, 1e17, np.float32)))
+    RunInputs(data_config(corpus_file(tmp_path, "ok", _replace("rewards", np.full(N, -1e10, np.float32)))))
+    big = corpus_file(tmp_path, "big", _replace("rewards", np.full(N, 1e11, np.float32)))
     RunInputs(data_config(big, "policy.discount=0"))
-    with pytest.raises(DatasetError, match=r"policy.discount 1 the returns reach 1.17e\+19"):
-        RunInputs(data_config(big, "policy.discount=1"))  # 117 transitions of 1e17
+    with pytest.raises(DatasetError, match=r"policy.discount 1 the returns reach 1.17e\+13"):
+        RunInputs(data_config(big, "policy.discount=1"))  # 117 transitions of 1e11
 
 
 # ---- settings --------------------------------------------------------------------------------------------

@@ -112,6 +112,26 @@ def test_nan_put_in_between_checks_stops_the_run_at_the_next_check():
         run_until(pt, "policy", lambda t: _poison(t.critic.weights[0]), at=13, steps=30)
 
 
+def test_an_overflowing_adam_moment_is_caught_while_the_losses_are_still_finite():
+    """Rewards of 1e18 (refused by the data check; given to the trainer directly here): the critic's squared
+    gradients overflow its exp_avg_sq after a few hundred steps, while every logged loss is still finite."""
+    _, pt = trainers(epsilon=0.0)
+    step = {"n": 0}
+
+    def update():
+        b = batch(100, seed=step["n"])
+        step["n"] += 1
+        return pt.update(Batch(b.state, b.action, torch.full_like(b.reward, 1e18), b.next_state, b.not_done))
+
+    with pytest.raises(Diverged) as e:
+        train_loop("policy", update, steps=3000, start_step=0, log_every=100, checkpoint_every=10_000,
+                   on_log=lambda s, metrics: "", tensors=pt.named_tensors)
+    line = str(e.value)
+    assert "critic optimiser exp_avg_sq of critic.weights." in line and "holds NaN or inf" in line, line
+    losses = line.partition("(losses: ")[2]
+    assert losses and "nan" not in losses and "inf" not in losses, line
+
+
 def test_the_check_runs_only_at_logged_steps_and_the_last():
     ct, pt = trainers()
     assert run_until(pt, "policy", lambda t: None, at=0, steps=25, log_every=10) == [10, 20, 25]
