@@ -55,6 +55,9 @@ hydra:
 
       Tab completion: eval "$$(plas -sc install=bash)"   (zsh: install=zsh; fish: install=fish)
       Hydra's own options: plas --hydra-help
+  # .hydra/ (Hydra's record of the settings) is written for a new run only: re-running, resuming or a second
+  # process aimed at a run directory leave the record of the command that started it (plas.train.run_dir)
+  output_subdir: ${plas_hydra_record:${hydra.runtime.output_dir}}
   callbacks:
     composed:   # until the run starts, Hydra's errors are reported by `plas` in one line (plas/cli/train.py)
       _target_: plas.cli.train.ComposingDone

@@ -1,4 +1,4 @@
-"""Shared plumbing: seeding, device choice, atomic file writes."""
+"""Shared plumbing: seeding, device choice, atomic file writes, locks, masking secrets in what is written."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import fcntl
 import json
 import os
 import random
+import re
+import socket
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -92,8 +94,10 @@ def flush_denormals(on: bool = True) -> bool:
     return _denormals_flushed_everywhere() if on else True
 
 
-def atomic_write_bytes(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: readers never see half a file."""
+def atomic_write_bytes(path: Path, write, previous: Path | None = None) -> None:
+    """Write through a temporary file in the same folder, then rename: readers never see half a file. With
+    `previous`, the file being replaced is kept under that name (a kill between the two renames leaves the
+    previous file, never none)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -102,6 +106,8 @@ def atomic_write_bytes(path: Path, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        if previous is not None and path.is_file():
+            os.replace(path, previous)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -128,3 +134,66 @@ def file_lock(path: Path):
             yield
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+class Busy(Exception):
+    """Another process holds the lock; str() says who (pid and host, as the holder wrote them)."""
+
+
+@contextmanager
+def exclusive_lock(path: Path):
+    """Hold `path` (an flock) for the block, or raise Busy at once. The file names its holder and is removed
+    when the block ends."""
+    path = Path(path)
+    while True:
+        f = open(path, "a+")
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip()
+            f.close()
+            raise Busy(holder or "another process") from None
+        # The previous holder removes the file when it is done: if it did so between our open and our lock,
+        # we hold a file that no longer has the name, so take the one that has it now.
+        try:
+            if os.stat(path).st_ino == os.fstat(f.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        f.close()
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+        f.flush()
+        yield
+    finally:
+        path.unlink(missing_ok=True)  # while still held, so that nobody locks the removed file
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        f.close()
+
+
+def is_locked(path: Path) -> bool:
+    """Whether another process holds `path` (an exclusive_lock) right now."""
+    try:
+        with open(path) as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except OSError:
+        return False
+    return False
+
+
+# The password of a URL (scheme://user:password@host...): what mask_secrets hides.
+_URL_PASSWORD = re.compile(r"(?P<head>\b[a-zA-Z][a-zA-Z0-9+.-]*://[^:/@\s'\"]*:)(?P<password>[^\s'\"]+)(?=@)")
+MASK = "***"
+
+
+def mask_secrets(text: str) -> str:
+    """`text` with every URL's password replaced by ***, for anything that is printed, logged or written
+    (storage URLs: postgresql://plas:***@db-host/optuna)."""
+    return _URL_PASSWORD.sub(lambda m: m.group("head") + MASK, text)

@@ -5,9 +5,11 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import PLAS, write_d4rl_file
 
 
@@ -55,27 +57,40 @@ def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_en
     assert len(list(Path(plas_env["PLAS_CVAE_CACHE"]).glob("cvae-*.pt"))) == 1
 
 
-def test_interrupted_policy_phase_resumes_from_checkpoint(tmp_path, plas_env):
+def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, plas_env):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=300)
-    run = tmp_path / "run"
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",
-              f"hydra.run.dir={run}"]
-    run_plas(common, plas_env)
-    full = json.loads((run / "summary.json").read_text())
-    # A run directory that holds a mid-run checkpoint (as a killed job leaves it) resumes from it.
-    resumed = tmp_path / "resumed"
-    run_plas(common[:-1] + ["policy.steps=25", f"hydra.run.dir={resumed}"], plas_env)
-    (resumed / "summary.json").unlink()
-    out = run_plas(common[:-1] + [f"hydra.run.dir={resumed}"], plas_env)
-    assert "resuming from step 25" in out.stdout
-    s = json.loads((resumed / "summary.json").read_text())
-    assert s["status"] == "completed" and s["policy_steps_done"] == 50
-    rows = list(csv.DictReader(open(resumed / "eval.csv")))
-    assert [int(r["step"]) for r in rows] == [25, 50]
-    # the same random streams: resuming gives the run an uninterrupted job gives
-    assert s["final_return"] == pytest.approx(full["final_return"], rel=1e-4)
+              "policy.steps=100", "eval.every=50", "checkpoint.every=10"]
+    full = tmp_path / "full"
+    run_plas(common + [f"hydra.run.dir={full}"], plas_env)
+    # The same command, killed (SIGKILL: no chance to clean up) once the policy phase has checkpointed.
+    run = tmp_path / "run"
+    proc = subprocess.Popen(PLAS + common + [f"hydra.run.dir={run}"], env=plas_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    while not (run / "checkpoints" / "policy.pt").is_file() and proc.poll() is None:
+        time.sleep(0.002)
+    proc.kill()
+    proc.wait()
+    assert json.loads((run / "summary.json").read_text())["status"] == "running"
+    out = run_plas(common + [f"hydra.run.dir={run}"], plas_env)
+    step = int(out.stdout.split("policy phase: resuming from step ")[1].split()[0])
+    assert 10 <= step < 100 and step % 10 == 0
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "completed" and s["policy_steps_done"] == 100
+    # the same random streams: the resumed run is the uninterrupted one, to the bit
+    def evals(d):
+        return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in csv.DictReader(open(d / "eval.csv"))]
+
+    assert evals(run) == evals(full) and len(evals(run)) == 2
+    mine, theirs = (torch.load(d / "checkpoints" / "final_policy.pt") for d in (run, full))
+    assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+    rows = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
+    policy = [(r["step"], r["train/critic_loss"]) for r in rows if r["phase"] == "policy"]
+    assert policy == [(r["step"], r["train/critic_loss"]) for r in
+                      (json.loads(x) for x in (full / "train_log.jsonl").read_text().splitlines())
+                      if r["phase"] == "policy"]  # no row twice, none lost
     # and a completed run directory is skipped, not trained again
-    again = run_plas(common[:-1] + [f"hydra.run.dir={resumed}"], plas_env)
+    again = run_plas(common + [f"hydra.run.dir={run}"], plas_env)
     assert "already completed" in again.stdout
 
 

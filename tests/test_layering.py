@@ -29,6 +29,7 @@ LAYERS = {
     "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports lazily: load_policy)
     "plas.config": 0,
     "plas.utils": 0,
+    "plas.files": 0,
     "plas.envs": 1,
     "plas.data": 2,
     "plas.algo": 3,

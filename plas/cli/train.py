@@ -19,17 +19,21 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from plas.cli import fail
 from plas.config import CONFIG_DIR, SettingError, check_overrides, composition_error
 from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
+from plas.files import UnsafeFile
 from plas.sweeps.job import multirun_job
 from plas.train.console import console_log
-from plas.train.run_dir import CONSOLE, OUR_FILES
+from plas.train.run_dir import CONSOLE, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
 from plas.train.runner import run
+
+# conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
+OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
 
 
 class UserError(Exception):
@@ -53,10 +57,11 @@ def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     hc = HydraConfig.get()
     try:
         summary = run(cfg, run_dir, on_eval=on_eval)
-    except (SettingError, DatasetError, ValueError) as e:
-        if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
+    except (SettingError, DatasetError, RunRefused, UnsafeFile, ValueError) as e:
+        if isinstance(e, ValueError) and not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
             raise
-        _discard_if_fresh(run_dir)
+        if not isinstance(e, RunBusy):  # (a busy directory is another process's: leave it as it is)
+            _discard_if_fresh(run_dir)
         if hc.mode == RunMode.MULTIRUN:
             raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
         fail("plas", str(e))

@@ -1,5 +1,8 @@
 """Optuna searches run by Hydra: the search space from Hydra's sweep syntax, the study (storage, sampler,
-pruner), the sweeper's ask-launch-tell loop, and the job-side hook that reports evaluations and prunes."""
+pruner), the sweeper's ask-launch-tell loop, and the job-side hook that reports evaluations and prunes.
+
+A password in the storage URL never reaches a record: the sweeper shows the URL masked, records and hands its
+trials the URL without the password, and passes the password to them in the environment (PASSWORD_ENV)."""
 
 from __future__ import annotations
 
@@ -19,11 +22,13 @@ import sqlalchemy.exc
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
 from hydra.core.utils import JobStatus
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
+from sqlalchemy.engine import make_url
 
 from plas.train.loop import Pruned
+from plas.utils import MASK, mask_secrets
 
 log = logging.getLogger(__name__)
 # Heartbeats, retries and Trial(study, trial_id) are marked experimental; they are what multi-worker needs.
@@ -53,6 +58,9 @@ SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomS
 # (its worker died) does not, so it does not count towards n_trials and is re-run.
 ERROR_ATTR = "plas_error"
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # which sweeper process ran a trial
+# A password given in the storage URL reaches the trials through this environment variable, never through their
+# recorded settings (PostgreSQL's PGPASSWORD, ~/.pgpass and service files work as usual with a URL without one).
+PASSWORD_ENV = "PLAS_OPTUNA_PASSWORD"
 
 
 class SearchError(ValueError):
@@ -134,8 +142,31 @@ def storage_url(storage: str | None, sweep_dir: Path) -> str:
     return f"sqlite:///{(Path(sweep_dir) / 'optuna.db').resolve()}"
 
 
+def without_password(url: str) -> tuple[str, str | None]:
+    """(the URL without its password, the password or None)."""
+    try:
+        parsed = make_url(url)
+    except sqlalchemy.exc.ArgumentError:
+        raise SearchError(f"setting 'hydra.sweeper.storage': not an SQLAlchemy URL: {mask_secrets(url)!r}") from None
+    if parsed.password is None:
+        return url, None
+    return parsed.set(password=None).render_as_string(hide_password=False), str(parsed.password)
+
+
+def connection_url(url: str) -> str:
+    """The URL a process connects with: a URL without a password gets $PLAS_OPTUNA_PASSWORD where it is set (as
+    the sweeper sets it for its trials); otherwise the driver's own means apply (libpq: PGPASSWORD, ~/.pgpass, a
+    service file)."""
+    password = os.environ.get(PASSWORD_ENV)
+    if not password or url.startswith("sqlite"):
+        return url
+    parsed = make_url(url)
+    return url if parsed.password is not None else parsed.set(password=password).render_as_string(hide_password=False)
+
+
 def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: int | None = None,
                  max_retries: int | None = None) -> optuna.storages.RDBStorage:
+    url = connection_url(url)
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
     retry = None
     if heartbeat_interval and max_retries:
@@ -168,13 +199,26 @@ class Search:
         cfg = sweeper.config
         self.space, self.fixed = search_space(sweeper.params, arguments)
         self.sweep_dir = Path(str(cfg.hydra.sweep.dir))
-        self.url = storage_url(sweeper.storage, self.sweep_dir)
+        self.url = storage_url(sweeper.storage, self.sweep_dir)  # what the sweeper connects with
+        self.shown = mask_secrets(self.url)  # what it prints
+        self.recorded, self.password = without_password(self.url)  # what its config and its trials record
+        if self.password is not None:
+            self._record_without_password(cfg)
         if int(sweeper.n_trials) < 1 or int(sweeper.n_jobs) < 1:
             raise SearchError("settings 'hydra.sweeper.n_trials' and 'hydra.sweeper.n_jobs' must be >= 1")
         self.sampler = make_sampler(sweeper.sampler, self.space)
         self.pruner = make_pruner(sweeper.pruner)
         self.in_flight: set[int] = set()
         self._stop = threading.Event()
+
+    def _record_without_password(self, cfg: DictConfig) -> None:
+        """The sweep's config (saved as multirun.yaml, and what every job is composed from, its hydra.yaml
+        included) names the storage without the password: in its value and in the command line's override."""
+        key = "hydra.sweeper.storage"
+        with read_write(cfg), open_dict(cfg):
+            cfg.hydra.sweeper.storage = self.recorded
+            cfg.hydra.overrides.hydra = [f"{key}={_override_value(self.recorded)}" if o.split("=", 1)[0].lstrip("+") == key
+                                         else mask_secrets(o) for o in cfg.hydra.overrides.hydra]
 
     def _check_same_space(self, study: optuna.Study) -> None:
         """A continued study must search the same space (Optuna refuses a changed distribution mid-study)."""
@@ -186,7 +230,7 @@ class Search:
                     optuna.distributions.check_distribution_compatibility(dist, self.space[key])
                 except ValueError:
                     raise SearchError(
-                        f"study '{self.s.study_name}' in {self.url} searched '{key}' over {dist}, this command over "
+                        f"study '{self.s.study_name}' in {self.shown} searched '{key}' over {dist}, this command over "
                         f"{self.space[key]}: keep the search space to continue the study, or set a new "
                         "hydra.sweeper.study_name") from None
 
@@ -203,18 +247,20 @@ class Search:
     def run(self) -> list:
         s = self.s
         if type(s.launcher).__name__ == "ListLauncher":  # hydra/launcher=list: describe, touch no study
-            print(f"[plas-optuna] would run study '{s.study_name}' in {self.url} up to {s.n_trials} trials, "
+            print(f"[plas-optuna] would run study '{s.study_name}' in {self.shown} up to {s.n_trials} trials, "
                   f"{s.n_jobs} at a time, searching {', '.join(f'{k}={d}' for k, d in self.space.items())}"
                   f"{' with ' + ' '.join(self.fixed) if self.fixed else ''}; sampler {s.sampler.name}, pruner "
                   f"{s.pruner.name}; nothing was run", flush=True)
             return []
         self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
+        if self.password is not None:  # for the trials (launchers pass the environment on to their jobs)
+            os.environ[PASSWORD_ENV] = self.password
         self.storage = make_storage(self.url, s.heartbeat_interval, s.grace_period, s.max_retries)
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
         study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
                                     pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
         self._check_same_space(study)
-        print(f"[plas-optuna] study '{s.study_name}' in {self.url}: {len(study.trials)} trials so far, target "
+        print(f"[plas-optuna] study '{s.study_name}' in {self.shown}: {len(study.trials)} trials so far, target "
               f"{s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}", flush=True)
         hb = None
         if s.heartbeat_interval:
@@ -261,7 +307,7 @@ class Search:
             dir_number = trial.number if retried is None else retried
             overrides = [f"{k}={_override_value(v)}" for k, v in trial.params.items()] + self.fixed + [
                 f"hydra.sweeper.trial_id={trial._trial_id}", f"hydra.sweep.subdir=trial-{dir_number:04d}",
-                f"hydra.sweeper.storage={_override_value(self.url)}",
+                f"hydra.sweeper.storage={_override_value(self.recorded)}",
                 f"hydra.sweeper.study_name={_override_value(str(self.s.study_name))}"]
             batch.append(overrides)
         returns = self.s.launcher.launch(batch, initial_job_idx=trials[0].number)
@@ -288,6 +334,7 @@ class Search:
                 return
             error = (summary.get("error") or f"status {status!r}") if status != "completed" else (
                 f"the run has no '{objective}' (no evaluation, or no reference returns for normalising)")
+        error = mask_secrets(error if self.password is None else error.replace(self.password, MASK))
         trial.set_user_attr(ERROR_ATTR, error[:2000])
         study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
         print(f"[plas-optuna] trial {trial.number} {trial.params}: failed ({error.splitlines()[0][:300]})",

@@ -13,7 +13,8 @@ from omegaconf import DictConfig
 
 from plas.algo.networks import CVAE, DecoderPolicy
 from plas.envs.evaluator import Evaluator
-from plas.utils import atomic_write_json, file_lock, resolve_path
+from plas.files import DamagedFile, read_json, write_json
+from plas.utils import file_lock, resolve_path
 
 
 def _spec(cfg: DictConfig) -> str:
@@ -27,11 +28,14 @@ def baseline_path(cfg: DictConfig, key: str) -> Path:
 
 
 def _read(path: Path) -> dict:
+    """The cached evaluations; none (they are made again) where the file is missing or damaged."""
     try:
-        entries = json.loads(path.read_text())
-    except (OSError, ValueError):
+        return read_json(path)
+    except FileNotFoundError:
         return {}
-    return entries if isinstance(entries, dict) else {}
+    except (OSError, DamagedFile) as e:
+        print(f"[plas] decoder baseline: {e}; discarded (evaluated again)", flush=True)
+        return {}
 
 
 def decoder_baseline(cfg: DictConfig, cvae: CVAE, key: str, evaluator: Evaluator, normalize) -> dict:
@@ -49,7 +53,7 @@ def decoder_baseline(cfg: DictConfig, cvae: CVAE, key: str, evaluator: Evaluator
                "returns": [float(r) for r in returns]}
         entries[spec] = row
         try:
-            atomic_write_json(entries, path)
+            write_json(entries, path)
         except OSError as e:  # a read-only cache: the run still has its number
             print(f"[plas] decoder baseline: not cached ({path}: {e.strerror})", flush=True)
     return {**row, "reused": False}

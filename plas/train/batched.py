@@ -159,9 +159,9 @@ def _train_members(cfgs: list[DictConfig], runs: list[Run], inputs: RunInputs) -
     summaries = []
     for k, run in enumerate(runs):
         if status[k] == "running":
-            torch.save(own_storage(policy_checkpoint(trainers[k], steps, evals[k], generators[k])),
-                       run.dir.checkpoint_path)
-            torch.save(own_storage(trainers[k].policy.state_dict()), run.dir.final_policy_path)
+            run.dir.save_checkpoint(own_storage(policy_checkpoint(trainers[k], steps, evals[k], generators[k],
+                                                                  run.identity)))
+            run.dir.save_final_policy(own_storage(trainers[k].policy.state_dict()))
             run.write_policy(trainers[k].policy, evals[k])
             done[k], status[k] = steps, "completed"
         summaries.append(run.summary(status[k], evals[k], reused[k], done[k], errors[k], keys[k]))

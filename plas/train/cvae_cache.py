@@ -1,5 +1,7 @@
 """Phase 1 with a shared cache: a CVAE trained once per (data, CVAE settings, seed) and reused by every run that
-needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait)."""
+needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait).
+Cache entries are checked before use (plas.files): a damaged one is set aside and trained again, an unsafe one
+is refused."""
 
 from __future__ import annotations
 
@@ -14,10 +16,11 @@ from omegaconf import DictConfig, OmegaConf
 from plas.algo import make_cvae, make_cvae_trainer
 from plas.algo.networks import CVAE
 from plas.data.batch import TensorBuffer
+from plas.files import DamagedFile, load_torch, save_torch, set_aside
 from plas.train.loop import train_loop
 from plas.train.modes import step_function
 from plas.train.prepare import RunInputs
-from plas.utils import atomic_torch_save, file_lock, resolve_path
+from plas.utils import file_lock, resolve_path
 
 
 def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action: float) -> str:
@@ -35,47 +38,91 @@ def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]
 
 
+def cache_paths(cfg: DictConfig, key: str) -> tuple[Path, Path, Path]:
+    """The cached CVAE, the checkpoint of its unfinished training, and the one before that."""
+    cache_dir = resolve_path(cfg.cvae_cache_dir)
+    return (cache_dir / f"cvae-{key}.pt", cache_dir / f"cvae-{key}.partial.pt",
+            cache_dir / f"cvae-{key}.partial.previous.pt")
+
+
+def check_cache_entries(cfg: DictConfig, key: str) -> None:
+    """Before a run writes anything: refuse (plas.files.UnsafeFile) a cache entry for this key that holds more
+    than data. Damaged entries are left to the CVAE phase, which sets them aside."""
+    for path in cache_paths(cfg, key):
+        if path.is_file():
+            try:
+                load_torch(path, "cpu")
+            except DamagedFile:
+                pass
+
+
+CACHED_KEYS = ("cvae",)
+PARTIAL_KEYS = ("trainer", "step", "generator", "torch_rng")
+
+
+def _load_entry(path: Path, key: str, device: torch.device, keys: tuple[str, ...]) -> dict | None:
+    """A cache file's state, or None (with a line) when it is damaged or is not this key's: it is set aside and
+    never read again. UnsafeFile passes."""
+    try:
+        state, _ = load_torch(path, device)
+    except DamagedFile as e:
+        problem = str(e)
+    else:
+        # (entries written before the key was stored in them are named by it)
+        if isinstance(state, dict) and state.get("key", key) == key and all(k in state for k in keys):
+            return state
+        problem = f"{path}: not a cache entry of CVAE {key} (another key, or keys missing)"
+    aside = set_aside(path)
+    print(f"[plas] {problem}; discarded" + (f" (kept as {aside.name})" if aside else ""), flush=True)
+    return None
+
+
 def cvae_phase(cfg: DictConfig, inputs: RunInputs, buffer: TensorBuffer, device: torch.device,
                on_log: Callable[[int, dict], str]) -> tuple[CVAE, bool, str]:
     """The run's CVAE: loaded from the cache, or trained (resuming an interrupted training) and cached.
     Returns (cvae, reused, key)."""
     d = inputs.data
     key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
-    cache_dir = resolve_path(cfg.cvae_cache_dir)
-    path, partial = cache_dir / f"cvae-{key}.pt", cache_dir / f"cvae-{key}.partial.pt"
+    path, partial, previous = cache_paths(cfg, key)
     cvae = make_cvae(d.obs_dim, d.action_dim, inputs.max_action, cfg.cvae).to(device)
-    with file_lock(cache_dir / f"cvae-{key}.lock"):
+    with file_lock(path.with_name(f"cvae-{key}.lock")):
         if path.is_file():
-            cvae.load_state_dict(torch.load(path, map_location=device)["cvae"])
-            print(f"[plas] CVAE phase: reusing cached CVAE {path}", flush=True)
-            return cvae, True, key
-        _train(cfg, cvae, buffer, device, partial, on_log)
-        atomic_torch_save({"cvae": cvae.state_dict(), "key": key, "dataset": str(cfg.dataset.name),
-                           "settings": OmegaConf.to_container(cfg.cvae, resolve=True)}, path)
+            state = _load_entry(path, key, device, CACHED_KEYS)
+            if state is not None:
+                cvae.load_state_dict(state["cvae"])
+                print(f"[plas] CVAE phase: reusing cached CVAE {path}", flush=True)
+                return cvae, True, key
+            print(f"[plas] CVAE phase: training CVAE {key} again", flush=True)
+        _train(cfg, cvae, buffer, device, key, (partial, previous), on_log)
+        save_torch({"cvae": cvae.state_dict(), "key": key, "dataset": str(cfg.dataset.name),
+                    "settings": OmegaConf.to_container(cfg.cvae, resolve=True)}, path)
         partial.unlink(missing_ok=True)
+        previous.unlink(missing_ok=True)
         print(f"[plas] CVAE phase: trained and cached {path}", flush=True)
     return cvae, False, key
 
 
-def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.device, partial: Path,
-           on_log: Callable[[int, dict], str]) -> None:
+def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.device, key: str,
+           partials: tuple[Path, Path], on_log: Callable[[int, dict], str]) -> None:
     trainer = make_cvae_trainer(cvae, cfg.cvae)
     step = 0
-    if partial.is_file():  # an interrupted CVAE phase resumes where it stopped
-        state = torch.load(partial, map_location=device, weights_only=False)
-        trainer.load_state_dict(state["trainer"])
-        buffer.generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        if state.get("cuda_rng") is not None and device.type == "cuda":
-            torch.cuda.set_rng_state(state["cuda_rng"], device)  # the reparameterisation noise's stream
-        step = int(state["step"])
-        print(f"[plas] CVAE phase: resuming from step {step} ({partial})", flush=True)
+    for path in partials:  # an interrupted CVAE phase resumes where it stopped (its newest intact checkpoint)
+        state = _load_entry(path, key, device, PARTIAL_KEYS) if path.is_file() else None
+        if state is not None:
+            trainer.load_state_dict(state["trainer"])
+            buffer.generator.set_state(state["generator"])
+            torch.set_rng_state(state["torch_rng"])
+            if state.get("cuda_rng") is not None and device.type == "cuda":
+                torch.cuda.set_rng_state(state["cuda_rng"], device)  # the reparameterisation noise's stream
+            step = int(state["step"])
+            print(f"[plas] CVAE phase: resuming from step {step} ({path})", flush=True)
+            break
 
     def save(s: int) -> None:
-        atomic_torch_save({"trainer": trainer.state_dict(), "step": s, "generator": buffer.generator.get_state(),
-                           "torch_rng": torch.get_rng_state(),
-                           "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None},
-                          partial)
+        save_torch({"trainer": trainer.state_dict(), "step": s, "generator": buffer.generator.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None, "key": key},
+                   partials[0], previous=partials[1])
 
     batch_size = int(cfg.cvae.batch_size)
     update = step_function(lambda: trainer.update(buffer.sample(batch_size)), cfg, "cvae", device,

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import torch
 
+from plas.utils import mask_secrets
+
 PACKAGES = ("plas", "torch", "numpy", "gymnasium", "mujoco", "hydra-core", "omegaconf", "optuna", "h5py")
 SOURCE_DIR = Path(__file__).resolve().parents[2]  # the checkout plas runs from (for an editable install)
 
@@ -61,6 +63,7 @@ def device_name(device: torch.device) -> str:
 
 def provenance(device: torch.device, started_at: str) -> dict:
     """The record of one run (its end time is set when the summary is written)."""
-    return {**code_version(), "command": [Path(sys.argv[0]).name, *sys.argv[1:]],
+    # (a storage URL on the command line may hold a password: it is masked, as everywhere plas writes)
+    return {**code_version(), "command": [mask_secrets(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]]],
             "python": platform.python_version(), "packages": package_versions(), "device": device_name(device),
             "host": socket.gethostname(), "started_at": started_at, "ended_at": None}

@@ -4,6 +4,7 @@ phase with periodic evaluation and checkpoints, and the run directory's files (`
 from __future__ import annotations
 
 import time
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -19,13 +20,15 @@ from plas.data.sources import behaviour_returns
 from plas.envs.evaluator import Evaluator
 from plas.policy import save_policy
 from plas.train.baseline import decoder_baseline
-from plas.train.cvae_cache import cvae_phase
+from plas.train.cvae_cache import check_cache_entries, cvae_key, cvae_phase
 from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
 from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
 from plas.train.provenance import now, provenance
-from plas.train.run_dir import RunDirectory, already_completed
-from plas.utils import atomic_torch_save, flush_denormals, resolve_device, set_seed
+from plas.train.run_dir import SUMMARY, RunDirectory, RunRefused, load_summary
+from plas.utils import flush_denormals, resolve_device, set_seed
+
+CHECKPOINT_KEYS = ("trainer", "step", "evals", "generator", "torch_rng", "run")
 
 
 def make_evaluator(cfg: DictConfig, inputs: RunInputs, device: torch.device) -> Evaluator | None:
@@ -42,9 +45,30 @@ def evaluation_row(step: int, returns: np.ndarray, inputs: RunInputs, start: flo
             "wall_seconds": round(time.time() - start, 3)}
 
 
-def policy_checkpoint(trainer: PolicyTrainer, step: int, evals: list[dict], generator: torch.Generator) -> dict:
+def policy_checkpoint(trainer: PolicyTrainer, step: int, evals: list[dict], generator: torch.Generator,
+                      identity: dict) -> dict:
+    """Everything a resume needs, as tensors, numbers and strings (it loads with weights_only=True), and the
+    identity of the run it belongs to."""
     return {"trainer": trainer.state_dict(), "step": step, "evals": evals, "generator": generator.get_state(),
-            "torch_rng": torch.get_rng_state()}
+            "torch_rng": torch.get_rng_state(), "run": identity}
+
+
+def check_checkpoint(state, path: Path, identity: dict, steps: int) -> None:
+    """Refuse (RunRefused, one line) a checkpoint that is not a plas policy checkpoint or belongs to another run:
+    other settings (their digest), seed, data or CVAE."""
+    if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS[:-1]):
+        raise RunRefused(f"{path} is not a plas policy checkpoint (it lacks {', '.join(CHECKPOINT_KEYS[:-1])}); "
+                         "not resumed: delete it to start the policy phase again, or use another hydra.run.dir")
+    theirs = state.get("run")
+    if not isinstance(theirs, dict):
+        raise RunRefused(f"{path} does not say which run it belongs to (written by an older plas); not resumed: "
+                         "delete it to start the policy phase again, or use another hydra.run.dir")
+    differ = [f"{k} {theirs.get(k)!r} there, {v!r} here" for k, v in identity.items() if theirs.get(k) != v]
+    if differ:
+        raise RunRefused(f"{path} belongs to another run ({'; '.join(differ)}); not resumed into this one: use "
+                         "another hydra.run.dir, or delete the checkpoint to start this run's policy phase again")
+    if not isinstance(state["step"], int) or not 0 <= state["step"] <= steps:
+        raise RunRefused(f"{path} is at step {state['step']!r}, outside this run's 0..{steps} policy steps")
 
 
 class Run:
@@ -59,10 +83,18 @@ class Run:
         use_device(self.device)
         self.start = time.time()
         self.digest = settings_digest(cfg)
+        self.resume: tuple[dict, Path] | None = None  # the checkpoint to resume from (check_files)
         self.provenance = provenance(self.device, now())
         self.baseline: dict | None = None  # the decoder's evaluation at z = 0, once the CVAE is there
         self.cvae_key: str | None = None
         self.behaviour = behaviour_returns(cfg.dataset, inputs.files)
+
+    @cached_property
+    def identity(self) -> dict:
+        """What a checkpoint must match to be resumed here (settings_digest leaves the seed out: it is beside it)."""
+        d, inputs = self.inputs.data, self.inputs
+        return {"settings_digest": self.digest, "seed": int(self.cfg.seed), "data_fingerprint": inputs.fingerprint,
+                "cvae_key": cvae_key(inputs.fingerprint, self.cfg, d.obs_dim, d.action_dim, inputs.max_action)}
 
     def log_losses(self, phase: str):
         """The loop's on_log for this run: floats, the divergence check, a train_log.jsonl row."""
@@ -99,6 +131,15 @@ class Run:
         self.dir.write_summary(out)
         return out
 
+    def check_files(self) -> None:
+        """Before anything is written: the checkpoint to resume (intact, data only, this run's) and the cache
+        entries the CVAE phase would read (data only). Damaged files are set aside (with a line); an unsafe
+        file or another run's checkpoint is refused (RunRefused / UnsafeFile, one line)."""
+        self.resume = self.dir.load_checkpoint(self.device)
+        if self.resume is not None:
+            check_checkpoint(*self.resume, self.identity, int(self.cfg.policy.steps))
+        check_cache_entries(self.cfg, self.identity["cvae_key"])
+
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
         cvae, reused, self.cvae_key = cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
         return cvae, reused, self.cvae_key
@@ -128,18 +169,19 @@ class Run:
         cfg, d = self.cfg, self.inputs.data
         trainer = make_policy_trainer(cvae, d.obs_dim, d.action_dim, cfg.policy, cfg.perturbation)
         step, steps = 0, int(cfg.policy.steps)
-        if self.dir.checkpoint_path.is_file():
-            state = torch.load(self.dir.checkpoint_path, map_location=self.device, weights_only=False)
+        if self.resume is not None:
+            (state, path), self.resume = self.resume, None
             trainer.load_state_dict(state["trainer"])
             buffer.generator.set_state(state["generator"])
             torch.set_rng_state(state["torch_rng"])
             step = int(state["step"])
             evals[:] = state["evals"]
-            self.dir.truncate_log("policy", step)
-            print(f"[plas] policy phase: resuming from step {step} ({self.dir.checkpoint_path})", flush=True)
+            self.dir.write_evals(evals)  # drop evaluations made after the checkpoint (they will be made again)
+            print(f"[plas] policy phase: resuming from step {step} ({path})", flush=True)
+        self.dir.truncate_log("policy", step)  # (also without a checkpoint: a killed first attempt's rows go)
 
         def save(s: int) -> None:
-            atomic_torch_save(policy_checkpoint(trainer, s, evals, buffer.generator), self.dir.checkpoint_path)
+            self.dir.save_checkpoint(policy_checkpoint(trainer, s, evals, buffer.generator, self.identity))
 
         def evaluate(s: int) -> str | None:
             if evaluator is None or (s % int(cfg.eval.every) != 0 and s != steps):
@@ -159,7 +201,7 @@ class Run:
                    log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
                    on_log=self.log_losses("policy"), save=save, on_step=evaluate)
         save(steps)
-        torch.save(trainer.policy.state_dict(), self.dir.final_policy_path)
+        self.dir.save_final_policy(trainer.policy.state_dict())
         self.write_policy(trainer.policy, evals)
         return steps
 
@@ -195,14 +237,40 @@ class Run:
         return self.summary("completed", evals, cvae_reused, step, None, key)
 
 
+def completed_summary(cfg: DictConfig, run_dir: Path, say: bool = True) -> dict | None:
+    """The summary of a completed run of these settings in run_dir, else None. A damaged summary.json is not
+    trusted (a line says so): the run is resumed from its checkpoint, or trained again. A completed run of other
+    settings or another seed is refused (RunRefused), not returned as this command's result."""
+    if not (Path(run_dir) / SUMMARY).is_file():
+        return None
+    summary, problem = load_summary(run_dir)
+    if problem is not None and say:
+        print(f"[plas] {Path(run_dir) / SUMMARY}: {problem}; not trusted: the run resumes from its checkpoint "
+              "(or starts again without one)", flush=True)
+    if summary is None or summary.get("status") != "completed":
+        return None
+    here = {"settings_digest": settings_digest(cfg), "seed": int(cfg.seed)}
+    differ = [f"{k} {summary[k]!r} there, {v!r} here" for k, v in here.items() if summary.get(k, v) != v]
+    if differ:
+        raise RunRefused(f"run directory {run_dir} holds a completed run of other settings ({'; '.join(differ)}): "
+                         "give this run another hydra.run.dir")
+    return summary
+
+
 def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
-    """Validate and load (raising SettingError / DatasetError before anything is written), then train.
-    on_eval(step, eval_row, evaluation_index), if given, sees each evaluation and may raise Pruned."""
-    done = already_completed(run_dir)
-    if done is not None:
-        print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
-        return done
-    inputs = RunInputs(cfg)
-    if cfg.flush_denormals:
-        flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
-    return Run(cfg, run_dir, inputs, on_eval).execute()
+    """Validate and load (raising SettingError / DatasetError / RunRefused before anything is written), then
+    train, holding the run directory (RunBusy if another process has it). on_eval(step, eval_row,
+    evaluation_index), if given, sees each evaluation and may raise Pruned."""
+    done = completed_summary(cfg, run_dir)
+    if done is None:
+        with RunDirectory(run_dir).held():
+            done = completed_summary(cfg, run_dir, say=False)  # (another process may have completed it meanwhile)
+            if done is None:
+                inputs = RunInputs(cfg)
+                if cfg.flush_denormals:
+                    flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
+                job = Run(cfg, run_dir, inputs, on_eval)
+                job.check_files()
+                return job.execute()
+    print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
+    return done
