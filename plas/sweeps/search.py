@@ -150,7 +150,8 @@ def without_password(url: str) -> tuple[str, str | None]:
         raise SearchError(f"setting 'hydra.sweeper.storage': not an SQLAlchemy URL: {mask_secrets(url)!r}") from None
     if parsed.password is None:
         return url, None
-    return parsed.set(password=None).render_as_string(hide_password=False), str(parsed.password)
+    # (URL.set(password=None) keeps the password: None means "unchanged" there)
+    return parsed._replace(password=None).render_as_string(hide_password=False), str(parsed.password)
 
 
 def connection_url(url: str) -> str:
