@@ -186,7 +186,7 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
     summary = read_summary(path)
     if summary is None:
         return RunRecord(path, "unreadable",
-                         reason=f"{SUMMARY} unreadable (not UTF-8 JSON, or not a JSON object)")
+                         reason=f"{SUMMARY} unreadable (not UTF-8 JSON, not a JSON object, or its checksum fails)")
     status = str(summary.get("status", "?"))
     run = RunRecord(path, status, summary=summary)
     if status != "completed":

@@ -115,10 +115,6 @@ def atomic_write_bytes(path: Path, write, previous: Path | None = None) -> None:
         raise
 
 
-def atomic_torch_save(obj, path: Path) -> None:
-    atomic_write_bytes(path, lambda f: torch.save(obj, f))
-
-
 def atomic_write_json(obj, path: Path) -> None:
     atomic_write_bytes(path, lambda f: f.write((json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()))
 

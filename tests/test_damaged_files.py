@@ -1,8 +1,9 @@
-"""Damaged files and another run's files: policy checkpoints, cached and partial CVAEs, summary.json and train_log rows written by a real
-tiny run, then emptied, truncated, overwritten with garbage or bit-flipped. Each is detected and never used: the
-run resumes from the last good state or trains again, with a line saying what was discarded, and ends with the
-result of a run that was never damaged (to the bit). A checkpoint of another run (other settings, seed or
-data), or one that does not say whose it is, is refused in one line before anything is written."""
+"""Damaged files and another run's files. Policy checkpoints, cached and partial CVAEs, summary.json and
+train_log rows written by a real tiny run, then emptied, truncated, overwritten with garbage or bit-flipped: each
+is detected and never used; the run resumes from the last good state or trains again, with a line saying what was
+discarded, and ends with the result of a run that was never damaged (to the bit). A checkpoint of another run
+(other settings, seed or data), or one that does not say whose it is, is refused in one line before anything is
+written."""
 
 from __future__ import annotations
 

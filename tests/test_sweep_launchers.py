@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import PLAS, write_d4rl_file
 
+from plas.files import read_json, write_json
+
 
 def tiny_sweep(tmp_path: Path, *extra: str) -> list[str]:
     data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5")
@@ -63,8 +65,8 @@ def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_
 
     # An interrupted job (summary says running, checkpoint kept) resumes; completed ones are skipped.
     interrupted = next(p for p in sweep.rglob("summary.json") if "policy.max_latent_action=1.0" in str(p))
-    s = json.loads(interrupted.read_text())
-    interrupted.write_text(json.dumps({**s, "status": "running"}))
+    s = read_json(interrupted)
+    write_json({**s, "status": "running"}, interrupted)
     r2 = subprocess.run(tiny_sweep(tmp_path, "max_latent_action=mla2", "policy.max_latent_action=0.5,1.0,2.0"),
                         env=plas_env, capture_output=True, text=True, timeout=600)
     assert r2.returncode == 0, r2.stderr[-3000:]

@@ -216,10 +216,15 @@ class Search:
         """The sweep's config (saved as multirun.yaml, and what every job is composed from, its hydra.yaml
         included) names the storage without the password: in its value and in the command line's override."""
         key = "hydra.sweeper.storage"
+
+        def hidden(override: str) -> str:
+            if override.split("=", 1)[0].lstrip("+") == key:
+                return f"{key}={_override_value(self.recorded)}"
+            return mask_secrets(override)
+
         with read_write(cfg), open_dict(cfg):
             cfg.hydra.sweeper.storage = self.recorded
-            cfg.hydra.overrides.hydra = [f"{key}={_override_value(self.recorded)}" if o.split("=", 1)[0].lstrip("+") == key
-                                         else mask_secrets(o) for o in cfg.hydra.overrides.hydra]
+            cfg.hydra.overrides.hydra = [hidden(o) for o in cfg.hydra.overrides.hydra]
 
     def _check_same_space(self, study: optuna.Study) -> None:
         """A continued study must search the same space (Optuna refuses a changed distribution mid-study)."""

@@ -28,7 +28,7 @@ from plas.train.provenance import now, provenance
 from plas.train.run_dir import SUMMARY, RunDirectory, RunRefused, load_summary
 from plas.utils import flush_denormals, resolve_device, set_seed
 
-CHECKPOINT_KEYS = ("trainer", "step", "evals", "generator", "torch_rng", "run")
+CHECKPOINT_KEYS = ("trainer", "step", "evals", "generator", "torch_rng")  # and "run", its identity
 
 
 def make_evaluator(cfg: DictConfig, inputs: RunInputs, device: torch.device) -> Evaluator | None:
@@ -56,8 +56,8 @@ def policy_checkpoint(trainer: PolicyTrainer, step: int, evals: list[dict], gene
 def check_checkpoint(state, path: Path, identity: dict, steps: int) -> None:
     """Refuse (RunRefused, one line) a checkpoint that is not a plas policy checkpoint or belongs to another run:
     other settings (their digest), seed, data or CVAE."""
-    if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS[:-1]):
-        raise RunRefused(f"{path} is not a plas policy checkpoint (it lacks {', '.join(CHECKPOINT_KEYS[:-1])}); "
+    if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS):
+        raise RunRefused(f"{path} is not a plas policy checkpoint (it lacks {', '.join(CHECKPOINT_KEYS)}); "
                          "not resumed: delete it to start the policy phase again, or use another hydra.run.dir")
     theirs = state.get("run")
     if not isinstance(theirs, dict):
