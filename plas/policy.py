@@ -3,13 +3,13 @@ loaded with `load_policy(path)` into an object whose `act(obs)` maps numpy obser
 as a TorchScript or ONNX module that needs neither plas nor Python's pickle to run.
 
 The file is a dict of tensors, numbers, strings, lists and dicts only, so `torch.load(weights_only=True)` reads
-it and nothing in it is code: the networks are rebuilt from `plas.algo.networks` with the sizes it records.
+it and nothing in it is code: the networks are rebuilt from `plas.algo.networks` with the sizes it records. It
+carries plas's checksum (plas.files), checked before it is read.
 """
 
 from __future__ import annotations
 
 import logging
-import pickle
 import warnings
 from pathlib import Path
 
@@ -20,8 +20,9 @@ from torch import nn
 from plas.algo.networks import CVAE, LatentActor, LatentPolicy, Perturbation, freeze
 from plas.envs.registry import make
 from plas.envs.spaces import obs_layout
+from plas.files import DamagedFile, UnsafeFile, load_torch, save_torch
 from plas.train.run_dir import POLICY
-from plas.utils import atomic_torch_save, resolve_device
+from plas.utils import resolve_device
 
 FORMAT, VERSION = "plas-policy", 1
 # Besides the weights: what acting needs (sizes, bounds), what evaluating as the run did needs, and the identity
@@ -74,7 +75,7 @@ def save_policy(path: Path, policy: LatentPolicy, **run: object) -> None:
         "actor": _weights(actor), "decoder": _weights(cvae, "decoder."), "perturbation": _weights(pert),
         **run,
     }
-    atomic_torch_save(record, path)
+    save_torch(record, path)
 
 
 def read_record(path: Path) -> dict:
@@ -85,12 +86,14 @@ def read_record(path: Path) -> dict:
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such policy file (a completed run writes RUN_DIR/{POLICY})")
     try:
-        record = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:  # anything but plain data: refused, never executed
-        reason = str(e).strip().splitlines()[0]
-        raise PolicyFileError(f"{path}: refused, it holds more than weights and plain values ({reason})") from None
-    except (RuntimeError, OSError, EOFError) as e:
-        raise PolicyFileError(f"{path}: not a torch file ({str(e).splitlines()[0]})") from None
+        record, _ = load_torch(path, "cpu")
+    except UnsafeFile:  # anything but plain data: refused, never executed
+        raise PolicyFileError(f"{path}: refused, it holds more than weights and plain values (loading it could "
+                              "run code named inside it)") from None
+    except DamagedFile as e:  # empty, truncated, not a torch file, or changed since it was written
+        raise PolicyFileError(str(e)) from None
+    except OSError as e:
+        raise PolicyFileError(f"{path}: cannot be read ({e.strerror or e})") from None
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise PolicyFileError(f"{path}: not a plas policy file (no format '{FORMAT}')")
     if record.get("version") != VERSION:

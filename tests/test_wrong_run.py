@@ -65,6 +65,7 @@ def test_a_second_process_on_a_running_directory_is_refused_by_the_lock(tmp_path
                                f"{first.pid} on ")
         assert "[plas] dataset" not in second.stdout  # refused before loading anything
         assert record(run_dir) == before
+        assert "in use by another" not in (run_dir / "console.log").read_text()  # nothing of it in the first's log
     finally:
         first.kill()
         first.wait()

@@ -29,8 +29,9 @@ from plas.data.transitions import DatasetError
 from plas.files import UnsafeFile
 from plas.sweeps.job import multirun_job
 from plas.train.console import console_log
-from plas.train.run_dir import CONSOLE, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
+from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
 from plas.train.runner import run
+from plas.utils import is_locked
 
 # conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
 OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
@@ -49,7 +50,9 @@ def _discard_if_fresh(run_dir: Path) -> None:
 
 def task(cfg: DictConfig, on_eval=None) -> dict:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    with console_log([run_dir / CONSOLE]):  # in the job's own process, whichever launcher started it
+    # in the job's own process, whichever launcher started it; not into a directory another process runs in
+    # (the run then refuses, RunBusy)
+    with console_log([] if is_locked(run_dir / LOCK) else [run_dir / CONSOLE]):
         return _task(cfg, run_dir, on_eval)
 
 
