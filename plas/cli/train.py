@@ -17,17 +17,22 @@ import hydra
 from hydra._internal.utils import get_args_parser
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from plas.cli import DIVERGED_EXIT, fail
 from plas.cli.composing import COMPOSING, run_app
 from plas.config import CONFIG_DIR, SettingError, check_overrides
 from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
+from plas.files import UnsafeFile
 from plas.sweeps.job import multirun_job
 from plas.train.console import console_log
-from plas.train.run_dir import CONSOLE, OUR_FILES
+from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
 from plas.train.runner import run
+from plas.utils import is_locked
+
+# conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
+OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
 
 
 class UserError(Exception):
@@ -43,7 +48,9 @@ def _discard_if_fresh(run_dir: Path) -> None:
 
 def task(cfg: DictConfig, on_eval=None) -> dict:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    with console_log([run_dir / CONSOLE]):  # in the job's own process, whichever launcher started it
+    # in the job's own process, whichever launcher started it; not into a directory another process runs in
+    # (the run then refuses, RunBusy)
+    with console_log([] if is_locked(run_dir / LOCK) else [run_dir / CONSOLE]):
         return _task(cfg, run_dir, on_eval)
 
 
@@ -51,10 +58,11 @@ def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     hc = HydraConfig.get()
     try:
         summary = run(cfg, run_dir, on_eval=on_eval)
-    except (SettingError, DatasetError, ValueError) as e:
-        if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
+    except (SettingError, DatasetError, RunRefused, UnsafeFile, ValueError) as e:
+        if isinstance(e, ValueError) and not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
             raise
-        _discard_if_fresh(run_dir)
+        if not isinstance(e, RunBusy):  # (a busy directory is another process's: leave it as it is)
+            _discard_if_fresh(run_dir)
         if hc.mode == RunMode.MULTIRUN:
             raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
         fail("plas", str(e))
