@@ -9,6 +9,7 @@ defaults:
   - max_latent_action: mla2
   - perturbation: eps0
   - dataset: hopper-medium   # after the groups it may override (medium-replay -> small CVAE, ...)
+  - logger: csv              # experiment tracking: csv (the run's files only), tensorboard, mlflow, wandb
   - experiment: null
 
 # Trained CVAEs are cached here, keyed by (dataset content, CVAE settings, seed). Relative paths are

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import importlib.util
 import json
 import re
 import types
@@ -174,6 +175,50 @@ class CheckpointConfig:
 
 
 @dataclass
+class TensorBoardConfig:
+    """TensorBoard event files, written with torch.utils.tensorboard's SummaryWriter."""
+
+    enabled: bool = setting(False, "write TensorBoard event files (logger=tensorboard sets it)")
+    dir: str | None = setting(None, "their directory; null = tensorboard/ in the run directory")
+
+
+@dataclass
+class MLflowConfig:
+    """An MLflow run per plas run, through MLflow's tracking client."""
+
+    enabled: bool = setting(False, "log to MLflow (logger=mlflow sets it)")
+    tracking_uri: str | None = setting(
+        None, "any MLflow tracking URI (sqlite:///mlflow.db, http://host:5000, file:/dir); null = the file "
+              "store mlruns/ in the group's directory (a sweep's, plas-batched's --out), else in the run "
+              "directory")
+    experiment: str | None = setting(None, "the MLflow experiment; null = the group's name, else 'plas'")
+
+
+@dataclass
+class WandbConfig:
+    """A Weights & Biases run per plas run."""
+
+    enabled: bool = setting(False, "log to W&B (logger=wandb sets it)")
+    mode: str = setting("offline", "offline (files only; `wandb sync DIR` uploads them later) | online | "
+                                   "shared | disabled", one_of("offline", "online", "shared", "disabled"))
+    project: str = setting("plas", "the W&B project", NON_EMPTY)
+    entity: str | None = setting(None, "the W&B entity (user or team); null = W&B's default")
+    dir: str | None = setting(None, "where W&B's files go (a wandb/ folder in it); null = the run directory")
+
+
+@dataclass
+class LoggerConfig:
+    """Experiment tracking beside the run directory's own files (always written): the logger group,
+    conf/logger/ (csv = those files only; tensorboard, mlflow, wandb add a tracker; logger=[a,b] both)."""
+
+    group: str | None = setting(None, "the runs' group (MLflow experiment, W&B group); null = the sweep "
+                                      "directory's name in a multirun, plas-batched's --out name, else none")
+    tensorboard: TensorBoardConfig = setting(factory=TensorBoardConfig, doc="TensorBoard event files")
+    mlflow: MLflowConfig = setting(factory=MLflowConfig, doc="MLflow tracking")
+    wandb: WandbConfig = setting(factory=WandbConfig, doc="Weights & Biases tracking")
+
+
+@dataclass
 class SourceConfig:
     """One of the datasets a `dataset.sources` list concatenates."""
 
@@ -260,6 +305,7 @@ class Config:
     eval: EvalConfig = setting(factory=EvalConfig, doc="evaluations in the dataset's env")
     log: LogConfig = setting(factory=LogConfig, doc="the training log")
     checkpoint: CheckpointConfig = setting(factory=CheckpointConfig, doc="checkpoints")
+    logger: LoggerConfig = setting(factory=LoggerConfig, doc="experiment tracking (the group conf/logger/)")
     cvae_cache_dir: str = setting(MISSING, "trained CVAEs are cached here, keyed by data, CVAE settings and "
                                            "seed (conf/config.yaml: $PLAS_CVAE_CACHE, else "
                                            "outputs/cvae_cache)")
@@ -469,7 +515,20 @@ def _check_references(cfg: DictConfig) -> None:
                            f"or numbers with max > min; got {ref}")
 
 
-CROSS_CHECKS: tuple[Callable[[DictConfig], None], ...] = (_check_references,)  # rules that tie two keys
+# The tracker of each logger.* group and the module it needs (installed by the `tracking` extra).
+TRACKER_PACKAGES = {"tensorboard": "tensorboard", "mlflow": "mlflow", "wandb": "wandb"}
+
+
+def _check_trackers(cfg: DictConfig) -> None:
+    """An enabled tracker's package is installed (refused before anything is written, not at the first log)."""
+    for name, module in TRACKER_PACKAGES.items():
+        if cfg.logger[name].enabled and importlib.util.find_spec(module) is None:
+            raise SettingError(f"setting 'logger.{name}.enabled' needs the {module} package, which is not "
+                               "installed (pip install -e '.[tracking]')")
+
+
+CROSS_CHECKS: tuple[Callable[[DictConfig], None], ...] = (_check_references, _check_trackers)  # rules that
+# tie two keys, or a key to what is installed
 
 
 def validate(cfg: DictConfig) -> None:
@@ -506,7 +565,8 @@ def _values(o: Override) -> list[Any]:
 
 
 def _check_option(o: Override, group: str, options: list[str]) -> None:
-    for value in _values(o):
+    values = _values(o)
+    for value in [v for item in values for v in (item if isinstance(item, list) else [item])]:  # a=[x,y]
         if value is None or not isinstance(value, str) or value in options:
             continue
         near = difflib.get_close_matches(value, options, n=1, cutoff=0.6)
@@ -618,13 +678,14 @@ def composition_error(e: BaseException) -> str:
 
 
 # Keys that do not change a run's results: where files go, how often the log and checkpoints are written, which
+# experiment trackers also receive the metrics (logger), which
 # of two implementations that agree to float rounding runs, and the hardware. The seed is recorded beside the
 # digest (runs that differ only in it are seeds of one configuration). The data's location is not a setting
 # of the result either: its content is, through the data fingerprint recorded beside the digest. `cuda_graph`
 # neither: a replayed graph runs the uncaptured step's kernels in the same order on the same tensors, and its
 # random draws continue the same streams (the buffer's generator is registered with the graph), so the
 # results are the uncaptured step's to float rounding (tests/test_cuda.py compares them wherever CUDA exists).
-NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "cvae_cache_dir", "data_dir",
+NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logger", "cvae_cache_dir", "data_dir",
                  "cvae.impl", "policy.impl", "cvae.cuda_graph", "policy.cuda_graph", "dataset.path",
                  "dataset.sources.path", "hydra", "sweep")
 

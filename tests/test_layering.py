@@ -59,6 +59,8 @@ HEAVY_EXTRAS = {
     "d3rlpy": "the benchmark's comparison, installed in a virtual environment of its own",
     "psycopg2": "the sweeps extra (PostgreSQL storage for shared Optuna studies)",
     "onnxruntime": "the export extra (checks an exported ONNX file)",
+    "mlflow": "the tracking extra (logger=mlflow); its import takes over a second of CPU, which no other run pays",
+    "wandb": "the tracking extra (logger=wandb); imported only by a run that logs to W&B",
 }
 
 

@@ -51,8 +51,9 @@ def task(cfg: DictConfig, on_eval=None) -> dict:
 
 def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     hc = HydraConfig.get()
+    group_dir = Path(str(hc.sweep.dir)) if hc.mode == RunMode.MULTIRUN else None  # a sweep: one tracker group
     try:
-        summary = run(cfg, run_dir, on_eval=on_eval)
+        summary = run(cfg, run_dir, on_eval=on_eval, group_dir=group_dir)
     except (SettingError, DatasetError, ValueError) as e:
         if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
             raise

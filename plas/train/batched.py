@@ -90,8 +90,9 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
         (d / ".hydra").mkdir(parents=True, exist_ok=True)
         OmegaConf.save(cfg, d / ".hydra" / "config.yaml", resolve=False)
         OmegaConf.save(OmegaConf.create(overrides[k] if overrides else []), d / ".hydra" / "overrides.yaml")
-        run = Run(cfg, d, inputs)
+        run = Run(cfg, d, inputs, group_dir=d.parent)  # the members are one group (--out)
         run.dir.create()
+        run.open_tracking()
         runs.append(run)
     with console_log([r.dir.path / CONSOLE for r in runs]):  # the one process's output, in every member's dir
         return _train_members(cfgs, runs, inputs)
@@ -137,6 +138,7 @@ def _train_members(cfgs: list[DictConfig], runs: list[Run], inputs: RunInputs) -
                 print(f"[plas] member {k}: {e}", flush=True)
                 continue
             run.dir.log({"phase": "policy", "step": step, **values})
+            run.tracking.log_train("policy", step, values)
         return f"members running={status.count('running')}"
 
     def on_step(step: int) -> str | None:
@@ -149,6 +151,7 @@ def _train_members(cfgs: list[DictConfig], runs: list[Run], inputs: RunInputs) -
             if evaluator is not None:
                 evals[k].append(evaluation_row(step, evaluator(trainers[k].policy), inputs, run.start))
                 run.dir.write_evals(evals[k])
+                run.tracking.log_eval(step, evals[k][-1])
         return f"evaluated at {step}"
 
     update = step_function(lambda: batched.update(buffer.sample_members(generators, batch_size)), c0, "policy",

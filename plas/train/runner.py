@@ -25,6 +25,7 @@ from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
 from plas.train.provenance import now, provenance
 from plas.train.run_dir import RunDirectory, already_completed
+from plas.train.tracking import Tracking
 from plas.utils import atomic_torch_save, flush_denormals, resolve_device, set_seed
 
 
@@ -49,10 +50,13 @@ def policy_checkpoint(trainer: PolicyTrainer, step: int, evals: list[dict], gene
 
 class Run:
     """One run into one directory. on_eval(step, eval_row, evaluation_index), if given, sees each evaluation
-    and may raise Pruned."""
+    and may raise Pruned. group_dir: the directory of the sweep (or plas-batched's members) the run belongs to,
+    which names its trackers' group."""
 
-    def __init__(self, cfg: DictConfig, run_dir: Path, inputs: RunInputs, on_eval=None):
-        self.cfg, self.inputs, self.on_eval = cfg, inputs, on_eval
+    def __init__(self, cfg: DictConfig, run_dir: Path, inputs: RunInputs, on_eval=None,
+                 group_dir: Path | None = None):
+        self.cfg, self.inputs, self.on_eval, self.group_dir = cfg, inputs, on_eval, group_dir
+        self.tracking = Tracking()  # the logger group's trackers, once the directory exists
         self.dir = RunDirectory(run_dir)
         self.device = resolve_device(str(cfg.device))
         check_device_settings(cfg, self.device)
@@ -70,6 +74,7 @@ class Run:
             values = to_floats(metrics)
             check_finite(phase, step, values)
             self.dir.log({"phase": phase, "step": step, **values})
+            self.tracking.log_train(phase, step, values)
             return f"loss={next(iter(values.values())):.4g}"
         return on_log
 
@@ -97,7 +102,13 @@ class Run:
             "provenance": {**self.provenance, "ended_at": None if status == "running" else now()},
         }
         self.dir.write_summary(out)
+        if status != "running":
+            self.tracking.finish(status, out)
         return out
+
+    def open_tracking(self) -> None:
+        self.tracking = Tracking.open(self.cfg, self.dir.path, self.digest, self.inputs.fingerprint,
+                                      self.group_dir)
 
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
         cvae, reused, self.cvae_key = cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
@@ -119,6 +130,7 @@ class Run:
             return
         self.baseline = decoder_baseline(self.cfg, cvae, key, evaluator, self.inputs.normalize)
         self.dir.write_baseline(self.baseline)
+        self.tracking.log_baseline(self.baseline)
         score = self.baseline["normalized_score"]
         print(f"[plas] decoder baseline (z = 0): return {self.baseline['return_mean']:.1f}"
               + (f" (normalised {score:.1f})" if score is not None else "")
@@ -147,6 +159,7 @@ class Run:
             row = evaluation_row(s, evaluator(trainer.policy), self.inputs, self.start)
             evals.append(row)
             self.dir.write_evals(evals)
+            self.tracking.log_eval(s, row)
             if self.on_eval is not None:
                 self.on_eval(s, row, len(evals))
             score = row["normalized_score"]
@@ -166,6 +179,7 @@ class Run:
     def execute(self) -> dict:
         cfg = self.cfg
         self.dir.create()
+        self.open_tracking()
         set_seed(int(cfg.seed))
         evals: list[dict] = []
         self.summary("running", evals, None, 0)
@@ -195,9 +209,10 @@ class Run:
         return self.summary("completed", evals, cvae_reused, step, None, key)
 
 
-def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
+def run(cfg: DictConfig, run_dir: Path, on_eval=None, group_dir: Path | None = None) -> dict:
     """Validate and load (raising SettingError / DatasetError before anything is written), then train.
-    on_eval(step, eval_row, evaluation_index), if given, sees each evaluation and may raise Pruned."""
+    on_eval(step, eval_row, evaluation_index), if given, sees each evaluation and may raise Pruned; group_dir:
+    the sweep directory of a multirun's job."""
     done = already_completed(run_dir)
     if done is not None:
         print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
@@ -205,4 +220,4 @@ def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
     inputs = RunInputs(cfg)
     if cfg.flush_denormals:
         flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
-    return Run(cfg, run_dir, inputs, on_eval).execute()
+    return Run(cfg, run_dir, inputs, on_eval, group_dir).execute()
