@@ -4,7 +4,13 @@ reports evaluations and prunes, and real searches on SQLite: pruning, a failing 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import socket
 import subprocess
+import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import optuna
@@ -171,3 +177,62 @@ def test_trials_run_in_parallel_through_the_joblib_launcher(tmp_path, plas_env):
     trials = load(tmp_path).trials
     assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
     assert all(len(t.intermediate_values) == 2 for t in trials)  # reported from the joblib workers
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def get_json(url: str):
+    with urllib.request.urlopen(url, timeout=10) as response:
+        return json.loads(response.read())
+
+
+def test_optuna_dashboard_serves_a_real_searchs_study_on_loopback(tmp_path, plas_env):
+    dashboard = shutil.which("optuna-dashboard", path=str(Path(sys.executable).parent))
+    if dashboard is None:
+        if os.environ.get("PLAS_REQUIRE_EXTRAS") == "1":
+            pytest.fail("optuna-dashboard is not installed but PLAS_REQUIRE_EXTRAS=1 (the sweeps extra)")
+        pytest.skip("optuna-dashboard is not installed (the sweeps extra: pip install -e '.[sweeps]')")
+    # A grid over eval.every: 25 evaluates twice and is pruned at its second evaluation (a threshold no score
+    # reaches, after 2 warm-up evaluations); 50 evaluates once, inside the warm-up, and completes with its score.
+    cmd = search_cmd(tmp_path, "hydra/sweeper/sampler=grid", "policy.max_latent_action=1.0", "eval.every=choice(25,50)",
+                     "hydra/sweeper/pruner=threshold", "hydra.sweeper.pruner.lower=1e6",
+                     "hydra.sweeper.pruner.n_warmup_steps=2", "hydra.sweeper.n_trials=2")
+    r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    study = load(tmp_path)
+    port = free_port()
+    server = subprocess.Popen([dashboard, f"sqlite:///{tmp_path / 'search' / 'optuna.db'}", "--host", "127.0.0.1",
+                               "--port", str(port), "--quiet"], env=plas_env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 180
+        while True:  # until it listens (imports take a while on a loaded machine)
+            assert server.poll() is None, server.stderr.read()[-3000:]
+            try:
+                studies = get_json(f"{base}/api/studies")["study_summaries"]
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "optuna-dashboard did not answer within 180 s"
+                time.sleep(0.5)
+        (summary,) = studies
+        assert summary["study_name"] == study.study_name and summary["directions"] == ["maximize"]
+        detail = get_json(f"{base}/api/studies/{summary['study_id']}")
+        trials = {t["params"][0]["param_external_value"]: t for t in detail["trials"]}
+        assert {every: t["state"] for every, t in trials.items()} == {"25": "Pruned", "50": "Complete"}
+        by_number = {t.number: t for t in study.trials}
+        done, pruned = trials["50"], trials["25"]
+        assert done["values"] == [pytest.approx(by_number[done["number"]].value)]
+        assert [v["step"] for v in pruned["intermediate_values"]] == [1, 2]
+        assert [v["value"] for v in pruned["intermediate_values"]] == [
+            pytest.approx(v) for v in by_number[pruned["number"]].intermediate_values.values()]
+        assert [t["number"] for t in detail["best_trials"]] == [done["number"]]
+        with urllib.request.urlopen(f"{base}/dashboard", timeout=10) as page:  # the UI itself
+            assert page.status == 200 and b"<html" in page.read().lower()
+    finally:
+        server.terminate()
+        server.wait(timeout=30)

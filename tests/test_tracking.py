@@ -1,7 +1,7 @@
 """Experiment tracking (`logger=`): the group composes and stays out of the digest, a missing package is refused
 before anything is written, a failing tracker is dropped without failing the run; and real runs (a `plas -m`
 sweep, plas-batched's members) read back with each library's own reader: TensorBoard's EventAccumulator,
-MLflow's client, and the records of W&B's offline .wandb file (decoded with W&B's own protobuf classes)."""
+MLflow's client, and W&B's `wandb leet inspect` of an offline run's .wandb log."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import csv
 import importlib.util
 import json
 import os
-import struct
+import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -21,14 +22,14 @@ from plas.train.tracking import TRACKING, Identity, Tracking, flat_settings
 
 TRACKERS = ("tensorboard", "mlflow", "wandb")
 INSTALLED = [name for name in TRACKERS if importlib.util.find_spec(name) is not None]
-# CI installs the `tracking` extra (in `all`): there a missing package fails these tests instead of skipping them
-REQUIRED = os.environ.get("PLAS_REQUIRE_TRACKING") == "1"
+# CI installs `all` (the `tracking` extra with it): there a missing package fails these tests instead of skipping
+REQUIRED = os.environ.get("PLAS_REQUIRE_EXTRAS") == "1"
 
 
 def need(name: str) -> None:
     if name not in INSTALLED:
         if REQUIRED:
-            pytest.fail(f"{name} is not installed but PLAS_REQUIRE_TRACKING=1 (pip install -e '.[tracking]')")
+            pytest.fail(f"{name} is not installed but PLAS_REQUIRE_EXTRAS=1 (pip install -e '.[tracking]')")
         pytest.skip(f"{name} is not installed (the tracking extra: pip install -e '.[tracking]')")
 
 
@@ -210,52 +211,29 @@ def test_mlflow_holds_the_sweep_as_one_experiment_of_its_jobs_runs(sweep, tmp_pa
         assert saved == {"tracking_uri": (sweep / "mlruns").resolve().as_uri(), "run_id": run.info.run_id}
 
 
-def wandb_records(path: Path):
-    """The records of a .wandb file: W&B's header (':W&B', 2 bytes magic, 1 byte version), then LevelDB's log
-    format (32 KiB blocks of chunks: crc32c, length, type FULL=1 FIRST=2 MIDDLE=3 LAST=4), each whole record a
-    wandb_internal_pb2.Record. wandb 0.31 ships no Python reader of it (`wandb sync --view` and
-    wandb.sdk.internal.datastore are gone), so the framing is read here and the records by W&B's protobuf."""
-    from wandb.proto import wandb_internal_pb2
-
-    data = path.read_bytes()
-    assert data[:4] == b":W&B"
-    pos, block, pending = 7, 32768, b""
-    while pos + 7 <= len(data):
-        left = block - pos % block
-        if left < 7:  # too little of the block left for a chunk header: zero-filled
-            pos += left
-            continue
-        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
-        if kind == 0 and length == 0:  # the zero-filled rest of a block
-            pos += left
-            continue
-        pending += data[pos + 7:pos + 7 + length]
-        pos += 7 + length
-        if kind in (1, 4):
-            record = wandb_internal_pb2.Record()
-            record.ParseFromString(pending)
-            pending = b""
-            yield record
-
-
-def key(item) -> str:
-    """The name of a W&B history, summary or config item (a nested one's path joined with dots)."""
-    return item.key or ".".join(item.nested_key)
+def wandb_inspect(path: Path, env: dict, *flags: str) -> str:
+    """W&B's own reader of an offline run's .wandb log: `wandb leet inspect --json` (one JSON object per record;
+    with --summary, the run's state, latest metrics and config as one object)."""
+    wandb = shutil.which("wandb", path=str(Path(sys.executable).parent))
+    r = subprocess.run([wandb, "leet", "inspect", "--json", *flags, str(path)], env={**os.environ, **env},
+                       stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
 
 
 def test_wandb_offline_run_files_hold_the_group_settings_and_metrics(sweep):
     need("wandb")
+    env = quiet_env(sweep.parent / "home")
     for job in ("0", "1"):
         evals, log, baseline, summary = read_rows(sweep / job)
         (path,) = (sweep / job / "wandb").glob("offline-run-*/run-*.wandb")
-        records = list(wandb_records(path))
-        (run,) = [r.run for r in records if r.HasField("run")]
-        assert (run.run_group, run.display_name, run.project) == ("tracked-sweep", job, "plas")
-        config = {key(item): json.loads(item.value_json) for item in run.config.update}
+        records = [json.loads(line) for line in wandb_inspect(path, env).splitlines() if line.strip()]
+        (run,) = [r["run"] for r in records if r["type"] == "run"]
+        assert (run["run_group"], run["display_name"], run["project"]) == ("tracked-sweep", job, "plas")
+        config = run["config"]["update"]
         assert config["settings_digest"] == summary["settings_digest"]
         assert config["policy"]["max_latent_action"] == float(job) + 1
-        rows = [{key(item): json.loads(item.value_json) for item in r.history.item}
-                for r in records if r.HasField("history")]
+        rows = [r["history"]["item"] for r in records if r["type"] == "history"]
         assert [(row["policy_step"], row["eval/return"]) for row in rows if "eval/return" in row] == [
             (int(r["step"]), pytest.approx(float(r["return_mean"]))) for r in evals]
         policy = [r for r in log if r["phase"] == "policy"]
@@ -263,10 +241,10 @@ def test_wandb_offline_run_files_hold_the_group_settings_and_metrics(sweep):
             (r["step"], pytest.approx(r["train/q1_mean"])) for r in policy]
         assert [row["eval/decoder_bc_return"] for row in rows if "eval/decoder_bc_return" in row] == [
             pytest.approx(baseline["return_mean"])]
-        final = {key(item): item.value_json for r in records if r.HasField("summary") for item in r.summary.update}
-        assert json.loads(final["status"]) == "completed"
-        assert [r.exit.exit_code for r in records if r.HasField("exit")] == [0]
-        assert json.loads((sweep / job / TRACKING).read_text())["wandb"]["id"] == run.run_id
+        state = json.loads(wandb_inspect(path, env, "--summary"))
+        assert (state["state"], state["exit_code"], state["summary"]["status"]) == ("finished", 0, "completed")
+        assert state["summary"]["eval/normalized_score"] == pytest.approx(summary["final_normalized_score"])
+        assert json.loads((sweep / job / TRACKING).read_text())["wandb"]["id"] == run["run_id"]
 
 
 def test_batched_members_log_as_one_group_and_a_resumed_run_continues_its_mlflow_run(tmp_path, monkeypatch):
