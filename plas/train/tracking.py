@@ -58,8 +58,9 @@ class Identity:
         self.run_dir = Path(run_dir)
         self.group_dir = None if group_dir is None else Path(group_dir)
         self.group = cfg.logger.group or (self.group_dir.name if self.group_dir is not None else None)
-        inside = self.group_dir is not None and self.run_dir.resolve().is_relative_to(self.group_dir.resolve())
-        self.name = str(self.run_dir.resolve().relative_to(self.group_dir.resolve())) if inside else self.run_dir.name
+        here, group = self.run_dir.resolve(), None if group_dir is None else self.group_dir.resolve()
+        # a sweep's job: its path in the sweep directory (hopper-medium/seed=0, trial-0003); a run alone: its dir
+        self.name = str(here.relative_to(group)) if group is not None and here.is_relative_to(group) else here.name
         self.settings = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
         self.settings.pop("hydra", None)
         self.tags = {"settings_digest": digest, "data_fingerprint": fingerprint}
@@ -74,7 +75,8 @@ class TensorBoard:
 
     def __init__(self, cfg: DictConfig, who: Identity, saved: dict):
         where = cfg.logger.tensorboard.dir
-        log_dir = who.run_dir / "tensorboard" if where is None else resolve_path(where) / (who.group or "") / who.name
+        log_dir = (who.run_dir / "tensorboard" if where is None
+                   else resolve_path(where) / (who.group or "") / who.name)
         self.writer = SummaryWriter(log_dir=str(log_dir), flush_secs=30)
         values = {k: v if isinstance(v, (bool, int, float, str)) else str(v) for k, v in who.flat.items()}
         experiment, start, self.end = tensorboard_hparams(values, dict.fromkeys(EVAL_METRICS, 0.0))
