@@ -18,7 +18,7 @@ import pytest
 from conftest import PLAS, write_d4rl_file
 
 from plas.config import SettingError, check_overrides, compose, settings_digest, validate
-from plas.train.tracking import TRACKING, Identity, Tracking, flat_settings
+from plas.train.tracking import TRACKING, Identity, Tracking, file_store, flat_settings
 
 TRACKERS = ("tensorboard", "mlflow", "wandb")
 INSTALLED = [name for name in TRACKERS if importlib.util.find_spec(name) is not None]
@@ -84,6 +84,11 @@ def test_flat_settings_and_the_names_of_a_run_in_a_group_and_alone(tmp_path):
     assert (alone.group, alone.name) == (None, "2026-01-01_00-00-00_seed0")
     named = Identity(compose(["logger.group=paper"]), tmp_path / "s" / "0", "d", "f", tmp_path / "s")
     assert (named.group, named.name) == ("paper", "0")
+    assert file_store(None, job) == (tmp_path / "figure6" / "mlruns").resolve()  # a sweep's store: its directory
+    assert file_store(None, alone) == (tmp_path / "runs" / "2026-01-01_00-00-00_seed0" / "mlruns").resolve()
+    assert file_store((tmp_path / "m").as_uri(), job) == file_store(str(tmp_path / "m"), job) == tmp_path / "m"
+    assert file_store("sqlite:///m.db", job) is None and file_store("http://host:5000", job) is None
+    assert file_store("databricks", job) is None
 
 
 class Recorder:

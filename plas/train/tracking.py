@@ -15,6 +15,7 @@ import json
 import os
 import sys
 import time
+import urllib.parse
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,18 @@ class TensorBoard:
         self.writer.close()
 
 
+def file_store(uri: str | None, who: Identity) -> Path | None:
+    """The directory of MLflow's file store that a tracking URI names (null: mlruns/ in the group's directory,
+    else in the run directory; file:/... ; a plain path), None for a database or a server."""
+    if uri is None:
+        return ((who.group_dir or who.run_dir) / "mlruns").resolve()
+    if uri.startswith("file:"):
+        return Path(urllib.parse.unquote(urllib.parse.urlparse(uri).path)).resolve()
+    if ":" not in uri and uri != "databricks":  # MLflow reads a bare path as a file store too
+        return resolve_path(uri)
+    return None
+
+
 class MLflow:
     """One MLflow run (by its client, not the fluent API: batched members log to several runs at once)."""
 
@@ -107,14 +120,8 @@ class MLflow:
 
         self.Metric = Metric
         settings = cfg.logger.mlflow
-        store = None
-        uri = settings.tracking_uri
-        if uri is None:
-            store = (who.group_dir or who.run_dir) / "mlruns"
-            uri = store.resolve().as_uri()
-        elif "://" not in uri and not uri.startswith("file:"):  # a plain directory: a file store there
-            store = resolve_path(uri)
-            uri = store.as_uri()
+        store = file_store(settings.tracking_uri, who)
+        uri = settings.tracking_uri if store is None else store.as_uri()
         if store is not None:
             # MLflow 3 keeps the file store in maintenance mode and refuses it unless asked; it is the one
             # store that needs no server and no database schema set-up (seconds per store).
@@ -224,7 +231,10 @@ class Tracking:
             return cls()
         who = Identity(cfg, run_dir, digest, fingerprint, group_dir)
         path = Path(run_dir) / TRACKING
-        saved = json.loads(path.read_text()) if path.is_file() else {}
+        try:
+            saved = json.loads(path.read_text()) if path.is_file() else {}
+        except (OSError, ValueError):  # unreadable: the trackers start new runs
+            saved = {}
         tracking = cls()
         for name in names:
             try:
