@@ -179,7 +179,8 @@ class TensorBoardConfig:
     """TensorBoard event files, written with torch.utils.tensorboard's SummaryWriter."""
 
     enabled: bool = setting(False, "write TensorBoard event files (logger=tensorboard sets it)")
-    dir: str | None = setting(None, "their directory; null = tensorboard/ in the run directory")
+    dir: str | None = setting(None, "null = tensorboard/ in the run directory; a directory = every run's event "
+                                    "files under DIR/<group>/<run name>")
 
 
 @dataclass
