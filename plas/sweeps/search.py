@@ -311,7 +311,7 @@ class Search:
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
         study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
                                     pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
-        check_study_identity(study, self.identity, str(s.study_name), self.url)
+        check_study_identity(study, self.identity, str(s.study_name), self.shown)
         self._check_same_space(study)
         self._record_sweep_dir()
         print(f"[plas-optuna] study '{s.study_name}' in {self.shown}: {len(study.trials)} trials so far, target "

@@ -26,6 +26,7 @@ from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
 from plas.train.provenance import now, provenance
 from plas.train.run_dir import SUMMARY, RunDirectory, RunRefused, load_summary
+from plas.train.tracking import Tracking
 from plas.utils import flush_denormals, resolve_device, resolve_path, set_seed, unwritable
 
 CHECKPOINT_KEYS = ("trainer", "step", "evals", "generator", "torch_rng")  # and "run", its identity
@@ -73,10 +74,13 @@ def check_checkpoint(state, path: Path, identity: dict, steps: int) -> None:
 
 class Run:
     """One run into one directory. on_eval(step, eval_row, evaluation_index), if given, sees each evaluation
-    and may raise Pruned."""
+    and may raise Pruned. group_dir: the directory of the sweep (or plas-batched's members) the run belongs to,
+    which names its trackers' group."""
 
-    def __init__(self, cfg: DictConfig, run_dir: Path, inputs: RunInputs, on_eval=None):
-        self.cfg, self.inputs, self.on_eval = cfg, inputs, on_eval
+    def __init__(self, cfg: DictConfig, run_dir: Path, inputs: RunInputs, on_eval=None,
+                 group_dir: Path | None = None):
+        self.cfg, self.inputs, self.on_eval, self.group_dir = cfg, inputs, on_eval, group_dir
+        self.tracking = Tracking()  # the logger group's trackers, once the directory exists
         self.dir = RunDirectory(run_dir)
         self.device = resolve_device(str(cfg.device))
         check_device_settings(cfg, self.device)
@@ -102,6 +106,7 @@ class Run:
             values = to_floats(metrics)
             check_finite(phase, step, values)
             self.dir.log({"phase": phase, "step": step, **values})
+            self.tracking.log_train(phase, step, values)
             return f"loss={next(iter(values.values())):.4g}"
         return on_log
 
@@ -129,6 +134,8 @@ class Run:
             "provenance": {**self.provenance, "ended_at": None if status == "running" else now()},
         }
         self.dir.write_summary(out)
+        if status != "running":
+            self.tracking.finish(status, out)
         return out
 
     def check_files(self) -> None:
@@ -139,6 +146,10 @@ class Run:
         if self.resume is not None:
             check_checkpoint(*self.resume, self.identity, int(self.cfg.policy.steps))
         check_cache_entries(self.cfg, self.identity["cvae_key"])
+
+    def open_tracking(self) -> None:
+        self.tracking = Tracking.open(self.cfg, self.dir.path, self.digest, self.inputs.fingerprint,
+                                      self.group_dir)
 
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
         cvae, reused, self.cvae_key = cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
@@ -160,6 +171,7 @@ class Run:
             return
         self.baseline = decoder_baseline(self.cfg, cvae, key, evaluator, self.inputs.normalize)
         self.dir.write_baseline(self.baseline)
+        self.tracking.log_baseline(self.baseline)
         score = self.baseline["normalized_score"]
         print(f"[plas] decoder baseline (z = 0): return {self.baseline['return_mean']:.1f}"
               + (f" (normalised {score:.1f})" if score is not None else "")
@@ -189,6 +201,7 @@ class Run:
             row = evaluation_row(s, evaluator(trainer.policy), self.inputs, self.start)
             evals.append(row)
             self.dir.write_evals(evals)
+            self.tracking.log_eval(s, row)
             if self.on_eval is not None:
                 self.on_eval(s, row, len(evals))
             score = row["normalized_score"]
@@ -208,6 +221,7 @@ class Run:
     def execute(self) -> dict:
         cfg = self.cfg
         self.dir.create()
+        self.open_tracking()
         set_seed(int(cfg.seed))
         evals: list[dict] = []
         self.summary("running", evals, None, 0)
@@ -268,10 +282,11 @@ def completed_summary(cfg: DictConfig, run_dir: Path, say: bool = True) -> dict 
     return summary
 
 
-def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
+def run(cfg: DictConfig, run_dir: Path, on_eval=None, group_dir: Path | None = None) -> dict:
     """Validate and load (raising SettingError / DatasetError / RunRefused before anything is written), then
     train, holding the run directory (RunBusy if another process has it). on_eval(step, eval_row,
-    evaluation_index), if given, sees each evaluation and may raise Pruned."""
+    evaluation_index), if given, sees each evaluation and may raise Pruned; group_dir: the sweep directory of a
+    multirun's job."""
     done = completed_summary(cfg, run_dir)
     if done is None:
         with RunDirectory(run_dir).held():
@@ -281,7 +296,7 @@ def run(cfg: DictConfig, run_dir: Path, on_eval=None) -> dict:
                 check_cache_dir(cfg, inputs)
                 if cfg.flush_denormals:
                     flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
-                job = Run(cfg, run_dir, inputs, on_eval)
+                job = Run(cfg, run_dir, inputs, on_eval, group_dir)
                 job.check_files()
                 return job.execute()
     print(f"[plas] {run_dir} already completed; skipping (delete summary.json to run it again)", flush=True)
