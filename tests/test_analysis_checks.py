@@ -16,6 +16,7 @@ from test_analysis_tables import write_run
 from analysis.__main__ import main
 from analysis.evals import BadEvals, checked_evals
 from analysis.runs import Metric, load_runs
+from plas.files import read_json, write_json
 
 HEADER = "step,return_mean,return_std,normalized_score,episodes,wall_seconds\n"
 
@@ -77,10 +78,14 @@ def test_numbers_come_from_the_summary(tmp_path):
     [run], _ = load_runs([tmp_path], Metric("last_k", 3))
     assert not run.included and "--k 3 needs the run's eval.csv" in run.reason
     # a summary whose own final number is not finite (JSON allows NaN) is rejected too
-    summary = json.loads((path / "summary.json").read_text())
-    (path / "summary.json").write_text(json.dumps({**summary, "final_return": float("inf")}))
+    summary = read_json(path / "summary.json")
+    write_json({**summary, "final_return": float("inf")}, path / "summary.json")  # (with its checksum)
     [run], _ = load_runs([tmp_path], Metric("final"))
     assert not run.included and "non-finite" in run.reason
+    # and one changed by hand fails its checksum
+    (path / "summary.json").write_text(json.dumps({**summary, "final_return": 1300.0, "sha256": "0" * 64}))
+    [run], _ = load_runs([tmp_path], Metric("final"))
+    assert not run.included and "checksum" in run.reason
 
 
 def test_checked_evals_directly(tmp_path):

@@ -11,6 +11,7 @@ from conftest import PLAS, REPO, write_d4rl_file
 
 from plas.algo.networks import CVAE, DecoderPolicy
 from plas.config import compose, settings_digest
+from plas.files import read_json
 from plas.train.run_dir import configuration
 
 
@@ -84,7 +85,7 @@ def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, 
     assert base["return_mean"] == pytest.approx(np.mean(base["returns"]))
     lo, hi = -20.272305, 3234.3
     assert base["normalized_score"] == pytest.approx(100 * (base["return_mean"] - lo) / (hi - lo))
-    assert json.loads((tmp_path / "a" / "decoder_baseline.json").read_text()) == base
+    assert read_json(tmp_path / "a" / "decoder_baseline.json") == base  # (read_json checks and drops its checksum)
     assert "decoder baseline (z = 0):" in out and "policy, final evaluation:" in out
 
     # Another seed: another identity; the same settings and data: the same configuration.

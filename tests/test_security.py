@@ -182,7 +182,8 @@ def test_a_search_with_a_password_in_the_storage_url_writes_it_nowhere(tmp_path,
                         "hydra.sweeper.n_trials=2"], env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     # the trials reached the study (each reported its two evaluations through its own connection)
-    trials = optuna.load_study(study_name="mla-hopper-medium-seed0", storage=url).get_trials()
+    [name] = optuna.get_all_study_names(storage=url)
+    trials = optuna.load_study(study_name=name, storage=url).get_trials()
     assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
     assert all(len(t.intermediate_values) == 2 for t in trials)
     assert "plas:***@127.0.0.1" in r.stdout  # the URL is shown, masked
