@@ -17,6 +17,7 @@ from conftest import PLAS, write_d4rl_file
 from plas.config import SETTINGS, SettingError, _unwrap, check_overrides, compose, validate
 from plas.data.transitions import DatasetError
 from plas.train.prepare import RunInputs
+from plas.train.run_dir import LOCK
 from plas.train.runner import run
 
 N = 120  # rows of each corpus file
@@ -246,7 +247,8 @@ def test_an_unwritable_cvae_cache_is_refused_unless_it_holds_the_cvae(tmp_path, 
     with pytest.raises(SettingError) as e:
         run(cfg, tmp_path / "run")
     assert str(e.value).startswith(f"setting 'cvae_cache_dir' ({cache}): {read_only_dir} is not writable")
-    assert not (tmp_path / "run").exists()
+    run_dir = tmp_path / "run"  # run() holds the directory (its lock) while it checks: nothing else is there
+    assert not run_dir.exists() or {p.name for p in run_dir.iterdir()} <= {LOCK}
 
 
 # ---- through the real command ----------------------------------------------------------------------------
