@@ -330,6 +330,10 @@ class Config:
                                            "outputs/cvae_cache)")
     data_dir: str = setting(MISSING, "datasets plas makes itself go here (conf/config.yaml: $PLAS_DATA_DIR, "
                                      "else outputs/datasets)")
+    cvae_lock_timeout: float | None = setting(
+        None, "seconds a job waits for another job that is training the same CVAE (its lock in cvae_cache_dir) "
+              "before it gives up; null = as long as it takes", Rule(lambda v: v is None or v > 0,
+                                                                        "must be null or > 0"))
 
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=Config)
@@ -756,8 +760,8 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
 # random draws continue the same streams (the buffer's generator is registered with the graph), so the
 # results are the uncaptured step's to float rounding (tests/test_cuda.py compares them wherever CUDA exists).
 NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logger", "cvae_cache_dir", "data_dir",
-                 "cvae.impl", "policy.impl", "cvae.cuda_graph", "policy.cuda_graph", "dataset.path",
-                 "dataset.sources.path", "hydra", "sweep")
+                 "cvae_lock_timeout", "cvae.impl", "policy.impl", "cvae.cuda_graph", "policy.cuda_graph",
+                 "dataset.path", "dataset.sources.path", "hydra", "sweep")
 
 
 def _drop(tree: Any, parts: list[str]) -> None:

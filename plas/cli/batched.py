@@ -14,8 +14,11 @@ from pathlib import Path
 from plas.cli import DIVERGED_EXIT, fail
 from plas.config import SettingError, check_overrides
 from plas.data.transitions import DatasetError
+from plas.train import interrupt
 from plas.train.batched import VARYING, compose_members, run_batched
+from plas.train.interrupt import Interrupted
 from plas.train.run_dir import already_completed
+from plas.utils import storage_problem
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -45,12 +48,21 @@ def main(argv: list[str] | None = None) -> None:
         print(f"[plas] {dirs[k]} already completed; skipping (delete its summary.json to run it again)", flush=True)
     todo = [k for k in range(len(cfgs)) if k not in done]
     try:
-        trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
-                              [args.overrides + members[k] for k in todo]) if todo else []
+        with interrupt.handling():
+            trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
+                                  [args.overrides + members[k] for k in todo]) if todo else []
     except (SettingError, DatasetError, ValueError) as e:
         if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
             raise
         fail("plas-batched", str(e))
+    except Interrupted as e:  # the members not completed are trained again by the same command
+        command = ["plas-batched", *(sys.argv[1:] if argv is None else argv)]
+        print(interrupt.resume_line("plas-batched", command, e), file=sys.stderr, flush=True)
+        sys.exit(e.exit_code)
+    except OSError as e:  # a full disk, a read-only directory, a CVAE lock held too long
+        if (line := storage_problem(e)) is None:
+            raise
+        fail("plas-batched", line)
     summaries = [done[k] if k in done else trained[todo.index(k)] for k in range(len(cfgs))]
     for d, m, s in zip(dirs, members, summaries, strict=True):
         score = s.get("final_normalized_score")

@@ -4,7 +4,10 @@ Before Hydra composes anything, the command line's overrides are checked against
 unknown keys, also with `+`, with the key that was meant; unknown group options; types; ranges), and what
 Hydra itself refuses while composing (a config file's unknown key, a malformed override, ...) is reported the
 same way: one line `plas: error: ...`, exit code 2, and no run directory left behind. A run that diverges
-ends with exit code 3 (DIVERGED_EXIT) once its summary.json records it.
+ends with exit code 3 (DIVERGED_EXIT) once its summary.json records it. A run stopped by a full disk, a
+read-only directory or a CVAE lock held too long ends with one line naming the file, exit code 2. Ctrl-C and
+SIGTERM stop a run with status `interrupted` and one line with the command that resumes it
+(plas.train.interrupt), exit code 130 / 143.
 """
 
 from __future__ import annotations
@@ -26,10 +29,12 @@ from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
 from plas.files import UnsafeFile
 from plas.sweeps.job import multirun_job
+from plas.train import interrupt
 from plas.train.console import console_log
+from plas.train.interrupt import Interrupted
 from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
 from plas.train.runner import run
-from plas.utils import is_locked
+from plas.utils import is_locked, storage_problem
 
 # conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
 OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
@@ -67,6 +72,17 @@ def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
         if hc.mode == RunMode.MULTIRUN:
             raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
         fail("plas", str(e))
+    except Interrupted as e:  # `main` says how to resume: the same command, in the same run / sweep directory
+        e.run_dir = group_dir or run_dir
+        e.dir_key = "hydra.run.dir" if group_dir is None else "hydra.sweep.dir"
+        raise
+    except OSError as e:  # a full disk, a read-only directory, a CVAE lock held too long: one line
+        line = storage_problem(e)
+        if line is None:
+            raise
+        if hc.mode == RunMode.MULTIRUN:
+            raise UserError(line) from None
+        fail("plas", line)
     print(f"[plas] {summary['status']}: dataset {summary['dataset']}; results in {run_dir}", flush=True)
     for line in end_lines(summary, cfg):
         print(f"[plas]   {line}", flush=True)
@@ -135,7 +151,13 @@ def main() -> None:
             check_overrides(overrides)
         except SettingError as e:
             fail("plas", str(e))
-    run_app("plas", app)
+    with interrupt.handling():
+        try:
+            run_app("plas", app)
+        except Interrupted as e:
+            command = (["python", "-m", "plas"] if sys.argv[0].endswith("__main__.py") else ["plas"]) + sys.argv[1:]
+            print(interrupt.resume_line("plas", command, e, e.dir_key), file=sys.stderr, flush=True)
+            sys.exit(e.exit_code)
 
 
 if __name__ == "__main__":

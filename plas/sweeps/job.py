@@ -48,7 +48,8 @@ def multirun_job(cfg, task):
     except BaseException as e:
         if not (run_dir / SUMMARY).is_file():
             record.parent.mkdir(parents=True, exist_ok=True)
-            record.write_text(json.dumps({"job": job_name(run_dir, sweep_dir), "status": "failed",
+            status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"  # (Ctrl-C, SIGTERM)
+            record.write_text(json.dumps({"job": job_name(run_dir, sweep_dir), "status": status,
                                           "overrides": " ".join(hc.overrides.task),
                                           "error": f"{type(e).__name__}: {e}"}))
         raise

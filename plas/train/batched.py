@@ -22,10 +22,11 @@ from plas.algo.fast.policy import FastPolicyTrainer
 from plas.config import compose
 from plas.data.batch import TensorBuffer
 from plas.train.console import console_log
+from plas.train.interrupt import Interrupted
 from plas.train.loop import Diverged, check_finite, check_tensors, train_loop
 from plas.train.modes import check_device_settings, step_function
 from plas.train.prepare import RunInputs
-from plas.train.run_dir import CONSOLE
+from plas.train.run_dir import CONSOLE, read_summary
 from plas.train.runner import Run, check_cache_dir, evaluation_row, make_evaluator, policy_checkpoint
 from plas.utils import flush_denormals, resolve_device, set_seed
 
@@ -97,7 +98,13 @@ def run_batched(cfgs: list[DictConfig], run_dirs: list[Path], overrides: list[li
         run.open_tracking()
         runs.append(run)
     with console_log([r.dir.path / CONSOLE for r in runs]):  # the one process's output, in every member's dir
-        return _train_members(cfgs, runs, inputs)
+        try:
+            return _train_members(cfgs, runs, inputs)
+        except Interrupted as e:  # Ctrl-C / SIGTERM: the members not finished end `interrupted`
+            for r in runs:
+                if (read_summary(r.dir.path) or {}).get("status") == "running":
+                    r.end_summary("interrupted", [], None, 0, e.where(), r.cvae_key)
+            raise
 
 
 def _train_members(cfgs: list[DictConfig], runs: list[Run], inputs: RunInputs) -> list[dict]:

@@ -30,9 +30,16 @@ class ConsoleFile:
         self.shown: dict[str, float] = {}  # per stream: when a state was last kept
 
     def _emit(self, line: str) -> None:
-        for f in self.files:
-            f.write(line + "\n")
-            f.flush()
+        for f in list(self.files):
+            try:
+                f.write(line + "\n")
+                f.flush()
+            except OSError:  # a full disk: the file stops here, the console goes on (and says what failed)
+                self.files.remove(f)
+                try:
+                    f.close()
+                except OSError:
+                    pass
 
     @staticmethod
     def _last_state(text: str) -> str:

@@ -1,13 +1,15 @@
 """Phase 1 with a shared cache: a CVAE trained once per (data, CVAE settings, seed) and reused by every run that
-needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait).
-Cache entries are checked before use (plas.files): a damaged one is set aside and trained again, an unsafe one
-is refused."""
+needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait, saying
+so, at most `cvae_lock_timeout` seconds). Cache entries are checked before use (plas.files): a damaged one is
+set aside and trained again, an unsafe one is refused. A read-only cache that holds the CVAE is used as it is."""
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -20,7 +22,7 @@ from plas.files import DamagedFile, load_torch, save_torch, set_aside
 from plas.train.loop import train_loop
 from plas.train.modes import step_function
 from plas.train.prepare import RunInputs
-from plas.utils import file_lock, resolve_path
+from plas.utils import LockTimeout, file_lock, remove_stale_tmp, resolve_path
 
 
 def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action: float) -> str:
@@ -85,7 +87,9 @@ def cvae_phase(cfg: DictConfig, inputs: RunInputs, buffer: TensorBuffer, device:
     key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
     path, partial, previous = cache_paths(cfg, key)
     cvae = make_cvae(d.obs_dim, d.action_dim, inputs.max_action, cfg.cvae).to(device)
-    with file_lock(path.with_name(f"cvae-{key}.lock")):
+    with cvae_lock(path.with_name(f"cvae-{key}.lock"), cfg.get("cvae_lock_timeout")) as locked:
+        if locked:  # no other process writes this CVAE's files now: temporary files are a killed writer's
+            remove_stale_tmp(path.parent, [path.name, partial.name, previous.name])
         if path.is_file():
             state = _load_entry(path, key, device, CACHED_KEYS)
             if state is not None:
@@ -100,6 +104,29 @@ def cvae_phase(cfg: DictConfig, inputs: RunInputs, buffer: TensorBuffer, device:
         previous.unlink(missing_ok=True)
         print(f"[plas] CVAE phase: trained and cached {path}", flush=True)
     return cvae, False, key
+
+
+@contextmanager
+def cvae_lock(lock: Path, timeout: float | None) -> Iterator[bool]:
+    """The CVAE's lock (yields whether it is held: not in a read-only cache without the lock file). Waiting
+    for another job says so, and gives up after `timeout` seconds (setting cvae_lock_timeout; None: never)."""
+    waited: list[float] = []
+
+    def on_wait() -> None:
+        waited.append(time.monotonic())
+        limit = "as long as it takes" if timeout is None else f"at most {timeout:g} s (setting cvae_lock_timeout)"
+        print(f"[plas] CVAE phase: another job holds {lock} (it is training this CVAE); waiting {limit}", flush=True)
+
+    try:
+        with file_lock(lock, timeout=timeout, on_wait=on_wait) as locked:
+            if waited:
+                print(f"[plas] CVAE phase: the other job released the lock after "
+                      f"{time.monotonic() - waited[0]:.0f} s", flush=True)
+            yield locked
+    except LockTimeout as e:
+        raise LockTimeout(e.errno, f"still held by another job after {timeout:g} s (it is training this CVAE; "
+                                   "raise setting cvae_lock_timeout, or null to wait as long as it takes)",
+                          str(lock)) from None
 
 
 def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.device, key: str,

@@ -9,6 +9,8 @@ from collections.abc import Callable
 import torch
 from tqdm import tqdm
 
+from plas.train import interrupt
+
 
 class Diverged(RuntimeError):
     """A logged loss or a tensor of the training state became NaN or inf: the run ends with status
@@ -81,26 +83,37 @@ def train_loop(phase: str, update: Callable[[], dict[str, torch.Tensor]], *, ste
     progress bar's text (it raises Diverged to stop); just before it, every tensor that `tensors()` names must
     be finite (check_tensors, the divergence check of the training state). on_step(step) runs after every
     step (evaluation: it returns text for the bar when it evaluated, and may raise Pruned). save(step)
-    checkpoints every `checkpoint_every` steps before the last (the caller saves the final state itself).
+    checkpoints every `checkpoint_every` steps before the last (the caller saves the final state itself), and
+    the step at which SIGINT / SIGTERM stops the loop (plas.train.interrupt): the loop then raises Interrupted
+    with the phase, the last completed step and the step a resumed run starts from.
     """
     bar = tqdm(total=steps, initial=start_step, desc=f"{phase:>6}", unit="step", mininterval=1.0,
                dynamic_ncols=True)
-    latest = ""
+    latest, done, saved = "", start_step, start_step if save is not None else None
     try:
-        for step in range(start_step + 1, steps + 1):
-            metrics = update()
-            logged = step % log_every == 0 or step == steps
-            if logged:
-                if tensors is not None:
-                    check_tensors(phase, step, tensors(), metrics)
-                latest = on_log(step, metrics)
-            extra = on_step(step) if on_step else None
-            if extra:
-                latest = f"{latest} {extra}"
-            if logged or extra:
-                bar.set_postfix_str(latest, refresh=False)
-            if save is not None and step % checkpoint_every == 0 and step < steps:
-                save(step)
-            bar.update(1)
+        with interrupt.deferred():  # Ctrl-C / SIGTERM: stop after the step in progress, checkpointed
+            for step in range(start_step + 1, steps + 1):
+                metrics = update()
+                logged = step % log_every == 0 or step == steps
+                if logged:
+                    if tensors is not None:
+                        check_tensors(phase, step, tensors(), metrics)
+                    latest = on_log(step, metrics)
+                extra = on_step(step) if on_step else None
+                if extra:
+                    latest = f"{latest} {extra}"
+                if logged or extra:
+                    bar.set_postfix_str(latest, refresh=False)
+                stop = interrupt.requested()  # read once: a later signal stops at the end of the next step
+                if save is not None and (stop or (step % checkpoint_every == 0 and step < steps)):
+                    save(step)
+                    saved = step
+                done = step
+                bar.update(1)
+                if stop:
+                    interrupt.stop()
+    except interrupt.Interrupted as e:
+        e.phase, e.step, e.resume_step = phase, done, saved
+        raise
     finally:
         bar.close()

@@ -21,7 +21,7 @@ from plas.files import (
     set_aside,
     write_json,
 )
-from plas.utils import Busy, atomic_write_bytes, exclusive_lock, is_locked
+from plas.utils import Busy, atomic_write_bytes, exclusive_lock, is_locked, remove_stale_tmp
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "normalized_score", "episodes", "wall_seconds")
 SUMMARY = "summary.json"
@@ -55,9 +55,13 @@ class RunDirectory:
         self.previous_checkpoint_path = self.path / CHECKPOINTS / "policy.previous.pt"
         self.final_policy_path = self.path / CHECKPOINTS / "final_policy.pt"
         self.policy_path = self.path / POLICY
+        self._phases_logged: set[str] = set()
 
     def create(self) -> None:
+        """Make the directory; remove what a killed write left (temporary files of atomic writes)."""
         (self.path / CHECKPOINTS).mkdir(parents=True, exist_ok=True)
+        remove_stale_tmp(self.path)
+        remove_stale_tmp(self.path / CHECKPOINTS)
 
     @contextmanager
     def held(self):
@@ -71,9 +75,18 @@ class RunDirectory:
                           "end, or give this run another hydra.run.dir") from None
 
     def log(self, row: dict) -> None:
-        """One row of train_log.jsonl (a phase, a step and that step's losses), with its checksum."""
-        with open(self.log_path, "a") as f:
-            f.write(json_line(row))
+        """One row of train_log.jsonl (a phase, a step and that step's losses), with its checksum. The first row
+        a phase logs in this process replaces that phase's rows from its step on: an interrupted attempt wrote
+        them after the checkpoint this one resumed from (or before any checkpoint, when the phase starts
+        again)."""
+        if row["phase"] not in self._phases_logged:
+            self.truncate_log(row["phase"], int(row["step"]) - 1)
+            self._phases_logged.add(row["phase"])
+        try:
+            with open(self.log_path, "a") as f:
+                f.write(json_line(row))
+        except OSError as e:
+            raise OSError(e.errno, e.strerror, str(self.log_path)) from e
 
     def truncate_log(self, phase: str, step: int) -> None:
         """After a resume, drop the log rows written after the checkpoint (they will be written again), and any

@@ -21,6 +21,7 @@ from plas.envs.evaluator import Evaluator
 from plas.policy import save_policy
 from plas.train.baseline import decoder_baseline
 from plas.train.cvae_cache import check_cache_entries, cvae_key, cvae_phase
+from plas.train.interrupt import Interrupted
 from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loop
 from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
@@ -151,6 +152,14 @@ class Run:
         self.tracking = Tracking.open(self.cfg, self.dir.path, self.digest, self.inputs.fingerprint,
                                       self.group_dir)
 
+    def end_summary(self, *args) -> None:
+        """The summary of a run that stops on an error or a signal, if it can still be written (on a full
+        disk or in a read-only directory, the error that stopped the run says so)."""
+        try:
+            self.summary(*args)
+        except OSError:
+            pass
+
     def cvae_phase(self, buffer: TensorBuffer) -> tuple[CVAE, bool, str]:
         cvae, reused, self.cvae_key = cvae_phase(self.cfg, self.inputs, buffer, self.device, self.log_losses("cvae"))
         return cvae, reused, self.cvae_key
@@ -225,12 +234,12 @@ class Run:
         set_seed(int(cfg.seed))
         evals: list[dict] = []
         self.summary("running", evals, None, 0)
-        buffer = TensorBuffer.from_transitions(self.inputs.data, device=self.device, seed=int(cfg.seed))
-        print(f"[plas] dataset {cfg.dataset.name}: {len(buffer)} transitions from {', '.join(self.inputs.files)} "
-              f"on {self.device}", flush=True)
-        cvae_reused, key, step = None, None, 0
-        evaluator = make_evaluator(cfg, self.inputs, self.device)
+        cvae_reused, key, step, evaluator = None, None, 0, None
         try:
+            buffer = TensorBuffer.from_transitions(self.inputs.data, device=self.device, seed=int(cfg.seed))
+            print(f"[plas] dataset {cfg.dataset.name}: {len(buffer)} transitions from "
+                  f"{', '.join(self.inputs.files)} on {self.device}", flush=True)
+            evaluator = make_evaluator(cfg, self.inputs, self.device)
             cvae, cvae_reused, key = self.cvae_phase(buffer)
             self.evaluate_baseline(cvae, key, evaluator)
             set_seed(int(cfg.seed) + 1)  # the policy phase's randomness does not depend on the CVAE's origin
@@ -242,8 +251,14 @@ class Run:
         except Pruned as e:
             print(f"[plas] {e}", flush=True)
             return self.summary("pruned", evals, cvae_reused, e.step, str(e), key)
+        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM (plas.train.interrupt): the command says how to resume
+            ours = isinstance(e, Interrupted)  # (a plain KeyboardInterrupt where no handler was installed)
+            steps_done = (e.resume_step or 0) if ours and e.phase == "policy" else step
+            self.end_summary("interrupted", evals, cvae_reused, steps_done,
+                             e.where() if ours else "interrupted (KeyboardInterrupt)", key)
+            raise
         except BaseException as e:
-            self.summary("failed", evals, cvae_reused, step, f"{type(e).__name__}: {e}", key)
+            self.end_summary("failed", evals, cvae_reused, step, f"{type(e).__name__}: {e}", key)
             raise
         finally:  # trials may run one after another in one process: free the envs
             if evaluator is not None:
