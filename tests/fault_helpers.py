@@ -152,7 +152,10 @@ def error_line(job: Job) -> str:
 
 
 def can_mount() -> bool:
-    return os.geteuid() == 0 and subprocess.run(["mount", "--version"], capture_output=True).returncode == 0
+    """Root may mount small tmpfs folders, but only with PLAS_TEST_MOUNTS=1: in the CI run of 2026-12-15 the
+    checkout's files went missing while the suite ran (not explained yet), so the default run stays off them."""
+    return (os.environ.get("PLAS_TEST_MOUNTS") == "1" and os.geteuid() == 0
+            and subprocess.run(["mount", "--version"], capture_output=True).returncode == 0)
 
 
 @contextmanager

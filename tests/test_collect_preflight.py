@@ -49,8 +49,8 @@ def read_only_dir(tmp_path):
         yield path
         path.chmod(0o755)
         return
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(path)],
-                      capture_output=True).returncode != 0:
+    if os.environ.get("PLAS_TEST_MOUNTS") != "1" or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(path)], capture_output=True).returncode != 0:
         pytest.skip("running as root and cannot mount a read-only tmpfs")
     try:
         yield path
@@ -111,8 +111,8 @@ def test_a_small_file_system_is_refused_for_real(tmp_path):
     once, with nothing written to it."""
     mnt = tmp_path / "small"
     mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)],
-                                           capture_output=True).returncode != 0:
+    if os.environ.get("PLAS_TEST_MOUNTS") != "1" or os.geteuid() != 0 or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
         pytest.skip("mounting a small tmpfs needs root")
     try:
         line = refused(tiny(tmp_path, out=str(mnt / "x.hdf5"), work_dir=str(mnt / "work"),
