@@ -164,7 +164,7 @@ def run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps, eval
 
     summary = run(cfg, tmp_path / "run")
     on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert on_disk == summary
+    assert {k: v for k, v in on_disk.items() if k != "sha256"} == summary  # the file also carries its checksum
     rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
     assert len(rows) == 1 and int(rows[0]["episodes"]) == eval_episodes
     lo, hi = meta_refs or d4rl_refs

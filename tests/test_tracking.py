@@ -222,6 +222,8 @@ def wandb_inspect(path: Path, env: dict, *flags: str) -> str:
     wandb = shutil.which("wandb", path=str(Path(sys.executable).parent))
     r = subprocess.run([wandb, "leet", "inspect", "--json", *flags, str(path)], env={**os.environ, **env},
                        stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
+    if "No such option '--json'" in r.stderr:  # W&B's reader gained --json in 0.31; pip may resolve an older one
+        pytest.skip("this wandb's `leet inspect` has no --json (needs wandb >= 0.31)")
     assert r.returncode == 0, r.stderr[-2000:]
     return r.stdout
 
