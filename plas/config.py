@@ -654,13 +654,7 @@ def _typed_as(value: Any, base: Any) -> bool:
     interpolations (${...}) are left to the schema's checks."""
     if value is None or (isinstance(value, str) and "${" in value):
         return True
-    if base is bool:
-        return isinstance(value, bool)
-    if base is int:
-        return _is_int(value)
-    if base is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    return True
+    return _fits(value, base) if base in (bool, int, float) else True
 
 
 def _hydra_ready():
