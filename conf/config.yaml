@@ -11,6 +11,9 @@ defaults:
   - dataset: hopper-medium   # after the groups it may override (medium-replay -> small CVAE, ...)
   - logger: csv              # experiment tracking: csv (the run's files only), tensorboard, mlflow, wandb
   - experiment: null
+  # Hydra's job logging to the console only: its file (<job>.log) stayed empty, and console.log already keeps the
+  # run's lines and its logging records.
+  - override hydra/job_logging: stdout
 
 # Trained CVAEs are cached here, keyed by (dataset content, CVAE settings, seed). Relative paths are
 # taken from the directory plas was launched in.

@@ -159,16 +159,35 @@ def can_mount() -> bool:
 
 
 @contextmanager
-def tmpfs(path: Path, size: str):
+def tmpfs(path: Path, size: str, options: str = "rw"):
     """A tmpfs of `size` at `path` (root only; unmounted after)."""
     path.mkdir(parents=True, exist_ok=True)
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"{options},size={size}", "tmpfs", str(path)],
+                          capture_output=True)
     if done.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
     try:
         yield path
     finally:
         subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+@contextmanager
+def read_only_dir(path: Path):
+    """A directory this process cannot write into: mode 0o555 for a normal user; for root (who writes anywhere
+    else) a read-only tmpfs where can_mount(), otherwise the test is skipped."""
+    path.mkdir(parents=True, exist_ok=True)
+    if os.geteuid() != 0:
+        path.chmod(0o555)
+        try:
+            yield path
+        finally:
+            path.chmod(0o755)
+        return
+    if not can_mount():
+        pytest.skip("root ignores permission bits; a read-only tmpfs needs PLAS_TEST_MOUNTS=1")
+    with tmpfs(path, "64k", options="ro"):
+        yield path
 
 
 def remount(path: Path, options: str) -> None:

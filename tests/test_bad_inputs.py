@@ -4,11 +4,11 @@ must end in one line naming the file and key (or the setting), before anything i
 
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 from pathlib import Path
 
+import fault_helpers
 import h5py
 import numpy as np
 import pytest
@@ -222,22 +222,8 @@ def test_a_file_where_a_directory_is_meant_is_refused(tmp_path):
 
 @pytest.fixture
 def read_only_dir(tmp_path):
-    """A directory this process cannot write into: a read-only tmpfs mount as root (who may write anywhere
-    else), mode 0o555 otherwise."""
-    path = tmp_path / "ro"
-    path.mkdir()
-    if os.geteuid() != 0:
-        path.chmod(0o555)
+    with fault_helpers.read_only_dir(tmp_path / "ro") as path:
         yield path
-        path.chmod(0o755)
-        return
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(path)],
-                      capture_output=True).returncode != 0:
-        pytest.skip("running as root and cannot mount a read-only tmpfs")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", str(path)], check=True)
 
 
 def test_an_unwritable_cvae_cache_is_refused_unless_it_holds_the_cvae(tmp_path, read_only_dir):

@@ -4,11 +4,11 @@ system) ends in one line, and no file or folder is left behind."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from collections import namedtuple
 
+import fault_helpers
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
@@ -41,21 +41,8 @@ def complete_file(path, env_id="Hopper-v5", level="random", size="small"):
 
 @pytest.fixture
 def read_only_dir(tmp_path):
-    """A folder this process cannot write into: a read-only tmpfs as root, mode 0o555 otherwise."""
-    path = tmp_path / "ro"
-    path.mkdir()
-    if os.geteuid() != 0:
-        path.chmod(0o555)
+    with fault_helpers.read_only_dir(tmp_path / "ro") as path:
         yield path
-        path.chmod(0o755)
-        return
-    if os.environ.get("PLAS_TEST_MOUNTS") != "1" or subprocess.run(
-            ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(path)], capture_output=True).returncode != 0:
-        pytest.skip("running as root and cannot mount a read-only tmpfs")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", str(path)], check=True)
 
 
 def test_out_that_is_a_directory(tmp_path):
@@ -109,18 +96,13 @@ def test_not_enough_disk_space_is_refused_before_anything_is_written(tmp_path, m
 def test_a_small_file_system_is_refused_for_real(tmp_path):
     """A 1 MB tmpfs cannot take 20,000 transitions (4 MB, and as many again in rollout chunks): refused at
     once, with nothing written to it."""
-    mnt = tmp_path / "small"
-    mnt.mkdir()
-    if os.environ.get("PLAS_TEST_MOUNTS") != "1" or os.geteuid() != 0 or subprocess.run(
-            ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
-        pytest.skip("mounting a small tmpfs needs root")
-    try:
+    if not fault_helpers.can_mount():
+        pytest.skip("mounting a small tmpfs needs root and PLAS_TEST_MOUNTS=1")
+    with fault_helpers.tmpfs(tmp_path / "small", "1m") as mnt:
         line = refused(tiny(tmp_path, out=str(mnt / "x.hdf5"), work_dir=str(mnt / "work"),
                             sizes={"small": {"random": 20_000}}))
         assert line.startswith(f"not enough disk space: the collection needs about 8.1 MB on {mnt} "), line
         assert list(mnt.iterdir()) == []
-    finally:
-        subprocess.run(["umount", str(mnt)], check=True)
 
 
 @pytest.mark.parametrize("override,line", [

@@ -57,6 +57,7 @@ def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_en
     assert len(list(Path(plas_env["PLAS_CVAE_CACHE"]).glob("cvae-*.pt"))) == 1
 
 
+@pytest.mark.slow  # tests/test_faults_interrupt.py's default tests kill and resume real runs too
 def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, plas_env):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=300)
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",

@@ -40,6 +40,7 @@ def last_line(job: Job) -> str:
     return job.stderr.strip().splitlines()[-1]
 
 
+@pytest.mark.slow  # two signals, two resumes; the SIGKILL and sweep-job Ctrl-C tests stay in the default run
 def test_sigterm_in_the_cvae_phase_then_ctrl_c_in_the_policy_phase_resume_exactly(tmp_path, tmp_path_factory,
                                                                                    plas_env):
     data, reference, env = fault_data(tmp_path_factory), reference_run(tmp_path_factory), fault_env(plas_env)
@@ -133,6 +134,7 @@ def test_ctrl_c_in_a_sweep_job_resumes_with_the_sweep_directory(tmp_path, tmp_pa
     assert_same_run(run_dir, reference / "run")
 
 
+@pytest.mark.slow  # plas-batched under SIGTERM; the signal tests of single runs stay in the default run
 def test_sigterm_stops_plas_batched_and_the_same_command_trains_the_members_again(tmp_path, tmp_path_factory,
                                                                                  plas_env):
     data, env, out = fault_data(tmp_path_factory), fault_env(plas_env), tmp_path / "batched"

@@ -60,6 +60,7 @@ def test_a_full_disk_under_the_run_directory_is_one_line_and_the_same_command_th
         assert_same_run(run_dir, reference / "run")
 
 
+@pytest.mark.slow  # a real run under RLIMIT_FSIZE; the failed-write test below stays in the default run
 def test_a_file_size_limit_while_caching_the_cvae_leaves_no_partial_file_and_the_next_run_trains_it(
         tmp_path, tmp_path_factory, plas_env):
     """RLIMIT_FSIZE below the CVAE's checkpoint (60 kB): its first save fails with EFBIG, as on a full disk."""
@@ -150,6 +151,7 @@ def test_files_honour_the_umask_so_that_a_group_shares_a_cache(tmp_path, tmp_pat
     assert (tmp_path / "x.bin").stat().st_mode & 0o777 == 0o640
 
 
+@pytest.mark.slow  # waits out a real lock timeout; tests/test_wrong_run.py's lock test stays in the default run
 def test_waiting_for_another_jobs_cvae_lock_is_said_with_a_timeout_and_ctrl_c_stops_it(
         tmp_path, tmp_path_factory, plas_env):
     data, reference = fault_data(tmp_path_factory), reference_run(tmp_path_factory)

@@ -158,4 +158,6 @@ def test_cli_rerun_trains_only_the_members_not_completed(tmp_path, monkeypatch, 
     assert "batched policy phase: 1 members" in out  # only member 1 is trained again
     again = [json.loads((tmp_path / "out" / str(k) / "summary.json").read_text()) for k in range(2)]
     assert again[0] == first[0]
-    assert again[1]["final_return"] == first[1]["final_return"]  # the same run again: same numbers
+    # The same run again, now as a stack of one member instead of two: equal to float rounding (the stacked
+    # matrix products of another shape may round differently), as batched and separate runs are above.
+    assert again[1]["final_return"] == pytest.approx(first[1]["final_return"], rel=1e-4)

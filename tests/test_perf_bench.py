@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 
 from plas.bench.__main__ import main
@@ -39,6 +40,7 @@ def test_bench_sections_run_and_report(tmp_path, capsys):
     assert "where a step's time goes" in printed and "subnormal floats" in printed
 
 
+@pytest.mark.slow  # the bench's other sections; the test above keeps the bench in the default run
 def test_bench_batched_eval_load_sections_run_and_report(tmp_path, capsys):
     out = tmp_path / "bench.json"
     threads = torch.get_num_threads()

@@ -193,6 +193,7 @@ def _final_results(precision: str, seed: int, steps: int = 300):
     return recon, ret
 
 
+@pytest.mark.slow  # two whole tiny runs; test_bf16_step_is_close_to_fp32 stays in the default run
 def test_bf16_final_results_within_noise_of_fp32():
     seeds = (0, 1, 2)
     fp32 = torch.tensor([_final_results("fp32", s) for s in seeds])

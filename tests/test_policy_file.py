@@ -109,6 +109,7 @@ def test_plas_eval_gives_the_runs_final_evaluation(run_dir, tmp_path, capsys):
     assert json.loads((tmp_path / "other.json").read_text())["episodes"] == 2
 
 
+@pytest.mark.slow  # encodes and decodes MP4s; plas-eval itself stays in the default run
 def test_video_files_decode_to_every_frame_of_their_episodes(run_dir, tmp_path):
     pytest.importorskip("moviepy")
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")

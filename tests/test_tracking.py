@@ -134,6 +134,16 @@ def read_rows(run_dir: Path) -> tuple[list[dict], list[dict], dict, dict]:
             json.loads((run_dir / "summary.json").read_text()))
 
 
+def eval_points(evals: list[dict], column: str) -> list[tuple]:
+    """(step, value) of an eval.csv column, as a tracker's read-back should give them."""
+    return [(int(r["step"]), pytest.approx(float(r[column]))) for r in evals]
+
+
+def log_points(log: list[dict], key: str, phase: str = "policy") -> list[tuple]:
+    """(step, value) of a train_log.jsonl metric of one phase."""
+    return [(r["step"], pytest.approx(r[key])) for r in log if r["phase"] == phase]
+
+
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
     """A real two-job `plas -m` sweep (max latent action 1, 2; the second job reuses the first one's CVAE) with
@@ -166,17 +176,15 @@ def test_tensorboard_event_files_hold_each_jobs_metrics_settings_and_digest(swee
         def scalars(tag):
             return [(e.step, e.value) for e in events.Scalars(tag)]  # noqa: B023 (read in this iteration)
 
-        assert scalars("eval/return") == [(int(r["step"]), pytest.approx(float(r["return_mean"]))) for r in evals]
-        assert scalars("eval/normalized_score") == [
-            (int(r["step"]), pytest.approx(float(r["normalized_score"]))) for r in evals]
-        policy = [r for r in log if r["phase"] == "policy"]
-        assert scalars("train/critic_loss") == [(r["step"], pytest.approx(r["train/critic_loss"])) for r in policy]
+        assert scalars("eval/return") == eval_points(evals, "return_mean")
+        assert scalars("eval/normalized_score") == eval_points(evals, "normalized_score")
+        assert scalars("train/critic_loss") == log_points(log, "train/critic_loss")
         assert scalars("eval/decoder_bc_return") == [(0, pytest.approx(baseline["return_mean"]))]
         assert scalars("eval/last_k_normalized_score") == [(50, pytest.approx(summary["last_k_normalized_score"]))]
         cvae = [r for r in log if r["phase"] == "cvae"]
         assert (job == "0") == bool(cvae)  # the second job reused the CVAE: no CVAE phase to log
         if cvae:
-            assert scalars("train/cvae_loss") == [(r["step"], pytest.approx(r["train/cvae_loss"])) for r in cvae]
+            assert scalars("train/cvae_loss") == log_points(log, "train/cvae_loss", "cvae")
         hparams = plugin_data_pb2.HParamsPluginData.FromString(
             events.PluginTagToContent("hparams")["_hparams_/session_start_info"]).session_start_info.hparams
         assert hparams["settings_digest"].string_value == summary["settings_digest"]
@@ -206,11 +214,9 @@ def test_mlflow_holds_the_sweep_as_one_experiment_of_its_jobs_runs(sweep, tmp_pa
         def history(key):
             return [(m.step, m.value) for m in client.get_metric_history(run.info.run_id, key)]  # noqa: B023
 
-        assert history("eval/return") == [(int(r["step"]), pytest.approx(float(r["return_mean"]))) for r in evals]
-        assert history("eval/normalized_score") == [
-            (int(r["step"]), pytest.approx(float(r["normalized_score"]))) for r in evals]
-        policy = [r for r in log if r["phase"] == "policy"]
-        assert history("train/actor_loss") == [(r["step"], pytest.approx(r["train/actor_loss"])) for r in policy]
+        assert history("eval/return") == eval_points(evals, "return_mean")
+        assert history("eval/normalized_score") == eval_points(evals, "normalized_score")
+        assert history("train/actor_loss") == log_points(log, "train/actor_loss")
         assert history("eval/decoder_bc_normalized_score") == [(0, pytest.approx(baseline["normalized_score"]))]
         saved = json.loads((sweep / job / TRACKING).read_text())["mlflow"]
         assert saved == {"tracking_uri": (sweep / "mlruns").resolve().as_uri(), "run_id": run.info.run_id}
@@ -241,11 +247,11 @@ def test_wandb_offline_run_files_hold_the_group_settings_and_metrics(sweep):
         assert config["settings_digest"] == summary["settings_digest"]
         assert config["policy"]["max_latent_action"] == float(job) + 1
         rows = [r["history"]["item"] for r in records if r["type"] == "history"]
-        assert [(row["policy_step"], row["eval/return"]) for row in rows if "eval/return" in row] == [
-            (int(r["step"]), pytest.approx(float(r["return_mean"]))) for r in evals]
-        policy = [r for r in log if r["phase"] == "policy"]
-        assert [(row["policy_step"], row["train/q1_mean"]) for row in rows if "train/q1_mean" in row] == [
-            (r["step"], pytest.approx(r["train/q1_mean"])) for r in policy]
+        def points(key):
+            return [(row["policy_step"], row[key]) for row in rows if key in row]  # noqa: B023
+
+        assert points("eval/return") == eval_points(evals, "return_mean")
+        assert points("train/q1_mean") == log_points(log, "train/q1_mean")
         assert [row["eval/decoder_bc_return"] for row in rows if "eval/decoder_bc_return" in row] == [
             pytest.approx(baseline["return_mean"])]
         state = json.loads(wandb_inspect(path, env, "--summary"))
@@ -280,11 +286,9 @@ def test_batched_members_log_as_one_group_and_a_resumed_run_continues_its_mlflow
         evals, log, _, summary = read_rows(d)
         events = EventAccumulator(str(d / "tensorboard"))
         events.Reload()
-        assert [(e.step, e.value) for e in events.Scalars("eval/return")] == [
-            (int(r["step"]), pytest.approx(float(r["return_mean"]))) for r in evals]
+        assert [(e.step, e.value) for e in events.Scalars("eval/return")] == eval_points(evals, "return_mean")
         history = client.get_metric_history(runs[str(k)].info.run_id, "train/critic_loss")
-        assert [(m.step, m.value) for m in history] == [
-            (r["step"], pytest.approx(r["train/critic_loss"])) for r in log if r["phase"] == "policy"]
+        assert [(m.step, m.value) for m in history] == log_points(log, "train/critic_loss")
         assert runs[str(k)].data.tags["settings_digest"] == summary["settings_digest"]
     # Opening the trackers again in a run directory (a resumed run) continues its MLflow run.
     again = Tracking.open(cfgs[0], dirs[0], "d", "f", out)
