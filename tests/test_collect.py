@@ -155,8 +155,8 @@ def test_interrupted_collection_resumes_and_completes(tmp_path, monkeypatch, cap
 
     real_act, acts = recipe._policy_act, []
 
-    def act_then_stop(path, device):  # and once more in the middle of the rollout
-        policy = real_act(path, device)
+    def act_then_stop(path, plan):  # and once more in the middle of the rollout
+        policy = real_act(path, plan)
 
         def act(obs):
             acts.append(1)

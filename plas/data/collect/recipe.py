@@ -26,7 +26,7 @@ from plas.data.collect.preflight import (
     used,
 )
 from plas.data.collect.record import concat, cut, make_env, rollout
-from plas.data.collect.sac import TrainingRun
+from plas.data.collect.sac import TrainingRun, load_sac
 from plas.data.d4rl import read_hdf5
 from plas.data.d4rl_write import write_d4rl_hdf5
 from plas.data.scores import reference_scores
@@ -260,10 +260,8 @@ def _finished_returns(arrays: dict[str, np.ndarray], max_episode_steps: int) -> 
     return returns
 
 
-def _policy_act(path: Path, device: str):
-    from stable_baselines3 import SAC
-
-    model = SAC.load(path, device=device)
+def _policy_act(path: Path, plan: Plan):
+    model = load_sac(path, plan.env_id, plan.max_episode_steps, plan.agent)
     # The behaviour is SAC's stochastic policy (sampled actions), as a behaviour policy acts.
     return lambda obs: model.predict(obs, deterministic=False)[0]
 
@@ -327,7 +325,7 @@ def _make(plan: Plan, part_files: list[Path]) -> tuple[dict[str, np.ndarray], di
             arrays = run.medium_replay()
         else:
             arrays, _ = rollout(plan.env_id, int(n_rollout), plan.seed, plan.max_episode_steps,
-                                _rollout_dir(plan), _policy_act(policy, str(plan.agent["device"])),
+                                _rollout_dir(plan), _policy_act(policy, plan),
                                 int(c.checkpoint.every), desc=f"{plan.level} {plan.env_id}")
         policy_copy = plan.out.with_suffix(".policy.zip")  # saved with the data, to roll it out again later
         policy_copy.parent.mkdir(parents=True, exist_ok=True)

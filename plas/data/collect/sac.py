@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from plas.data.collect.preflight import CollectError
 from plas.data.collect.record import (
     COLUMNS,
     ChunkStore,
@@ -39,6 +41,40 @@ def evaluate(model, env_id: str, episodes: int, seed: int, max_episode_steps: in
         returns.append(total)
     env.close()
     return returns
+
+
+def load_sac(path: Path, env_id: str, max_episode_steps: int, agent: dict, env=None):
+    """SAC.load without unpickling. SB3 keeps some attributes of a model cloudpickled in the zip's `data`, and
+    unpickling runs whatever a (tampered) file names; its tensors it loads with weights_only. Every pickled
+    attribute is given here instead (custom_objects), rebuilt from what plas knows of the run: a zip holding any
+    other pickled attribute is refused in one line, unread."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = json.loads(z.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
+        raise CollectError(f"{path}: not a stable-baselines3 model file ({e}); delete it to train again") from None
+    pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v} if isinstance(
+        data, dict) else set()
+    spaces = env if env is not None else make_env(env_id, max_episode_steps)
+    rebuilt = {
+        "policy_class": SAC.policy_aliases["MlpPolicy"], "replay_buffer_class": ReplayBuffer,
+        "observation_space": spaces.observation_space, "action_space": spaces.action_space,
+        "train_freq": int(agent["train_freq"]),  # SB3 turns the int into its TrainFreq when it sets the model up
+        # recomputed by SB3 from learning_rate, or reset before training (force_reset), or unused by predict
+        "lr_schedule": None, "_last_obs": None, "_last_original_obs": None, "_last_episode_starts": None,
+        "ep_info_buffer": None, "ep_success_buffer": None,
+    }
+    if env is None:
+        spaces.close()
+    unknown = sorted(pickled - set(rebuilt))
+    if unknown:
+        raise CollectError(f"{path}: holds pickled {', '.join(unknown)}, which plas does not rebuild; refused "
+                           "unread (loading it would run code it names); delete it to train again")
+    return SAC.load(path, env=env, device=str(agent["device"]),
+                    custom_objects={k: rebuilt[k] for k in pickled})
 
 
 def _save_model(model, path: Path) -> None:
@@ -113,7 +149,6 @@ class TrainingRun:
         'expert' = >= expert_target; or until max_steps (then, for 'expert', the policy at the budget is the
         expert; for 'medium' with medium_at_budget, the policy and replay data at the budget are the medium
         point). Returns the state."""
-        from stable_baselines3 import SAC
         from stable_baselines3.common.callbacks import BaseCallback
         from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -128,7 +163,7 @@ class TrainingRun:
         vec_env = DummyVecEnv([lambda: recorder])
         model_path = self.folder / f"model-{state['steps']}.zip"
         if state["steps"]:
-            model = SAC.load(model_path, env=vec_env, device=str(self.agent["device"]))
+            model = load_sac(model_path, self.env_id, self.max_episode_steps, self.agent, env=vec_env)
             model.set_random_seed(self.seed + state["steps"])  # fresh randomness after the checkpoint
             self._refill_buffer(model, self.records.load(state["steps"]))
             print(f"[plas-collect] resuming the SAC run in {self.folder} at step {state['steps']}", flush=True)
@@ -197,9 +232,8 @@ class TrainingRun:
 
     def _finish(self, state: dict, goal: str, medium_at_budget: bool) -> dict:
         if goal == "medium" and state["medium"] is None and medium_at_budget:
-            from stable_baselines3 import SAC
-
-            model = SAC.load(self.folder / f"model-{state['steps']}.zip", device=str(self.agent["device"]))
+            model = load_sac(self.folder / f"model-{state['steps']}.zip", self.env_id, self.max_episode_steps,
+                             self.agent)
             returns = evaluate(model, self.env_id, self.eval_episodes, self.seed, self.max_episode_steps)
             self._mark_medium(model, Recorder(make_env(self.env_id, self.max_episode_steps)), state["steps"],
                               state["steps"], returns, state, time.time() - float(state["seconds"]))
