@@ -224,12 +224,10 @@ def test_mlflow_holds_the_sweep_as_one_experiment_of_its_jobs_runs(sweep, tmp_pa
 
 def wandb_inspect(path: Path, env: dict, *flags: str) -> str:
     """W&B's own reader of an offline run's .wandb log: `wandb leet inspect --json` (one JSON object per record;
-    with --summary, the run's state, latest metrics and config as one object)."""
+    with --summary, the run's state, latest metrics and config as one object; wandb >= 0.31, as the extra asks)."""
     wandb = shutil.which("wandb", path=str(Path(sys.executable).parent))
     r = subprocess.run([wandb, "leet", "inspect", "--json", *flags, str(path)], env={**os.environ, **env},
                        stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
-    if "No such option '--json'" in r.stderr:  # W&B's reader gained --json in 0.31; pip may resolve an older one
-        pytest.skip("this wandb's `leet inspect` has no --json (needs wandb >= 0.31)")
     assert r.returncode == 0, r.stderr[-2000:]
     return r.stdout
 
