@@ -5,6 +5,7 @@ The logic is in plas/sweeps/search.py; this module is the plugin shell and its c
 # ruff: noqa: UP006, UP035, UP045 - OmegaConf's structured configs and Hydra's plugin scanner need typing's
 # Optional/List/Dict (and no `from __future__ import annotations`).
 
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
@@ -54,12 +55,17 @@ for name, node in {
     "grid": {"name": "grid", "seed": None},  # the search space must be choice(...) values
 }.items():
     cs.store(group="hydra/sweeper/sampler", name=name, node=node, provider="plas")
+# Pruner steps are evaluation indices (1, 2, ...). Warm-up: no trial is judged before its WARMUP_EVALS-th
+# evaluation (Optuna prunes from step n_warmup_steps / min_resource on), and the median and percentile pruners
+# judge only once 5 trials have completed: early scores of the policy phase are noisy (docs/SWEEPS.md).
+WARMUP_EVALS = 5
 for name, node in {
-    "median": {"name": "median", "n_startup_trials": 5, "n_warmup_steps": 0, "interval_steps": 1},
-    "percentile": {"name": "percentile", "percentile": 25.0, "n_startup_trials": 5, "n_warmup_steps": 0},
-    "hyperband": {"name": "hyperband", "min_resource": 1, "max_resource": "auto", "reduction_factor": 3},
-    "successive_halving": {"name": "successive_halving", "min_resource": 1, "reduction_factor": 3},
-    "threshold": {"name": "threshold", "lower": None, "upper": None, "n_warmup_steps": 0},
+    "median": {"name": "median", "n_startup_trials": 5, "n_warmup_steps": WARMUP_EVALS, "interval_steps": 1},
+    "percentile": {"name": "percentile", "percentile": 25.0, "n_startup_trials": 5, "n_warmup_steps": WARMUP_EVALS,
+                   "interval_steps": 1},
+    "hyperband": {"name": "hyperband", "min_resource": WARMUP_EVALS, "max_resource": "auto", "reduction_factor": 3},
+    "successive_halving": {"name": "successive_halving", "min_resource": WARMUP_EVALS, "reduction_factor": 3},
+    "threshold": {"name": "threshold", "lower": None, "upper": None, "n_warmup_steps": WARMUP_EVALS},
     "none": {"name": "nop"},
 }.items():
     cs.store(group="hydra/sweeper/pruner", name=name, node=node, provider="plas")
@@ -81,6 +87,10 @@ class PlasOptunaSweeper(Sweeper):
     def sweep(self, arguments: List[str]) -> Any:
         # Lazy on purpose: Hydra imports every plugin under hydra_plugins/ when any app starts; plas (and
         # with it torch and optuna) is imported only when this sweeper runs.
-        from plas.sweeps.search import Search
+        from plas.sweeps.search import Search, SearchError
 
-        return Search(self, arguments).run()
+        try:
+            return Search(self, arguments).run()
+        except SearchError as e:  # a bad search setting (or a driver not installed): one line, exit code 2
+            print(f"plas: error: {e}", file=sys.stderr)
+            sys.exit(2)

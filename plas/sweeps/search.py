@@ -6,6 +6,8 @@ trials the URL without the password, and passes the password to them in the envi
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import json
 import logging
 import os
@@ -29,6 +31,7 @@ from optuna.trial import TrialState
 from sqlalchemy.engine import make_url
 
 from plas.config import sweep_digest
+from plas.train.interrupt import Interrupted
 from plas.train.loop import Pruned
 from plas.train.run_dir import configuration
 from plas.utils import MASK, mask_secrets
@@ -60,15 +63,25 @@ SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomS
 # A trial whose job really ran and failed carries this user attribute; a trial failed by the heartbeat check
 # (its worker died) does not, so it does not count towards n_trials and is re-run.
 ERROR_ATTR = "plas_error"
+# A trial stopped by Ctrl-C / SIGTERM: failed with this user attribute (the signal, where the run stopped) and
+# re-queued; like a dead worker's, it does not count towards n_trials.
+INTERRUPTED_ATTR = "plas_interrupted"
+DIR_ATTR = "plas_dir"  # each trial's run directory (absolute), recorded when it is launched
+# What one run of a trial records about itself: its re-run (the same trial again) starts without them.
+RUN_ATTRS = (ERROR_ATTR, INTERRUPTED_ATTR, "plas_worker", "plas_configuration")
 # What a study searches with, recorded when it is created and checked when it is continued: the digest of the
 # settings its trials share (all but the searched keys) and the objective.
 IDENTITY_ATTRS = ("plas_settings_digest", "plas_objective")
-CONFIGURATION_ATTR = "plas_configuration"  # each trial's run: '<settings digest>/<data fingerprint>'
+CONFIGURATION_ATTR = RUN_ATTRS[3]  # each trial's run: '<settings digest>/<data fingerprint>'
 STUDY_FILE = "study.json"  # in the sweep directory: the study whose trial directories it holds
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # which sweeper process ran a trial
 # A password given in the storage URL reaches the trials through this environment variable, never through their
 # recorded settings (PostgreSQL's PGPASSWORD, ~/.pgpass and service files work as usual with a URL without one).
 PASSWORD_ENV = "PLAS_OPTUNA_PASSWORD"
+# The pip package of each SQLAlchemy driver a storage URL may name; plain `postgresql://` is psycopg (version 3)
+# in SQLAlchemy 2.1, `postgresql+psycopg2://` the older driver.
+DRIVER_PACKAGES = {"psycopg": "psycopg[binary]", "psycopg2": "psycopg2-binary", "pg8000": "pg8000",
+                   "mysqldb": "mysqlclient", "pymysql": "PyMySQL", "mysqlconnector": "mysql-connector-python"}
 
 
 class SearchError(ValueError):
@@ -131,10 +144,19 @@ def make_pruner(node) -> optuna.pruners.BasePruner:
     return PRUNERS[name](**kw)
 
 
-def make_sampler(node, space: dict[str, BaseDistribution]) -> optuna.samplers.BaseSampler:
+def batch_seed(seed: int, n_trials: int) -> int:
+    """The sampler's seed for a study that holds n_trials trials: a continued study does not draw its first
+    trials' values again, and the same command on the same study draws the same ones."""
+    return int.from_bytes(hashlib.sha256(f"{seed}/{n_trials}".encode()).digest()[:4], "little")
+
+
+def make_sampler(node, space: dict[str, BaseDistribution], n_trials: int = 0) -> optuna.samplers.BaseSampler:
+    """The configured sampler; a seed is combined with the number of trials the study holds (batch_seed)."""
     name, kw = _kwargs(node)
     if name not in SAMPLERS:
         raise SearchError(f"setting 'hydra.sweeper.sampler.name' must be one of {sorted(SAMPLERS)}, got {name!r}")
+    if kw.get("seed") is not None:
+        kw["seed"] = batch_seed(int(kw["seed"]), n_trials)
     if name == "grid":
         continuous = [k for k, d in space.items() if not isinstance(d, CategoricalDistribution)]
         if continuous:
@@ -173,9 +195,30 @@ def connection_url(url: str) -> str:
     return url if parsed.password is not None else parsed.set(password=password).render_as_string(hide_password=False)
 
 
+def missing_driver(url: str, e: ImportError) -> SearchError:
+    """The one line for a storage URL whose SQLAlchemy driver is not installed."""
+    driver = make_url(url).get_driver_name()
+    module = getattr(e, "name", None) or getattr(e.__cause__, "name", None) or driver
+    package = DRIVER_PACKAGES.get(driver, module)
+    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): its driver '{driver}' (module "
+                       f"'{module}') is not installed: pip install '{package}'")
+
+
+def check_driver(url: str) -> None:
+    """The URL's SQLAlchemy dialect and driver can be loaded: checked before the search touches anything."""
+    try:
+        make_url(url).get_dialect().import_dbapi()
+    except sqlalchemy.exc.NoSuchModuleError:
+        raise SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): SQLAlchemy knows no database "
+                          f"'{make_url(url).drivername}' (e.g. postgresql://, mysql+pymysql://, sqlite:///)") from None
+    except ImportError as e:
+        raise missing_driver(url, e) from None
+
+
 def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: int | None = None,
                  max_retries: int | None = None) -> optuna.storages.RDBStorage:
-    url = connection_url(url)
+    """The study's storage; a driver that is not installed is a SearchError naming the pip package."""
+    shown, url = url, connection_url(url)
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
     retry = None
     if heartbeat_interval and max_retries:
@@ -184,6 +227,8 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
         try:
             return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
                                               grace_period=grace_period, heartbeat_stale_trial_callback=retry)
+        except ImportError as e:
+            raise missing_driver(shown, e) from None
         except sqlalchemy.exc.DBAPIError:
             # Workers starting together on a fresh database race to create Optuna's tables (PostgreSQL:
             # duplicate type "studydirection"); the loser finds them made on its next try.
@@ -196,6 +241,20 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
 def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
     return t.state in (TrialState.COMPLETE, TrialState.PRUNED) or (
         t.state == TrialState.FAIL and ERROR_ATTR in t.user_attrs)
+
+
+def requeue(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> int | None:
+    """Queue the same trial again, as Optuna's RetryFailedTrialCallback does for a dead worker's (its system
+    attributes `failed_trial` / `retry_history`, so retried_trial_number() names the original and the re-run
+    uses its directory; its evaluations so far), without what its last run recorded (RUN_ATTRS). The number of
+    the queued trial."""
+    again = copy.deepcopy(trial)
+    again.user_attrs = {k: v for k, v in trial.user_attrs.items() if k not in RUN_ATTRS}
+    optuna.storages.RetryFailedTrialCallback(max_retry=None, inherit_intermediate_values=True)(study, again)
+    for t in reversed(study.get_trials(deepcopy=False, states=(TrialState.WAITING,))):
+        if t.system_attrs.get("retry_history", [])[-1:] == [trial.number]:
+            return t.number
+    return None
 
 
 def check_study_identity(study: optuna.Study, identity: dict[str, str], name: str, url: str) -> None:
@@ -228,13 +287,15 @@ class Search:
         self.url = storage_url(sweeper.storage, self.sweep_dir)  # what the sweeper connects with
         self.shown = mask_secrets(self.url)  # what it prints
         self.recorded, self.password = without_password(self.url)  # what its config and its trials record
+        check_driver(self.url)
         if self.password is not None:
             self._record_without_password(cfg)
         if int(sweeper.n_trials) < 1 or int(sweeper.n_jobs) < 1:
             raise SearchError("settings 'hydra.sweeper.n_trials' and 'hydra.sweeper.n_jobs' must be >= 1")
         self.sampler = make_sampler(sweeper.sampler, self.space)
         self.pruner = make_pruner(sweeper.pruner)
-        self.in_flight: set[int] = set()
+        self.in_flight: set[int] = set()  # trial ids asked by this sweeper and not told yet
+        self.requeued: list[str] = []  # what an interruption re-queued, for the last line
         self._stop = threading.Event()
         self.identity = {IDENTITY_ATTRS[0]: sweep_digest(sweeper.params, arguments, str(cfg.hydra.job.config_name)),
                          IDENTITY_ATTRS[1]: str(sweeper.objective)}
@@ -334,10 +395,15 @@ class Search:
                         time.sleep(poll)
                         continue
                     break
+                if s.sampler.get("seed") is not None:  # the seed with the study's state (batch_seed)
+                    study.sampler = self.sampler = make_sampler(s.sampler, self.space, len(trials))
                 if isinstance(self.sampler, optuna.samplers.GridSampler) and self.sampler.is_exhausted(study):
                     print("[plas-optuna] every grid point has been tried", flush=True)
                     break
                 results.extend(self._batch(study, min(int(s.n_jobs), want)))
+        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM (plas.train.interrupt): in a trial's job or here
+            self._interrupted(study, e)
+            raise
         finally:
             self._stop.set()
             if hb is not None:
@@ -345,20 +411,54 @@ class Search:
         self._report(study)
         return results
 
+    def _interrupted(self, study: optuna.Study, e: KeyboardInterrupt) -> None:
+        """The trials this sweeper was running are failed as interrupted and re-queued (the next invocation of
+        the same command runs them again in their directories, resuming their checkpoints); trials.csv is
+        written; the command's last line (plas.cli.train) says what was re-queued."""
+        why = e.where() if isinstance(e, Interrupted) else "interrupted (KeyboardInterrupt)"
+        for trial_id in sorted(self.in_flight):
+            trial = self.storage.get_trial(trial_id)
+            if trial.state == TrialState.RUNNING:  # (not one told before the signal came)
+                self.requeued.append(self._fail_interrupted(study, trial, why))
+        self._report(study)
+        if isinstance(e, Interrupted):
+            e.note = "; ".join(self.requeued) if self.requeued else "no trial was running"
+            if e.run_dir is None:  # stopped in the sweeper itself, between trials
+                e.run_dir, e.dir_key = self.sweep_dir, "hydra.sweep.dir"
+
+    def _fail_interrupted(self, study: optuna.Study, trial: optuna.trial.FrozenTrial, why: str) -> str:
+        self.storage.set_trial_user_attr(trial._trial_id, INTERRUPTED_ATTR, why[:2000])
+        self.storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+        self.in_flight.discard(trial._trial_id)
+        again = requeue(study, self.storage.get_trial(trial._trial_id))
+        where = trial.user_attrs.get(DIR_ATTR, f"trial-{trial.number:04d}")
+        print(f"[plas-optuna] trial {trial.number} {trial.params}: {why}; re-queued as trial {again}", flush=True)
+        return f"trial {trial.number} re-queued as trial {again} (it resumes in {self._shown_dir(where)})"
+
+    def _shown_dir(self, path: str) -> str:
+        """A trial's directory relative to the sweep directory where it is inside it (another worker's trials
+        are in that worker's sweep directory: shown whole)."""
+        try:
+            return str(Path(path).relative_to(self.sweep_dir.resolve()))
+        except ValueError:
+            return str(path)
+
     def _batch(self, study: optuna.Study, n: int) -> list:
         trials = []
         for _ in range(n):
             if trials and isinstance(self.sampler, optuna.samplers.GridSampler) and self.sampler.is_exhausted(study):
                 break  # the grid has fewer points left than the batch has places
             trials.append(study.ask(self.space))
+            self.in_flight.add(trials[-1]._trial_id)  # no public accessor; Trial(study, trial_id) needs it
         batch = []
         for trial in trials:
-            self.in_flight.add(trial._trial_id)  # no public accessor; Trial(study, trial_id) needs it
             trial.set_user_attr("plas_worker", WORKER)
             retried = optuna.storages.RetryFailedTrialCallback.retried_trial_number(
                 self.storage.get_trial(trial._trial_id))
-            # a retried trial (its worker died) runs in the original trial's directory and resumes its checkpoint
+            # a retried trial (its worker died, or it was interrupted) runs in the original trial's directory and
+            # resumes its checkpoint
             dir_number = trial.number if retried is None else retried
+            trial.set_user_attr(DIR_ATTR, str(self.sweep_dir.resolve() / f"trial-{dir_number:04d}"))
             overrides = [f"{k}={_override_value(v)}" for k, v in trial.params.items()] + self.fixed + [
                 f"hydra.sweeper.trial_id={trial._trial_id}", f"hydra.sweep.subdir=trial-{dir_number:04d}",
                 f"hydra.sweeper.storage={_override_value(self.recorded)}",
@@ -372,10 +472,17 @@ class Search:
 
     def _tell(self, study: optuna.Study, trial: optuna.trial.Trial, ret) -> None:
         objective = str(self.s.objective)
+        summary = ret.return_value if ret.status == JobStatus.COMPLETED and isinstance(ret.return_value, dict) else {}
+        if isinstance(ret._return_value, KeyboardInterrupt) or summary.get("status") == "interrupted":
+            # The job alone was stopped (in its own process), the sweeper goes on: the trial runs again, as a dead
+            # worker's does, up to max_retries times; then it counts as failed.
+            frozen = self.storage.get_trial(trial._trial_id)
+            if len(frozen.system_attrs.get("retry_history", [])) < int(self.s.max_retries):
+                self._fail_interrupted(study, frozen, summary.get("error") or f"interrupted ({ret._return_value})")
+                return
         if ret.status != JobStatus.COMPLETED:
             error = f"{type(ret._return_value).__name__}: {ret._return_value}"  # the job's exception
         else:
-            summary = ret.return_value if isinstance(ret.return_value, dict) else {}
             if configuration(summary):
                 trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
             status = summary.get("status")
@@ -398,6 +505,9 @@ class Search:
 
     def _report(self, study: optuna.Study) -> None:
         df = study.trials_dataframe(attrs=("number", "value", "state", "params", "user_attrs", "duration"))
+        column = f"user_attrs_{DIR_ATTR}"
+        if column in df:  # each trial's run directory, beside its number
+            df.insert(1, "dir", [self._shown_dir(d) if isinstance(d, str) else "" for d in df.pop(column)])
         df.to_csv(self.sweep_dir / "trials.csv", index=False)
         where = f"all trials in {self.sweep_dir / 'trials.csv'}"
         best = best_configuration(study)

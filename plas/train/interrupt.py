@@ -23,7 +23,7 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 class Interrupted(KeyboardInterrupt):
     """The run was stopped by SIGINT or SIGTERM (a KeyboardInterrupt, so that code which handles Ctrl-C handles
     both). phase / step / resume_step: set by the training loop it stopped (the last completed step and the
-    step a resumed run starts from); run_dir and dir_key: set by the command."""
+    step a resumed run starts from); run_dir, dir_key and note: set by the command."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
@@ -33,6 +33,7 @@ class Interrupted(KeyboardInterrupt):
         self.resume_step: int | None = None
         self.run_dir: Path | None = None
         self.dir_key: str | None = None  # the setting that names run_dir (hydra.run.dir, hydra.sweep.dir)
+        self.note: str | None = None  # what else the command did about it (an Optuna search: the re-queued trial)
 
     @property
     def name(self) -> str:
@@ -122,4 +123,5 @@ def resume_line(name: str, command: list[str], e: Interrupted, dir_key: str | No
     args = list(command)
     if dir_key is not None and e.run_dir is not None and not any(a.startswith(f"{dir_key}=") for a in args):
         args.append(f"{dir_key}={Path(e.run_dir).resolve()}")
-    return f"{name}: {e.where()}; to resume, run the same command: {shlex.join(args)}"
+    note = f"; {e.note}" if e.note else ""
+    return f"{name}: {e.where()}{note}; to resume, run the same command: {shlex.join(args)}"
