@@ -58,6 +58,8 @@ class AskTellGridSampler(optuna.samplers.GridSampler):
         pass
 
 
+# Re-queues a failed trial (Optuna >= 4.9 names it RetryHeartbeatStaleTrialCallback, the old name warns).
+RETRY = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
 SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomSampler,
             "grid": AskTellGridSampler}
 # A trial whose job really ran and failed carries this user attribute; a trial failed by the heartbeat check
@@ -222,7 +224,7 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
     retry = None
     if heartbeat_interval and max_retries:
-        retry = optuna.storages.RetryFailedTrialCallback(max_retry=max_retries, inherit_intermediate_values=True)
+        retry = RETRY(max_retry=max_retries, inherit_intermediate_values=True)
     for attempt in range(6):
         try:
             return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
@@ -244,13 +246,13 @@ def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
 
 
 def requeue(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> int | None:
-    """Queue the same trial again, as Optuna's RetryFailedTrialCallback does for a dead worker's (its system
+    """Queue the same trial again, as Optuna's RETRY callback does for a dead worker's (its system
     attributes `failed_trial` / `retry_history`, so retried_trial_number() names the original and the re-run
     uses its directory; its evaluations so far), without what its last run recorded (RUN_ATTRS). The number of
     the queued trial."""
     again = copy.deepcopy(trial)
     again.user_attrs = {k: v for k, v in trial.user_attrs.items() if k not in RUN_ATTRS}
-    optuna.storages.RetryFailedTrialCallback(max_retry=None, inherit_intermediate_values=True)(study, again)
+    RETRY(max_retry=None, inherit_intermediate_values=True)(study, again)
     for t in reversed(study.get_trials(deepcopy=False, states=(TrialState.WAITING,))):
         if t.system_attrs.get("retry_history", [])[-1:] == [trial.number]:
             return t.number
@@ -453,7 +455,7 @@ class Search:
         batch = []
         for trial in trials:
             trial.set_user_attr("plas_worker", WORKER)
-            retried = optuna.storages.RetryFailedTrialCallback.retried_trial_number(
+            retried = RETRY.retried_trial_number(
                 self.storage.get_trial(trial._trial_id))
             # a retried trial (its worker died, or it was interrupted) runs in the original trial's directory and
             # resumes its checkpoint
