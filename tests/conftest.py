@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
+from postgres_helpers import postgres_server, postgres_url, postgres_with_password  # noqa: F401 (fixtures)
 
 from plas.algo import make_cvae_trainer, make_policy_trainer
 from plas.config import CVAEConfig, DatasetConfig, PerturbationConfig, PolicyConfig

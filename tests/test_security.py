@@ -9,11 +9,7 @@ and no console line."""
 from __future__ import annotations
 
 import os
-import pwd
-import shutil
-import socket
 import subprocess
-import tempfile
 from pathlib import Path
 
 import optuna
@@ -21,6 +17,7 @@ import pytest
 import torch
 from conftest import PLAS, write_d4rl_file
 from optuna.trial import TrialState
+from postgres_helpers import ESCAPED, PASSWORD
 
 from plas.config import compose
 from plas.files import UnsafeFile, save_torch
@@ -122,48 +119,6 @@ def test_storage_urls_are_masked_and_passwords_travel_apart():
     finally:
         del os.environ[PASSWORD_ENV]
     assert connection_url(bare) == bare  # without the variable: libpq's own means (PGPASSWORD, ~/.pgpass)
-
-
-PASSWORD = "Pl4s@s3cret/77:x"  # with characters a URL must escape
-ESCAPED = "Pl4s%40s3cret%2F77%3Ax"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def postgres_with_password():
-    """A throw-away PostgreSQL cluster on 127.0.0.1 (loopback only) that requires a password (scram-sha-256)
-    for every connection, stopped afterwards. Yields the URL without the password."""
-    if shutil.which("initdb") is None or shutil.which("pg_ctl") is None:
-        if os.environ.get("PLAS_REQUIRE_POSTGRES"):
-            pytest.fail("PLAS_REQUIRE_POSTGRES is set but initdb/pg_ctl are not on PATH")
-        pytest.skip("PostgreSQL's initdb/pg_ctl are not on PATH (CI sets PLAS_REQUIRE_POSTGRES)")
-    base = Path(tempfile.mkdtemp(prefix="plas-pg-"))  # directly in /tmp: the server's user must reach it
-    (base / "pw").write_text(PASSWORD + "\n")
-    as_user: list[str] = []
-    if os.geteuid() == 0:  # postgres refuses to run as root: run it as an unprivileged user
-        nobody = pwd.getpwnam("nobody")
-        for p in (base, base / "pw"):
-            os.chown(p, nobody.pw_uid, nobody.pw_gid)
-        as_user = ["runuser", "-u", "nobody", "--"]
-    data, port = base / "data", _free_port()
-    subprocess.run([*as_user, "initdb", "-D", str(data), "-U", "plas", "--auth=scram-sha-256",
-                    f"--pwfile={base / 'pw'}", "--no-sync", "-E", "UTF8"], check=True, capture_output=True,
-                   timeout=120)
-    (base / "pw").unlink()
-    subprocess.run([*as_user, "pg_ctl", "-D", str(data), "-l", str(base / "server.log"), "-w", "-t", "60", "-o",
-                    f"-p {port} -k {base} -c listen_addresses=127.0.0.1 -c fsync=off", "start"],
-                   check=True, capture_output=True, timeout=120)
-    try:
-        yield f"postgresql+psycopg2://plas@127.0.0.1:{port}/postgres"
-    finally:
-        subprocess.run([*as_user, "pg_ctl", "-D", str(data), "-m", "immediate", "-w", "stop"], capture_output=True,
-                       timeout=60)
-        shutil.rmtree(base, ignore_errors=True)
 
 
 def test_a_search_with_a_password_in_the_storage_url_writes_it_nowhere(tmp_path, plas_env, postgres_with_password):

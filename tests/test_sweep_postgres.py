@@ -1,14 +1,10 @@
-"""Several Optuna workers on one study, against a real PostgreSQL server that the test starts on a free loopback
-port and stops (and, marked slow, the same on one SQLite file): shared trials, a failing trial, resume."""
+"""Several Optuna workers on one study, against a real PostgreSQL server (the session's, tests/postgres_helpers.py;
+the plain postgresql:// URL the docs show) and, marked slow, on one SQLite file: shared trials, a failing trial,
+resume."""
 
 from __future__ import annotations
 
-import os
-import pwd
-import shutil
-import socket
 import subprocess
-import tempfile
 from pathlib import Path
 
 import optuna
@@ -22,39 +18,6 @@ GRID = (0.5, 1.0, 2.0, -1.0)  # -1.0 is an invalid max latent action: that trial
 # The first pass asks for 3 of the 4 grid points. A worker that starts first can take the failing trial (it ends
 # at once) and one valid trial before it asks again, and each valid trial trains 400 policy steps: so the other
 # worker, started at the same moment, always gets a trial even when a loaded machine starts it late.
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def postgres_url():
-    """A throw-away PostgreSQL cluster (initdb) served on 127.0.0.1:<free port>, stopped afterwards."""
-    if shutil.which("initdb") is None or shutil.which("pg_ctl") is None:
-        if os.environ.get("PLAS_REQUIRE_POSTGRES"):
-            pytest.fail("PLAS_REQUIRE_POSTGRES is set but initdb/pg_ctl are not on PATH")
-        pytest.skip("PostgreSQL's initdb/pg_ctl are not on PATH (CI sets PLAS_REQUIRE_POSTGRES)")
-    base = Path(tempfile.mkdtemp(prefix="plas-pg-"))  # directly in /tmp: the server's user must reach it
-    as_user: list[str] = []
-    if os.geteuid() == 0:  # postgres refuses to run as root: run it as an unprivileged user
-        nobody = pwd.getpwnam("nobody")
-        os.chown(base, nobody.pw_uid, nobody.pw_gid)
-        as_user = ["runuser", "-u", "nobody", "--"]
-    data, port = base / "data", _free_port()
-    subprocess.run([*as_user, "initdb", "-D", str(data), "-U", "plas", "--auth=trust", "--no-sync", "-E", "UTF8"],
-                   check=True, capture_output=True, timeout=120)
-    subprocess.run([*as_user, "pg_ctl", "-D", str(data), "-l", str(base / "server.log"), "-w", "-t", "60", "-o",
-                    f"-p {port} -k {base} -c listen_addresses=127.0.0.1 -c fsync=off", "start"],
-                   check=True, capture_output=True, timeout=120)
-    try:
-        yield f"postgresql+psycopg2://plas@127.0.0.1:{port}/postgres"
-    finally:
-        subprocess.run([*as_user, "pg_ctl", "-D", str(data), "-m", "immediate", "-w", "stop"], capture_output=True,
-                       timeout=60)
-        shutil.rmtree(base, ignore_errors=True)
 
 
 def worker_cmd(tmp_path: Path, worker: str, storage: str, n_trials: int) -> list[str]:
@@ -99,6 +62,7 @@ def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> Non
 
 
 def test_two_workers_on_one_postgresql_study_with_a_failing_trial_and_resume(tmp_path, plas_env, postgres_url):
+    assert postgres_url.startswith("postgresql://")  # no driver named: SQLAlchemy 2.1 loads psycopg (3)
     two_workers_then_resume(tmp_path, plas_env, postgres_url)
 
 
