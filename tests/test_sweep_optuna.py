@@ -116,10 +116,11 @@ def search_identity(tmp_path: Path) -> tuple[str, dict]:
 
 
 def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.Study, optuna.trial.FrozenTrial]:
-    # Grid over two values: 0.5 runs and is pruned at its first evaluation (threshold far above any score);
-    # -1.0 is an invalid setting: that trial fails, and the search goes on.
+    # Grid over two values: 0.5 runs and is pruned at its first evaluation (threshold far above any score, judged
+    # from evaluation 1 on: no warm-up); -1.0 is an invalid setting: that trial fails, and the search goes on.
     cmd = search_cmd(tmp_path, "hydra/sweeper/sampler=grid", "policy.max_latent_action=choice(0.5,-1.0)",
-                     "hydra/sweeper/pruner=threshold", "hydra.sweeper.pruner.lower=1e6", "hydra.sweeper.n_trials=2")
+                     "hydra/sweeper/pruner=threshold", "hydra.sweeper.pruner.lower=1e6",
+                     "hydra.sweeper.pruner.n_warmup_steps=1", "hydra.sweeper.n_trials=2")
     r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     study = load(tmp_path)
@@ -196,6 +197,10 @@ def test_a_dead_workers_trial_goes_stale_and_is_rerun_in_its_own_directory(tmp_p
     run = json.loads((tmp_path / "search" / "trial-0000" / "summary.json").read_text())  # ... in its directory
     assert run["status"] == "completed" and run["max_latent_action"] == pytest.approx(value)
     assert not (tmp_path / "search" / "trial-0001").exists()
+    # trials.csv names each trial's directory: the re-run's is the original's (which, asked here by hand and not
+    # by a sweeper, recorded none)
+    assert [line.split(",")[:2] for line in (tmp_path / "search" / "trials.csv").read_text().splitlines()] == [
+        ["number", "dir"], ["0", ""], ["1", "trial-0000"]]
 
 
 @pytest.mark.slow
