@@ -69,12 +69,13 @@ ERROR_ATTR = "plas_error"
 # re-queued; like a dead worker's, it does not count towards n_trials.
 INTERRUPTED_ATTR = "plas_interrupted"
 DIR_ATTR = "plas_dir"  # each trial's run directory (absolute), recorded when it is launched
-# What one run of a trial records about itself: its re-run (the same trial again) starts without them.
-RUN_ATTRS = (ERROR_ATTR, INTERRUPTED_ATTR, "plas_worker", "plas_configuration")
+WORKER_ATTR = "plas_worker"  # the sweeper process that launched it (WORKER)
 # What a study searches with, recorded when it is created and checked when it is continued: the digest of the
 # settings its trials share (all but the searched keys) and the objective.
 IDENTITY_ATTRS = ("plas_settings_digest", "plas_objective")
-CONFIGURATION_ATTR = RUN_ATTRS[3]  # each trial's run: '<settings digest>/<data fingerprint>'
+CONFIGURATION_ATTR = "plas_configuration"  # each trial's run: '<settings digest>/<data fingerprint>'
+# What one run of a trial records about itself: its re-run (the same trial again) starts without them.
+RUN_ATTRS = (ERROR_ATTR, INTERRUPTED_ATTR, WORKER_ATTR, CONFIGURATION_ATTR)
 STUDY_FILE = "study.json"  # in the sweep directory: the study whose trial directories it holds
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # which sweeper process ran a trial
 # A password given in the storage URL reaches the trials through this environment variable, never through their
@@ -454,9 +455,8 @@ class Search:
             self.in_flight.add(trials[-1]._trial_id)  # no public accessor; Trial(study, trial_id) needs it
         batch = []
         for trial in trials:
-            trial.set_user_attr("plas_worker", WORKER)
-            retried = RETRY.retried_trial_number(
-                self.storage.get_trial(trial._trial_id))
+            trial.set_user_attr(WORKER_ATTR, WORKER)
+            retried = RETRY.retried_trial_number(self.storage.get_trial(trial._trial_id))
             # a retried trial (its worker died, or it was interrupted) runs in the original trial's directory and
             # resumes its checkpoint
             dir_number = trial.number if retried is None else retried
