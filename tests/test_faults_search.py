@@ -104,6 +104,13 @@ def sweeper(root: Path, launcher: Launcher, **settings) -> SimpleNamespace:
     return SimpleNamespace(**values, config=config, launcher=launcher)
 
 
+@pytest.fixture
+def fast_identity(monkeypatch):
+    """The study's settings digest without composing the config for each search (tests/test_sweep_identity.py
+    checks the real one)."""
+    monkeypatch.setattr("plas.sweeps.search.sweep_digest", lambda *args: "0123456789abcdef")
+
+
 def search(root: Path, launcher: Launcher | None = None, **settings) -> Launcher:
     launcher = launcher or Launcher()
     Search(sweeper(root, launcher, **settings), []).run()
@@ -121,7 +128,8 @@ def trials_csv(root: Path) -> list[dict]:
 
 @pytest.mark.parametrize("sampler", [{"name": "random", "seed": 0},
                                      {"name": "tpe", "seed": 0, "n_startup_trials": 10}], ids=["random", "tpe"])
-def test_a_seeded_search_continued_draws_new_values_and_the_same_command_the_same_ones(tmp_path, sampler):
+def test_a_seeded_search_continued_draws_new_values_and_the_same_command_the_same_ones(tmp_path, sampler,
+                                                                                     fast_identity):
     def three_then_six(root: Path) -> list[float]:
         for n in (3, 6):  # the same command twice, the second with a larger budget
             search(root, n_trials=n, sampler=sampler)
@@ -136,7 +144,7 @@ def test_a_seeded_search_continued_draws_new_values_and_the_same_command_the_sam
     assert [t.params[MLA] for t in load(tmp_path / "d").trials] != values[:3]
 
 
-def test_an_interrupted_trial_is_requeued_and_run_again_in_its_directory(tmp_path):
+def test_an_interrupted_trial_is_requeued_and_run_again_in_its_directory(tmp_path, fast_identity):
     root = tmp_path / "search"
     with pytest.raises(Interrupted) as e:
         search(root, Launcher({0: "raise"}), n_trials=2)
@@ -158,7 +166,7 @@ def test_an_interrupted_trial_is_requeued_and_run_again_in_its_directory(tmp_pat
     assert [r["dir"] for r in trials_csv(root)] == ["trial-0000", "trial-0000", "trial-0002"]
 
 
-def test_a_job_that_comes_back_interrupted_is_run_again_up_to_max_retries(tmp_path):
+def test_a_job_that_comes_back_interrupted_is_run_again_up_to_max_retries(tmp_path, fast_identity):
     root = tmp_path / "search"
     search(root, Launcher({0: "return"}), n_trials=1)  # the sweeper goes on: the re-queued trial runs next
     first, again = load(root).trials
