@@ -54,5 +54,8 @@ checkpoint:
 hydra:
   run:
     dir: ${work_dir}/logs/${env}-${level}-${now:%Y-%m-%d_%H-%M-%S}
+  callbacks:
+    composed:   # until the job starts, Hydra's errors are reported in one line; which folders the command makes
+      _target_: plas.cli.composing.ComposingDone
   job:
     chdir: false

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import fault_helpers
@@ -265,3 +266,19 @@ def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp
     assert len(err) == 1 and err[0].startswith("plas: error: ") and words in err[0], proc.stderr
     assert set(tmp_path.iterdir()) == before  # no run directory, no CVAE cache, no dataset
     assert not Path(plas_env["PLAS_CVAE_CACHE"]).exists()
+
+
+@pytest.mark.parametrize("command, before", [("plas", []), ("plas-collect", ["outputs"])])
+def test_a_refused_command_removes_the_default_output_folders_it_made_and_keeps_the_ones_there_before(
+        tmp_path, plas_env, command, before):
+    """Hydra makes the default run (or log) directory and every missing folder above it before the job starts
+    (outputs/runs/<dataset>/<time>, outputs/collect/logs/...); a command refused there removes what it made (one
+    helper, plas.cli.composing.remove_made_folders, for both commands)."""
+    program, args = {"plas": (PLAS, ["experiment=debug", "dataset.path=/nonexistent.hdf5"]),
+                     "plas-collect": ([sys.executable, "-m", "plas.cli.collect"], ["env=nope"])}[command]
+    env = {k: v for k, v in plas_env.items() if k != "PLAS_COLLECT_DIR"}
+    for name in before:
+        (tmp_path / name).mkdir()
+    r = subprocess.run([*program, *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == before

@@ -14,7 +14,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from plas.cli import fail
-from plas.cli.composing import COMPOSING, run_app
+from plas.cli.composing import COMPOSING, remove_made_folders, run_app
 from plas.config import CONFIG_DIR
 from plas.data.collect.recipe import CollectError, collect, collect_keys
 from plas.data.transitions import DatasetError
@@ -40,15 +40,11 @@ def app(cfg: DictConfig) -> str:
 
 def _discard_log_dir(log_dir: Path) -> None:
     """Hydra makes the job's log folder (work_dir/logs/...) before the job starts: a refused collection
-    removes it, and the folders above it that it leaves empty, so that it leaves nothing behind."""
+    removes it, and the folders above it that this command made and leaves empty, so that it leaves nothing."""
     if not log_dir.is_dir() or any(p.name != ".hydra" and p.suffix != ".log" for p in log_dir.iterdir()):
         return
     shutil.rmtree(log_dir, ignore_errors=True)
-    for parent in (log_dir.parent, log_dir.parent.parent):  # logs/, then work_dir itself
-        try:
-            parent.rmdir()  # only if empty
-        except OSError:
-            break
+    remove_made_folders(log_dir)
 
 
 def main() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from hydra.errors import HydraException
 from hydra.experimental.callback import Callback
@@ -25,6 +26,7 @@ class _Composing:
 
     def __init__(self) -> None:
         self.active, self.saved = False, None
+        self.made_from: Path | None = None  # the topmost folder of hydra.run.dir that did not exist at the start
 
     def __enter__(self) -> _Composing:
         self.active, self.saved = True, os.environ.get(self.VAR)
@@ -46,10 +48,35 @@ class _Composing:
 COMPOSING = _Composing()
 
 
+def remove_made_folders(run_dir: Path) -> None:
+    """After a refused run's directory is removed: the folders above it that this command made (for
+    outputs/runs/<dataset>/<time>, outputs/ and outputs/runs/ on a first run), where they are empty."""
+    top = COMPOSING.made_from
+    folder = run_dir.absolute().parent
+    if top is None or not folder.is_relative_to(top):
+        return
+    while folder.is_relative_to(top):
+        try:
+            folder.rmdir()  # only if empty: another process may have put its run there meanwhile
+        except OSError:
+            return
+        folder = folder.parent
+
+
 class ComposingDone(Callback):
     """The Hydra callback (conf/*.yaml: hydra.callbacks) that ends `COMPOSING` when the job or the sweep
     starts: a single run's job once its run directory is made (Hydra calls on_job_start after making it), a
     sweep before its first job (whose errors the launcher records)."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        # Before Hydra makes the run directory (and its missing parents): which of them this command makes.
+        try:
+            folder = Path(str(config.hydra.run.dir)).absolute()
+        except OmegaConfBaseException:
+            return  # (Hydra reports the interpolation error itself, in one line)
+        while not folder.parent.exists():
+            folder = folder.parent
+        COMPOSING.made_from = None if folder.exists() else folder
 
     def on_job_start(self, config: DictConfig, **kwargs) -> None:
         COMPOSING.done()

@@ -23,7 +23,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from plas.cli import DIVERGED_EXIT, fail
-from plas.cli.composing import COMPOSING, run_app
+from plas.cli.composing import COMPOSING, remove_made_folders, run_app
 from plas.config import CONFIG_DIR, SettingError, check_overrides
 from plas.data.sources import behaviour_line, old_dataset_spelling
 from plas.data.transitions import DatasetError
@@ -49,6 +49,7 @@ def _discard_if_fresh(run_dir: Path) -> None:
     of its own, remove what Hydra put there so a bad command leaves nothing behind."""
     if run_dir.is_dir() and not any((run_dir / name).exists() for name in OUR_FILES):
         shutil.rmtree(run_dir, ignore_errors=True)
+        remove_made_folders(run_dir)
 
 
 def task(cfg: DictConfig, on_eval=None) -> dict:
