@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
 
 import pandas as pd
 
-from plas.train.run_dir import EVAL_COLUMNS, EVALS, read_eval_csv
+from plas.train.run_dir import EVAL_COLUMNS, EVALS, DamagedFile, read_eval_csv
 
 # eval.csv holds repr() of the very floats summary.json was made from, so they agree to the last bit; the
 # tolerance only absorbs the summation order of a mean.
@@ -40,7 +41,7 @@ def _cell(row: dict, column: str, i: int, optional: bool) -> float | None:
     try:
         value = float(text)
     except ValueError:
-        raise BadEvals(f"{EVALS} row {i}: '{column}' is not a number ('{text}')") from None
+        raise BadEvals(f"{EVALS} row {i}: '{column}' is not a number ({text[:40]!r})") from None
     if not math.isfinite(value):
         raise BadEvals(f"{EVALS} row {i}: non-finite {column} ({text})")
     return value
@@ -49,8 +50,12 @@ def _cell(row: dict, column: str, i: int, optional: bool) -> float | None:
 def _rows(path: Path) -> pd.DataFrame:
     try:
         rows = read_eval_csv(path)
-    except (OSError, UnicodeDecodeError, csv.Error) as e:
-        raise BadEvals(f"{EVALS} unreadable ({type(e).__name__})") from None
+    except DamagedFile as e:  # a directory, a named pipe, a device, too large, not UTF-8
+        raise BadEvals(f"{EVALS} unreadable: {e.reason}") from None
+    except OSError as e:
+        raise BadEvals(f"{EVALS} unreadable: {e.strerror or e}") from None
+    except csv.Error as e:
+        raise BadEvals(f"{EVALS} unreadable: not CSV ({e})") from None
     if rows and not {"step", "return_mean"} <= set(rows[0]):
         raise BadEvals(f"{EVALS} has no 'step' and 'return_mean' columns")
     out = []
@@ -96,10 +101,10 @@ def _mean(values: pd.Series) -> float | None:
 
 
 def checked_evals(run_dir: Path, summary: dict) -> pd.DataFrame | None:
-    """The run's evaluations (one row per eval.csv line, numbers), None when it has no eval.csv; BadEvals
+    """The run's evaluations (one row per eval.csv line, numbers), None when there is no eval.csv; BadEvals
     naming the first problem. Only a completed run's summary is compared (a running one is still writing)."""
     path = Path(run_dir) / EVALS
-    if not path.is_file():
+    if not os.path.lexists(path):  # anything else at that path (a directory, a dead link) is rejected by _rows
         return None
     df = _rows(path)
     _order(df, summary)

@@ -71,6 +71,7 @@ def report(runs: list[RunRecord], missing: list[str], metric: Metric, gaps: list
              f"number per run: {metric.describe()}"]
     lines += [f"  not found: {m}" for m in missing]
     lines += [f"  left out: {r.path} [{r.dataset} seed {r.seed}] {r.reason}" for r in runs if not r.included]
+    lines += [f"  warning: {r.path} [{r.dataset} seed {r.seed}] {r.warning}" for r in used if r.warning]
     lines += _gap_lines(gaps or [], show)
     dups = sum(r.duplicate_of is not None for r in runs)
     if dups:

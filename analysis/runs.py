@@ -15,10 +15,17 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from analysis.evals import BadEvals, checked_evals, number
 from plas.data.scores import canonical_name
-from plas.train.run_dir import CHECKPOINTS, SUMMARY, configuration, read_summary, shared_settings_digest
+from plas.train.run_dir import (
+    SUMMARY,
+    configuration,
+    hydra_config,
+    hydra_overrides,
+    load_summary,
+    read_record,
+    shared_settings_digest,
+    walk_runs,
+)
 
-# Directories never searched: a run's own sub-folders hold no runs and checkpoints can be large.
-_SKIP = {CHECKPOINTS, ".hydra", ".git", "__pycache__", ".venv", "cvae_cache", "datasets"}
 # The dataset-name suffixes of data this project makes itself (plas-collect: -local; quickstart: -small).
 LOCAL_SUFFIXES = ("-local", "-small")
 # The settings Figures 6 and 7 sweep: runs equal in everything else form one line of those figures (a family).
@@ -54,6 +61,7 @@ class RunRecord:
     ret: float | None = None    # the chosen metric: average return
     family: str | None = None   # settings digest without SWEPT (shared_settings_digest) / data fingerprint
     duplicate_of: Path | None = None
+    warning: str = ""           # what is wrong with a counted run's other files (its .hydra/config.yaml)
 
     @property
     def dataset(self) -> str:
@@ -139,7 +147,9 @@ def shown(path) -> str:
         return ""
     path = Path(path)
     try:
-        return os.path.relpath(path) if path.resolve().is_relative_to(Path.cwd().resolve()) else str(path)
+        # realpath, not resolve(): it never raises, also for a loop of links (a run left out as one)
+        return os.path.relpath(path) if Path(os.path.realpath(path)).is_relative_to(Path.cwd().resolve()) \
+            else str(path)
     except ValueError:
         return str(path)
 
@@ -155,33 +165,32 @@ def paper_row(dataset: str) -> str:
     return name
 
 
-def _is_plas_job(config: Path) -> bool:
+def _is_plas_job(run_dir: Path) -> bool:
     """A Hydra job directory of the `plas` app (its config has the policy and dataset groups), as opposed to
-    another app's (plas-collect, ...) that happens to lie in the same tree."""
-    if not config.is_file():
-        return False
-    try:
-        cfg = yaml.safe_load(config.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError):
-        return True  # unreadable: report it rather than hide it
-    return isinstance(cfg, dict) and "policy" in cfg and "dataset" in cfg
+    another app's (plas-collect, ...) that happens to lie in the same tree; one whose config cannot be read is
+    reported rather than hidden."""
+    cfg, problem = hydra_config(run_dir)
+    return problem is not None or (cfg is not None and "policy" in cfg and "dataset" in cfg)
 
 
-def _walk(paths: list[str | Path]):
-    """(directory, its file names) for every directory below the existing paths, minus the _SKIP folders."""
+def _walk(paths: list[str | Path], skipped: list[tuple[Path, str]]):
+    """(directory, the names in it) below every existing path (plas.train.run_dir.walk_runs: links are not
+    followed); a given path that is not a directory is added to `skipped`."""
     for p in map(Path, paths):
-        if p.exists():
-            for root, dirs, files in os.walk(p):
-                dirs[:] = sorted(d for d in dirs if d not in _SKIP)
-                yield Path(root), files
+        if p.is_dir():
+            yield from walk_runs(p, skipped)
+        elif os.path.lexists(p):
+            skipped.append((p, "not a directory (give run or multirun directories)"))
 
 
-def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
-    """Every directory below the paths that is a run directory (has summary.json or Hydra's .hydra/); and
-    the given paths that do not exist."""
-    found = [here for here, files in _walk(paths)
-             if SUMMARY in files or _is_plas_job(here / ".hydra" / "config.yaml")]
-    return sorted({p.resolve() for p in found}), [str(p) for p in paths if not Path(p).exists()]
+def find_run_dirs(paths: list[str | Path], skipped: list[tuple[Path, str]] | None = None
+                  ) -> tuple[list[Path], list[str]]:
+    """Every directory below the paths that is a run directory (has summary.json, whatever it is, or Hydra's
+    .hydra/config.yaml of a plas job); and the given paths that do not exist. Links and folders the search did
+    not enter go to `skipped`, with why."""
+    skipped = [] if skipped is None else skipped
+    found = [here for here, names in _walk(paths, skipped) if SUMMARY in names or _is_plas_job(here)]
+    return sorted({p.resolve() for p in found}), [str(p) for p in paths if not os.path.lexists(p)]
 
 
 _STATUS = {"running": "unfinished (status 'running': still running, or killed)", "diverged": "diverged",
@@ -192,13 +201,13 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
     """Read one run directory; never raises for a broken run, it is returned with included=False and the
     reason. A completed run counts when it has its identity (configuration and seed), an eval.csv that agrees
     with its summary (or none), and finite numbers."""
-    if not (path / SUMMARY).is_file():
-        return RunRecord(path, "missing",
-                         reason=f"no {SUMMARY} (the job never started or died before writing)")
-    summary = read_summary(path)
+    if not os.path.lexists(path / SUMMARY):
+        problem = hydra_config(path)[1]
+        return RunRecord(path, "missing", reason=f"no {SUMMARY} (the job never started or died before writing)"
+                         + (f"; {problem}" if problem else ""))
+    summary, problem = load_summary(path)
     if summary is None:
-        return RunRecord(path, "unreadable",
-                         reason=f"{SUMMARY} unreadable (not UTF-8 JSON, not a JSON object, or its checksum fails)")
+        return RunRecord(path, "unreadable", reason=f"{SUMMARY} unreadable: {problem}")
     status = str(summary.get("status", "?"))
     run = RunRecord(path, status, summary=summary)
     if status != "completed":
@@ -212,6 +221,11 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
     if not isinstance(run.seed, int) or isinstance(run.seed, bool):
         run.reason = f"no integer seed in {SUMMARY} ({run.seed!r})"
         return run
+    numbers = ("final_return", "final_normalized_score") if metric.kind == "final" else \
+        ("last_k_return", "last_k_normalized_score") if metric.k in (None, summary.get("last_k")) else ()
+    if absent := [k for k in numbers if k not in summary]:  # null says "no such number"; no key says nothing
+        run.reason = f"no '{absent[0]}' in {SUMMARY}"
+        return run
     try:
         run.evals = checked_evals(path, summary)
         run.ret, run.score = _metric_values(run, metric)
@@ -224,6 +238,8 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
     run.family = shared_settings_digest(path, summary, SWEPT)
     if run.family is not None:
         run.family += "/" + summary["data_fingerprint"]
+    elif problem := hydra_config(path)[1]:
+        run.warning = f"{problem}: counted from its {SUMMARY}, but a line of its own in Figures 6 and 7"
     run.included = True
     return run
 
@@ -270,10 +286,13 @@ def _num(r: RunRecord) -> str:
 
 
 def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[RunRecord], list[str]]:
-    dirs, missing = find_run_dirs(paths)
+    """Every run directory below the paths, read (load_run) and checked for duplicates, then the links and
+    folders the search did not enter, as runs left out; and the given paths that do not exist."""
+    skipped: list[tuple[Path, str]] = []
+    dirs, missing = find_run_dirs(paths, skipped)
     runs = [load_run(d, metric) for d in dirs]
     mark_duplicates(runs)
-    return runs, missing
+    return runs + [RunRecord(p, "not searched", reason=why) for p, why in skipped], missing
 
 
 BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
@@ -308,17 +327,15 @@ def sweep_gaps(paths: list[str | Path], run_dirs: list[Path] | None = None) -> l
         run_dirs = find_run_dirs(paths)[0]
     launched: dict[Path, frozenset[str]] = {}
     for d in run_dirs:
-        try:
-            launched[Path(d).resolve()] = frozenset(map(str, yaml.safe_load((Path(d) / ".hydra" / "overrides.yaml").read_text())
-                                              or []))
-        except (OSError, yaml.YAMLError, UnicodeDecodeError):
-            pass
+        overrides, _ = hydra_overrides(d)  # an unreadable one: that job is listed as missing from its grid
+        if overrides is not None:
+            launched[Path(d).resolve()] = frozenset(overrides)
     gaps = []
-    for here, files in _walk(paths):
-        if "multirun.yaml" not in files:
+    for here, names in _walk(paths, []):
+        if "multirun.yaml" not in names:
             continue
         try:
-            multirun = yaml.safe_load((here / "multirun.yaml").read_text()) or {}
+            multirun = yaml.safe_load(read_record(here / "multirun.yaml")) or {}
             if ((multirun.get("hydra") or {}).get("sweeper") or {}).get("_target_") != BASIC_SWEEPER:
                 continue
             grid = _job_grid(multirun)

@@ -8,10 +8,13 @@ written before plas kept checksums are read as before (a torch zip's CRC-32s are
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
+import os
 import pickle
+import stat
 import zipfile
 from pathlib import Path
 
@@ -23,6 +26,7 @@ CHECKSUM = "sha256"  # the key of a JSON object's checksum
 _TAG = b"plas-sha256:"
 _END = b"PK\x05\x06"  # a zip's end-of-central-directory record: the last 22 bytes, plus its comment
 _COMMENT = len(_TAG) + 64
+JSON_LIMIT = 16 * 2**20  # the largest JSON object plas reads back (a summary is a few KB, a baseline cache a few MB)
 
 
 class FileProblem(Exception):
@@ -115,7 +119,62 @@ def set_aside(path: Path) -> Path | None:
     return aside
 
 
+# ---- reading a small file ------------------------------------------------------------------------------
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def read_bytes(path: Path, limit: int) -> bytes:
+    """The bytes of a regular file (or a link to one) of at most `limit` bytes. Anything else is refused before
+    a byte is read (DamagedFile): a directory, a named pipe or a device (a read could wait forever or never end,
+    /dev/zero), a larger file, a link to nothing or a loop of links. OSError where it cannot be opened
+    (FileNotFoundError: nothing at the path)."""
+    try:  # O_NONBLOCK: opening a named pipe does not wait for a writer
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise DamagedFile(path, "a loop of symbolic links") from None
+        if isinstance(e, FileNotFoundError) and os.path.islink(path):
+            raise DamagedFile(path, f"a symbolic link to {os.readlink(path)}, which does not exist") from None
+        raise
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = next((what for test, what in _KINDS if test(st.st_mode)), "not a regular file")
+            raise DamagedFile(path, f"{kind}, not a file")
+        if st.st_size > limit:
+            raise DamagedFile(path, f"{st.st_size} bytes, more than the {limit} plas reads from such a file")
+        chunks, size = [], 0
+        while size <= limit:  # the file may grow while it is read: never read more than limit + 1 bytes
+            chunk = os.read(fd, min(limit + 1 - size, 2**20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > limit:
+            raise DamagedFile(path, f"more than the {limit} bytes plas reads from such a file")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def read_text(path: Path, limit: int) -> str:
+    """read_bytes as UTF-8 text; DamagedFile for bytes that are not UTF-8."""
+    try:
+        return read_bytes(path, limit).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DamagedFile(path, f"not UTF-8 text (byte {e.start})") from None
+
+
 # ---- JSON ----------------------------------------------------------------------------------------------
+def json_kind(value) -> str:
+    """What a JSON value is, as JSON names it ('an array', 'a string', ...)."""
+    if isinstance(value, bool) or value is None:
+        return json.dumps(value)
+    kinds = {dict: "an object", list: "an array", str: "a string", int: "a number", float: "a number"}
+    return next((k for t, k in kinds.items() if isinstance(value, t)), type(value).__name__)
+
+
 def json_checksum(obj: dict) -> str:
     return _sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode())
 
@@ -136,17 +195,18 @@ def verified(obj: dict, where) -> dict:
     return body
 
 
-def read_json(path: Path) -> dict:
-    """A JSON object written by write_json, verified. Raises DamagedFile (OSError where it cannot be read)."""
-    data = Path(path).read_bytes()
+def read_json(path: Path, limit: int = JSON_LIMIT) -> dict:
+    """A JSON object written by write_json, verified. Raises DamagedFile (also for anything read_bytes refuses;
+    OSError where it cannot be read)."""
+    data = read_bytes(path, limit)
     if not data.strip():
         raise DamagedFile(path, "empty file")
     try:
         obj = json.loads(data)
-    except ValueError:  # json.JSONDecodeError and UnicodeDecodeError
+    except (ValueError, RecursionError):  # JSONDecodeError, UnicodeDecodeError; arrays nested thousands deep
         raise DamagedFile(path, "not valid JSON (truncated or garbage)") from None
     if not isinstance(obj, dict):
-        raise DamagedFile(path, f"not a JSON object (a {type(obj).__name__})")
+        raise DamagedFile(path, f"not a JSON object ({json_kind(obj)})")
     return verified(obj, path)
 
 

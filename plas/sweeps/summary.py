@@ -4,17 +4,22 @@ pooled only within one configuration (settings digest / data fingerprint), each 
 
 from __future__ import annotations
 
-import json
 import math
+import os
 from pathlib import Path
 
 import pandas as pd
-import yaml
-from omegaconf import OmegaConf
-from omegaconf.errors import OmegaConfBaseException
 
-from plas.config import settings_digest
-from plas.train.run_dir import SUMMARY, configuration, read_summary
+from plas.files import DamagedFile, read_json
+from plas.train.run_dir import (
+    RECORD_LIMIT,
+    SUMMARY,
+    configuration,
+    hydra_overrides,
+    load_summary,
+    shared_settings_digest,
+    walk_runs,
+)
 from plas.utils import file_lock
 
 TABLE_COLUMNS = ("job", "overrides", "dataset", "seed", "max_latent_action", "epsilon", "policy_steps", "status",
@@ -25,11 +30,19 @@ IDENTITY = ["settings_digest", "data_fingerprint"]  # a configuration (plas.trai
 BEST_KEYS = {"max_latent_action": "policy.max_latent_action", "epsilon": "perturbation.epsilon"}
 
 FAILED_DIR = ".failed_jobs"  # records of jobs refused before they wrote a summary.json
+# The status of a row for what could not be read: a job whose summary.json (or failure record) cannot be used,
+# and a link or folder the search did not enter (plas.train.run_dir.walk_runs). Listed on `left out:` lines.
+UNREADABLE, NOT_SEARCHED = "unreadable", "not searched"
 
 
 def job_name(run_dir: Path, sweep_dir: Path) -> str:
+    """The directory relative to the sweep's. Only its parent is resolved: it may be a link the search did not
+    follow (a loop of links has no resolved path at all)."""
+    run_dir, top = Path(run_dir), Path(os.path.realpath(sweep_dir))
+    if Path(os.path.realpath(run_dir)) == top:
+        return "."
     try:
-        return str(Path(run_dir).resolve().relative_to(Path(sweep_dir).resolve()))
+        return str((Path(os.path.realpath(run_dir.parent)) / run_dir.name).relative_to(top))
     except ValueError:
         return str(run_dir)
 
@@ -38,32 +51,49 @@ def job_name(run_dir: Path, sweep_dir: Path) -> str:
 def sweep_rows(sweep_dir: Path) -> list[dict]:
     """One row per job under the directory (a sweep, or a folder of several): its summary.json (any status,
     including a killed job's `running`) and its command-line overrides, plus the jobs refused before writing
-    one; `duplicate_of` names the job counted in a completed row's place (the same configuration and seed)."""
+    one; `duplicate_of` names the job counted in a completed row's place (the same configuration and seed). A
+    summary.json or failure record that cannot be used is a row of status `unreadable`, and a link or folder the
+    search did not enter one of status `not searched`, their `error` saying why: listed, never counted."""
     sweep_dir = Path(sweep_dir)
-    rows = []
-    for path in sorted(sweep_dir.rglob(SUMMARY)):
-        summary = read_summary(path.parent)
-        if summary is None:
+    rows, records, skipped = [], [], []
+    for here, names in walk_runs(sweep_dir, skipped):
+        if here.name == FAILED_DIR:
+            records += [here / n for n in sorted(names) if n.endswith(".json")]
+        if SUMMARY not in names:
             continue
-        overrides_file = path.parent / ".hydra" / "overrides.yaml"
-        overrides = yaml.safe_load(overrides_file.read_text()) if overrides_file.is_file() else []
-        rows.append({**summary, "job": job_name(path.parent, sweep_dir),
-                     "overrides": " ".join(o for o in overrides or [] if not o.startswith("+sweep="))})
+        summary, problem = load_summary(here)
+        if summary is None:
+            rows.append({"job": job_name(here, sweep_dir), "status": UNREADABLE, "error": f"{SUMMARY}: {problem}"})
+            continue
+        overrides, problem = hydra_overrides(here)
+        rows.append({**summary, "job": job_name(here, sweep_dir),
+                     "overrides": f"({problem})" if problem else
+                     " ".join(o for o in overrides or [] if not o.startswith("+sweep="))})
     first: dict[tuple, str] = {}
     for row in rows:
         if row.get("status") == "completed" and configuration(row):
             row["duplicate_of"] = first.setdefault((configuration(row), row.get("seed")), row["job"])
             if row["duplicate_of"] == row["job"]:
                 row["duplicate_of"] = None
-    for path in sorted(sweep_dir.rglob(f"{FAILED_DIR}/*.json")):
-        try:
-            record = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        if isinstance(record, dict):  # its job is named from its own sweep directory, which may lie below
-            tree = job_name(path.parent.parent, sweep_dir)
-            rows.append({**record, "job": record.get("job") if tree == "." else f"{tree}/{record.get('job')}"})
+    for path in records:
+        rows.append(_failure_row(path, job_name(path.parent.parent, sweep_dir)))
+    rows += [{"job": job_name(path, sweep_dir), "status": NOT_SEARCHED, "error": why} for path, why in skipped]
     return rows
+
+
+def _failure_row(path: Path, tree: str) -> dict:
+    """The row of a job refused before it wrote a summary.json (plas.sweeps.job writes the record); its job is
+    named from its own sweep directory (`tree`), which may lie below the one summarised."""
+    where = f"{tree}/{FAILED_DIR}/{path.name}" if tree != "." else f"{FAILED_DIR}/{path.name}"
+    try:
+        record = read_json(path, RECORD_LIMIT)
+    except (DamagedFile, OSError) as e:
+        return {"job": where, "status": UNREADABLE, "error": getattr(e, "reason", None) or e.strerror}
+    if not all(isinstance(record.get(k), str) for k in ("job", "status")) or \
+            not all(isinstance(record.get(k), (str, type(None))) for k in ("overrides", "error")):
+        return {"job": where, "status": UNREADABLE, "error": "not a record of a failed job (job, status, overrides, error)"}
+    return {k: record.get(k) for k in ("status", "overrides", "error")} | \
+        {"job": record["job"] if tree == "." else f"{tree}/{record['job']}"}
 
 
 def write_table(sweep_dir: Path) -> Path:
@@ -95,6 +125,7 @@ def overview(df) -> list[str]:
     if len(unknown := done[~has_identity(done)]):
         lines.append(f"not pooled: {len(unknown)} completed runs without a settings digest and data fingerprint in "
                      f"their summary.json (made before runs recorded them): {', '.join(unknown['job'])}")
+    lines += [f"left out: {r.job}: {r.error}" for r in df[df["status"].isin([UNREADABLE, NOT_SEARCHED])].itertuples()]
     return lines
 
 
@@ -128,22 +159,12 @@ def grouped(df, by: list[str], score: str = "final_normalized_score"):
     return counted(df).groupby(keys, dropna=False)[score].agg(mean="mean", std="std", seeds="count").reset_index()
 
 
-def other_settings(run_dir: Path, digest: str, key: str) -> str | None:
-    """The settings digest of the run's .hydra/config.yaml without the setting `key`: runs that differ only in
-    `key` share it. None where that file is missing or does not give the run's own digest."""
-    try:
-        cfg = OmegaConf.load(Path(run_dir) / ".hydra" / "config.yaml")
-        return settings_digest(cfg, exclude=(key,)) if settings_digest(cfg) == digest else None
-    except (OSError, yaml.YAMLError, OmegaConfBaseException):
-        return None
-
-
 def best_per_dataset(df, key: str, sweep_dir: Path, score: str = "final_normalized_score"):
     """Tables 4-5: among configurations that differ only in `key` (a BEST_KEYS column; same data), the value of
     `key` with the best mean score, chosen only among those with the most seeds; one row per dataset and
     such family, saying which configuration and why. Runs whose family is unknown are left out (`left_out`)."""
     runs = counted(df).copy()
-    runs["others"] = [other_settings(Path(sweep_dir) / job, digest, BEST_KEYS[key])
+    runs["others"] = [shared_settings_digest(Path(sweep_dir) / job, {"settings_digest": digest}, (BEST_KEYS[key],))
                       for job, digest in zip(runs["job"], runs["settings_digest"], strict=True)]
     g = grouped(runs[runs["others"].notna()], ["dataset", "others", key], score)
     rows = []
