@@ -103,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"mean {a.score}; 'others' is the digest of the family's other settings:")
             print(best.to_string(index=False) if len(best) else "(no configuration)")
             if len(left_out):
-                print(f"left out of --best: {len(left_out)} runs whose .hydra/config.yaml is missing or does not give "
-                      f"their settings digest: {', '.join(left_out['job'])}")
+                print(f"left out of --best: {len(left_out)} runs whose .hydra/config.yaml is missing, unusable or does "
+                      f"not give their settings digest: {', '.join(left_out['job'])}")
         elif len(df):
             table = grouped(df, by, a.score)
             print(f"one row per configuration; mean/std of {a.score} over its seeds:")
