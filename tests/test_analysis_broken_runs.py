@@ -122,6 +122,8 @@ CASES = {
                              "unreadable"),
     "summary to nothing": (_replace("summary.json", _symlink("gone.json")),
                            "a symbolic link to gone.json, which does not exist", "unreadable"),
+    "summary to a directory": (_replace("summary.json", _symlink(".hydra")), "summary.json unreadable: a directory, not",
+                               "unreadable"),
     "summary link loop": (_replace("summary.json", _symlink("summary.json")), "a loop of symbolic links", "unreadable"),
     "summary fifo": (_replace("summary.json", os.mkfifo), "summary.json unreadable: a named pipe (FIFO), not a file",
                      "unreadable"),
@@ -286,6 +288,7 @@ def results(trees, tmp_path_factory):
                 done[command, name] = (code, printed, err, out / name / command)
     for name, root in (("clean", clean), ("broken", broken)):
         done["summary", name] = (*_call(sweep_main, ["summary", str(root)]), root)
+    done["best", "broken"] = _call(sweep_main, ["summary", str(broken), "--best", "epsilon"])
     return done
 
 
@@ -396,6 +399,15 @@ def test_sweep_summary_lists_every_broken_job_and_pools_only_the_good_ones(trees
     mine = grouped(pd.read_csv(clean / "summary.csv"), by).set_index(IDENTITY)
     theirs = grouped(table, by).set_index(IDENTITY).loc[mine.index]
     pd.testing.assert_frame_equal(theirs, mine)
+
+
+def test_sweep_summary_best_leaves_out_the_runs_whose_config_is_garbled(trees, results):
+    _, broken, where = trees
+    code, printed, err = results["best", "broken"]
+    assert code == 0 and err == ""
+    [line] = [x for x in printed.splitlines() if x.startswith("left out of --best: ")]
+    assert line.startswith(f"left out of --best: {len(CONFIG)} runs whose .hydra/config.yaml is missing, unusable")
+    assert all(os.path.relpath(where[case][0], broken) in line for case in CONFIG)
 
 
 def test_load_runs_never_follows_a_link_out_of_the_tree(trees):

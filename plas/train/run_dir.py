@@ -347,8 +347,9 @@ def walk_runs(root: Path, skipped: list[tuple[Path, str]]) -> Iterator[tuple[Pat
     """(directory, the names in it) for root and every directory below it, minus the NOT_SEARCHED folders, in
     path order. Symbolic links below root are never followed (a loop or a link up the tree would make the walk
     endless, a link elsewhere would count runs that lie outside it): a link to a directory, to nothing, or a loop
-    is added to `skipped` with why, as is a directory that cannot be listed; the links of a directory holding a
-    run (summary.json or .hydra) are left to the readers of its files. Iterative: any depth of nesting."""
+    is added to `skipped` with why, as is a directory that cannot be listed; in a directory holding a run
+    (summary.json or .hydra), links to files and links named as the run's files are left to the readers of its
+    files. Iterative: any depth of nesting."""
     stack = [Path(root)]
     while stack:
         here = stack.pop()
@@ -366,7 +367,7 @@ def walk_runs(root: Path, skipped: list[tuple[Path, str]]) -> Iterator[tuple[Pat
                 continue
             if e.is_symlink():
                 why, to_dir = _link_problem(e.path)
-                if why and (to_dir or not holds_run):
+                if why and (not holds_run or to_dir and e.name not in OUR_FILES):  # (their readers say why)
                     skipped.append((here / e.name, why))
             elif e.is_dir(follow_symlinks=False):
                 below.append(here / e.name)
