@@ -9,11 +9,13 @@ exactly the numbers of the same tree without them."""
 from __future__ import annotations
 
 import contextlib
+import inspect
 import io
 import json
 import os
 import shutil
 import signal
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -161,7 +163,9 @@ OVERRIDES = {
     "overrides fifo": (os.mkfifo, ".hydra/overrides.yaml: a named pipe (FIFO), not a file"),
     "overrides mapping": (lambda p: p.write_text("seed: 0\n"), ".hydra/overrides.yaml: not a list of overrides"),
 }
-DEPTH = 1100  # deeper than Python's recursion limit (a recursive walk fails there)
+# Nesting depth of one broken run. test_the_search_does_not_recurse lowers the recursion limit below it (a tree
+# deeper than the default limit would break pytest's own clean-up of its temporary folders, which recurses).
+DEPTH = 400
 
 
 def _slug(case: str) -> str:
@@ -216,11 +220,8 @@ def _build(tmp: Path) -> tuple[Path, Path, dict[str, tuple[Path, str]]]:
     where["dangling link"] = (tree / "gone", "a symbolic link to /nonexistent/run, which does not exist")
     where["link loop"] = (tree / "ping", "a loop of symbolic links")
     where["link loop, other end"] = (tree / "pong", "a loop of symbolic links")
-    deep = tree / "deep"
-    for _ in range(DEPTH):  # (os.makedirs recurses: one level at a time)
-        deep /= "d"
-        deep.mkdir(parents=deep.parent == tree / "deep")
-    shutil.copytree(spares[0], deep, dirs_exist_ok=True)
+    deep = tree / "deep" / Path(*["d"] * DEPTH)
+    shutil.copytree(spares[0], deep)
     _raw("null")(deep)
     where["deep"] = (deep, "summary.json unreadable: not a JSON object (null)")
     (broken / "a_file").write_text("not a run\n")
@@ -252,24 +253,9 @@ def _call(main, argv) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-def _remove_deep(top: Path) -> None:
-    """Remove the deep nest one level at a time (shutil.rmtree, pytest's clean-up, recurses and fails on it)."""
-    chain = [top]
-    while (chain[-1] / "d").is_dir():
-        chain.append(chain[-1] / "d")
-    shutil.rmtree(chain.pop())
-    for d in reversed(chain):
-        d.rmdir()
-
-
 @pytest.fixture(scope="module")
 def trees(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("trees")
-    try:
-        yield _build(tmp)
-    finally:
-        if (tmp / "broken" / "bad" / "tree" / "deep").exists():
-            _remove_deep(tmp / "broken" / "bad" / "tree" / "deep")
+    return _build(tmp_path_factory.mktemp("trees"))
 
 
 @pytest.fixture(scope="module")
@@ -363,31 +349,31 @@ def test_a_tree_of_broken_runs_only_exits_2_with_one_line(trees, tmp_path):
 def test_sweep_summary_lists_every_broken_job_and_pools_only_the_good_ones(trees, results):
     clean, broken, where = trees
     code, printed, err, _ = results["summary", "broken"]
-    assert code in (0, None) and err == "" and results["summary", "clean"][1] != ""
+    assert code == 0 and err == "" and results["summary", "clean"][0] == 0
     lines = [line for line in printed.splitlines() if line.startswith("left out: ")]
     table = pd.read_csv(broken / "summary.csv")
     status = dict(zip(table.job, table.status, strict=True))
+    listed = 0
     for case, (path, why) in where.items():
         job = os.path.relpath(path, broken)
-        if case in CONFIG or case in OVERRIDES:
-            assert status[job] == "completed", case
-            continue
         if case == "a path that is a file":
-            continue  # not a path of this command
-        expected = CASES[case][2] if case in CASES else "unreadable" if case == "deep" else None
-        if expected == "completed":  # only eval.csv is broken, which the sweep table does not read
-            assert status[job] == "completed", case
-            continue
+            continue  # not a path given to this command
         if case == "crashed, config binary":
-            assert job not in status  # no summary.json: the sweep table has no row for it, as before
+            assert job not in status  # no summary.json, no record of a refused job: no row, as before
+            continue
+        # a job whose summary.json is intact: only a file the sweep table does not read (eval.csv, .hydra) is
+        # broken, or its summary has no final numbers (an empty score, never in a mean)
+        if case in CONFIG or case in OVERRIDES or case in CASES and CASES[case][2] == "completed":
+            assert status[job] == "completed", case
             continue
         [line] = [x for x in lines if x.startswith(f"left out: {job}: ")]
         assert why.replace("summary.json unreadable: ", "") in line, (case, line)
-        assert status[job] == (expected or "not searched"), case
+        assert status[job] == ("unreadable" if case in CASES or case == "deep" else "not searched"), case
+        listed += 1
+    assert len(lines) == listed  # nothing else, and nothing twice
     for case in OVERRIDES:
-        job = os.path.relpath(where[case][0], broken)
-        assert table[table.job == job].overrides.iloc[0] == f"({where[case][1]})" or \
-            table[table.job == job].overrides.iloc[0].startswith(f"({where[case][1]}")
+        [cell] = table[table.job == os.path.relpath(where[case][0], broken)].overrides
+        assert cell.startswith(f"({where[case][1]}"), cell
     # the good jobs' rows are the clean tree's, bar the garbled overrides cells
     mine = pd.read_csv(clean / "summary.csv").set_index("job").drop(columns=["overrides"])
     theirs = table.set_index("job").drop(columns=["overrides"]).loc[mine.index]
@@ -417,6 +403,19 @@ def test_load_runs_never_follows_a_link_out_of_the_tree(trees):
     assert {r.status for r in runs} == {"not searched", "unreadable"}  # the links, and the deep run
 
 
+def test_the_search_does_not_recurse(trees):
+    """A walk that recursed once per level (os.walk before Python 3.12) would fail on nesting deeper than the
+    recursion limit; here the limit is set below the tree's depth."""
+    _, broken, where = trees
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(len(inspect.stack()) + DEPTH // 2)
+    try:
+        [run], _ = load_runs([broken / "bad" / "tree" / "deep"], Metric("final"))
+    finally:
+        sys.setrecursionlimit(limit)
+    assert run.path == where["deep"][0] and not run.included and run.reason == where["deep"][1]
+
+
 def test_a_folder_that_cannot_be_listed_is_reported(tmp_path, monkeypatch):
     """(Simulated: the tests run as root, whom a mode of 000 does not stop.)"""
     (tmp_path / "a" / "locked").mkdir(parents=True)
@@ -431,3 +430,20 @@ def test_a_folder_that_cannot_be_listed_is_reported(tmp_path, monkeypatch):
     skipped = []
     assert [p for p, _ in walk_runs(tmp_path, skipped)] == [tmp_path, tmp_path / "a"]
     assert skipped == [(tmp_path / "a" / "locked", "cannot be listed (Permission denied)")]
+
+
+def test_a_summary_that_cannot_be_opened_is_reported(tmp_path, monkeypatch):
+    """(Simulated, as above: `summary.json unreadable` in CASES makes it for real where the tests do not run as
+    root.)"""
+    run = tmp_path / "run"
+    shutil.copytree(sorted((REPRO / "tables").rglob("summary.json"))[0].parent, run)
+    real = os.open
+
+    def open_(path, *args, **kw):
+        if Path(path) == run / "summary.json":
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, *args, **kw)
+
+    monkeypatch.setattr(os, "open", open_)
+    [record], _ = load_runs([run], Metric("final"))
+    assert not record.included and record.reason == "summary.json unreadable: Permission denied"
