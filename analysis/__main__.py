@@ -80,6 +80,9 @@ def _filter(runs, args) -> tuple[list, str]:
     names = {d.strip() for d in args.dataset.split(",")} if args.dataset else None
     prefixes = [p.strip() for p in args.config.split(",") if p.strip()] if args.config else None
     for r in runs:
+        if not r.summary:  # no summary.json, or one that cannot be read: which runs it is unknown, so it is listed
+            keep.append(r)
+            continue
         if names is not None and r.dataset not in names:
             continue
         if args.mla is not None and r.mla is not None and not any(abs(r.mla - v) < 1e-9 for v in args.mla):
@@ -128,7 +131,7 @@ def _mmd(args, out: Path) -> str:
 def _from_runs(args, out: Path) -> str:
     metric = R.Metric(args.metric.replace("last-k", "last_k"), args.k)
     runs, missing = R.load_runs(args.paths, metric)
-    gaps = R.sweep_gaps(args.paths, [r.path for r in runs])
+    gaps = R.sweep_gaps(args.paths, [r.path for r in runs if r.status != R.NOT_SEARCHED])
     runs, filtered = _filter(runs, args)
     print(inventory.report(runs, missing, metric, gaps))
     if filtered:

@@ -28,6 +28,7 @@ from plas.train.run_dir import (
 
 # The dataset-name suffixes of data this project makes itself (plas-collect: -local; quickstart: -small).
 LOCAL_SUFFIXES = ("-local", "-small")
+NOT_SEARCHED = "not searched"  # the status of a link or folder the search did not enter (walk_runs)
 # The settings Figures 6 and 7 sweep: runs equal in everything else form one line of those figures (a family).
 SWEPT = ("policy.max_latent_action", "perturbation.epsilon")
 
@@ -292,7 +293,7 @@ def load_runs(paths: list[str | Path], metric: Metric) -> tuple[list[RunRecord],
     dirs, missing = find_run_dirs(paths, skipped)
     runs = [load_run(d, metric) for d in dirs]
     mark_duplicates(runs)
-    return runs + [RunRecord(p, "not searched", reason=why) for p, why in skipped], missing
+    return runs + [RunRecord(p, NOT_SEARCHED, reason=why) for p, why in skipped], missing
 
 
 BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"

@@ -346,6 +346,21 @@ def test_a_tree_of_broken_runs_only_exits_2_with_one_line(trees, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_filter_never_hides_a_run_whose_summary_cannot_be_read(trees, tmp_path):
+    """--dataset keeps the runs of one dataset; one whose summary.json cannot be read may be of any, so it is
+    listed whatever the filter (the copies with a readable summary.json are of other datasets: not considered)."""
+    _, broken, where = trees
+    code, printed, _ = _call(analysis_main, ["tables", str(broken), str(broken / "a_file"), "--out",
+                                             str(tmp_path / "out"), "--dataset", "hopper-medium-small-local"])
+    assert code == 0
+    lines = _left_out(printed)
+    unread = {case: (path, why) for case, (path, why) in where.items() if case not in CONFIG and case not in OVERRIDES
+              and (case not in CASES or CASES[case][2] == "unreadable")}
+    assert all(why in _line_of(lines, path) for path, why in unread.values()) and len(lines) == len(unread)
+    runs = pd.read_csv(tmp_path / "out" / "runs.csv")
+    assert runs.included.sum() == 6 and set(runs[runs.included].dataset) == {"hopper-medium-small-local"}
+
+
 def test_sweep_summary_lists_every_broken_job_and_pools_only_the_good_ones(trees, results):
     clean, broken, where = trees
     code, printed, err, _ = results["summary", "broken"]
