@@ -102,5 +102,6 @@ def postgres_url(postgres_server) -> str:
 
 @pytest.fixture
 def postgres_with_password(postgres_server) -> str:
-    """A fresh database whose user must give PASSWORD; the URL (postgresql+psycopg2://) holds none."""
-    return postgres_server.database("plas", "+psycopg2")
+    """A fresh database whose user must give PASSWORD; the plain URL (postgresql://: psycopg 3) holds none.
+    (The slow two-worker test uses postgresql+psycopg2://, so both drivers meet a real server.)"""
+    return postgres_server.database("plas")

@@ -1,6 +1,6 @@
 """Several Optuna workers on one study, against a real PostgreSQL server (the session's, tests/postgres_helpers.py;
-the plain postgresql:// URL the docs show) and, marked slow, on one SQLite file: shared trials, a failing trial,
-resume."""
+through postgresql+psycopg2://, while the password test in tests/test_security.py uses the plain postgresql:// URL
+the docs show) and on one SQLite file: shared trials, a failing trial, resume. Both slow (minutes here)."""
 
 from __future__ import annotations
 
@@ -61,8 +61,9 @@ def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> Non
             assert t.value is not None and len(t.intermediate_values) == 2
 
 
+@pytest.mark.slow  # (1-4 min here) tests/test_security.py's password search keeps a real PostgreSQL search in the default run
 def test_two_workers_on_one_postgresql_study_with_a_failing_trial_and_resume(tmp_path, plas_env, postgres_url):
-    assert postgres_url.startswith("postgresql://")  # no driver named: SQLAlchemy 2.1 loads psycopg (3)
+    postgres_url = postgres_url.replace("postgresql://", "postgresql+psycopg2://")  # the older driver, named
     two_workers_then_resume(tmp_path, plas_env, postgres_url)
 
 
