@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import signal
 import subprocess
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -178,6 +179,32 @@ def test_a_job_that_comes_back_interrupted_is_run_again_up_to_max_retries(tmp_pa
     search(root, Launcher({0: "return", 1: "return"}), n_trials=1, max_retries=1)
     assert [(t.state, ERROR_ATTR in t.user_attrs) for t in load(root).trials] == [(TrialState.FAIL, False),
                                                                                  (TrialState.FAIL, True)]
+
+
+def damage_db(root: Path, how: str) -> None:
+    root.mkdir(parents=True)
+    db = root / "optuna.db"
+    if how == "garbage":
+        db.write_bytes(bytes(range(256)) * 20)
+    elif how == "directory":
+        db.mkdir()
+    else:  # a real study, cut in half
+        search(tmp := root.parent / "whole", n_trials=1)
+        whole = (tmp / "optuna.db").read_bytes()
+        db.write_bytes(whole[:len(whole) // 2])
+
+
+@pytest.mark.parametrize("how", ["garbage", "directory", "truncated"])
+def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_once(tmp_path, how, fast_identity):
+    root = tmp_path / "search"
+    damage_db(root, how)
+    start = time.monotonic()
+    with pytest.raises(SearchError) as e:
+        search(root, n_trials=1)
+    assert time.monotonic() - start < 5  # (no retries: the file stays what it is)
+    line = str(e.value)
+    assert line.startswith(f"setting 'hydra.sweeper.storage' (sqlite:///{root / 'optuna.db'}): cannot use the "
+                           "study's database: ") and "\n" not in line, line
 
 
 # ---- pruner warm-up -------------------------------------------------------------------------------------

@@ -232,13 +232,27 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
                                               grace_period=grace_period, heartbeat_stale_trial_callback=retry)
         except ImportError as e:
             raise missing_driver(shown, e) from None
-        except sqlalchemy.exc.DBAPIError:
+        except sqlalchemy.exc.DBAPIError as e:
             # Workers starting together on a fresh database race to create Optuna's tables (PostgreSQL:
-            # duplicate type "studydirection"); the loser finds them made on its next try.
-            if attempt == 5:
-                raise
+            # duplicate type "studydirection"); the loser finds them made on its next try. An SQLite file that
+            # is not a database, or cannot be opened, stays so: no retry.
+            if attempt == 5 or (url.startswith("sqlite") and not _transient(e)):
+                raise storage_error(shown, e) from None
             time.sleep(0.5 + random.random())
     raise AssertionError("unreachable")
+
+
+def _transient(e: sqlalchemy.exc.DBAPIError) -> bool:
+    text = str(e.orig).lower()
+    return "locked" in text or "already exists" in text
+
+
+def storage_error(url: str, e: sqlalchemy.exc.SQLAlchemyError) -> SearchError:
+    """The one line for a study database that cannot be used: garbage or truncated, a directory, unreadable, a
+    server that does not answer."""
+    why = str(getattr(e, "orig", None) or e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): cannot use the study's database: "
+                       f"{mask_secrets(why)}")
 
 
 def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
@@ -373,8 +387,11 @@ class Search:
             os.environ[PASSWORD_ENV] = self.password
         self.storage = make_storage(self.url, s.heartbeat_interval, s.grace_period, s.max_retries)
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
-        study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
-                                    pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        try:
+            study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
+                                        pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        except sqlalchemy.exc.SQLAlchemyError as e:  # (a truncated SQLite file opens, then fails here)
+            raise storage_error(self.shown, e) from None
         check_study_identity(study, self.identity, str(s.study_name), self.shown)
         self._check_same_space(study)
         self._record_sweep_dir()
