@@ -21,6 +21,7 @@ from omegaconf import OmegaConf
 from optuna.trial import TrialState
 
 from hydra_plugins.plas_optuna_sweeper.optuna_sweeper import WARMUP_EVALS
+from plas.cli.sweep import main as sweep_command
 from plas.config import compose
 from plas.sweeps.search import (
     DIR_ATTR,
@@ -290,3 +291,20 @@ def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path
     assert "resum" in (run_dir / "console.log").read_text().lower()
     assert not (sweep / "trial-0001").exists()
     assert [(r["dir"], r["state"]) for r in trials_csv(sweep)] == [("trial-0000", "FAIL"), ("trial-0000", "COMPLETE")]
+
+
+# ---- plas-sweep with odd arguments ------------------------------------------------------------------------
+@pytest.mark.parametrize("argv, line", [
+    (["list", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
+    (["list", "figure6", "nokey=1"], "plas-sweep: error: unknown setting 'nokey'"),
+    (["list", "figure6", "dataset=nope"], "plas-sweep: error: unknown dataset 'nope'"),
+    (["batched", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
+    (["batched", "figure6", "dataset=="], "plas-sweep: error: cannot parse override 'dataset=='"),
+    (["cost", "figure6", "seed=x=y"], "plas-sweep: error: cannot parse override 'seed=x=y'"),
+], ids=["unknown-sweep", "unknown-key", "unknown-option", "batched-unknown-sweep", "bad-syntax", "cost-bad-syntax"])
+def test_plas_sweep_refuses_an_unknown_sweep_key_or_option_in_one_line_before_printing(argv, line, capsys):
+    with pytest.raises(SystemExit) as e:
+        sweep_command(argv)
+    out, err = capsys.readouterr()
+    assert e.value.code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith(line), err

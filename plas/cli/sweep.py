@@ -10,8 +10,11 @@ from pathlib import Path
 
 import pandas as pd
 import torch
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
 
 from plas.cli import fail
+from plas.config import SettingError, check_overrides, composition_error
 from plas.sweeps.batched import batched_commands
 from plas.sweeps.cost import compute_cost
 from plas.sweeps.grid import expand_sweep, resolve_jobs, sweep_tree
@@ -57,8 +60,21 @@ def main(argv: list[str] | None = None) -> int:
     sm.add_argument("--score", default="final_normalized_score",
                     choices=["final_normalized_score", "last_k_normalized_score", "final_return"])
     a = ap.parse_args(argv)
+    if a.cmd == "summary":
+        return _summary(a)
+    try:
+        check_overrides(a.overrides)  # (as `plas -m` checks them: a malformed or unknown one named)
+        return _from_sweep_file(a)
+    except SettingError as e:
+        fail("plas-sweep", str(e))
+    except (HydraException, OmegaConfBaseException) as e:  # an unknown sweep, key or group option; bad syntax
+        fail("plas-sweep", composition_error(e))
+
+
+def _from_sweep_file(a: argparse.Namespace) -> int:
     if a.cmd == "list":
         jobs = expand_sweep(a.name, a.overrides)
+        tree = sweep_tree(a.name, a.overrides)  # (composed before anything is printed: a bad override fails here)
         if a.resolve:
             for i, r in enumerate(resolve_jobs(a.name, jobs)):
                 print(f"#{i:<4d} {' '.join(r['overrides'])}  ->  max_latent_action={r['max_latent_action']} "
@@ -66,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for i, job in enumerate(jobs):
                 print(f"#{i:<4d} {' '.join(job)}")
-        print(f"{len(jobs)} jobs in {sweep_tree(a.name, a.overrides)} (nothing was run; the exact list with run "
+        print(f"{len(jobs)} jobs in {tree} (nothing was run; the exact list with run "
               f"directories: plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
         return 0
     if a.cmd == "cost":
@@ -87,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"# {len(commands)} processes, {members} runs (run them one after another on a GPU, e.g. "
               f"plas-sweep batched {a.name} | sh; plas-sweep summary on the --out directory collects them)")
         return 0
+    raise AssertionError(a.cmd)
+
+
+def _summary(a: argparse.Namespace) -> int:
     sweep_dir = Path(a.sweep_dir)
     if not sweep_dir.is_dir():
         fail("plas-sweep", f"no directory {sweep_dir}")
