@@ -6,6 +6,7 @@ to an uninterrupted one. The training loop's side of it is tested in-process bel
 import os
 import signal
 import sys
+import time
 
 import pytest
 import torch
@@ -231,3 +232,16 @@ def test_the_first_row_a_phase_logs_replaces_what_an_interrupted_attempt_logged_
     assert [(r["phase"], r["step"]) for r in log_rows(tmp_path)] == [
         ("cvae", 10), ("cvae", 20), ("cvae", 30), ("policy", 10), ("policy", 20), ("policy", 30)]
     assert log_rows(tmp_path)[-2]["loss"] == 1.0
+
+
+def test_ctrl_c_while_the_command_still_imports_is_one_line_and_leaves_nothing(tmp_path, tmp_path_factory, plas_env):
+    # torch, Hydra and Gymnasium take seconds to import, before any handler of the command is installed
+    run_dir = tmp_path / "run"
+    job = Job([*STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={run_dir}"],
+              fault_env(plas_env), tmp_path / "out")
+    time.sleep(0.5)
+    job.proc.send_signal(signal.SIGINT)
+    assert job.wait() in (-signal.SIGINT, 130)  # (130 where the signal came after the command's handler)
+    assert_no_traceback(job)
+    assert last_line(job).startswith("plas: interrupted by SIGINT"), job.stderr[-2000:]
+    assert not run_dir.exists()
