@@ -4,6 +4,7 @@ so that none of an earlier invocation is left beside them."""
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import shutil
@@ -160,6 +161,11 @@ class Outputs:
         self.dir: Path | None = None
 
     def __enter__(self) -> Outputs:
+        for place in (self.out, *self.out.parents):  # found before the work, not when publishing it
+            if place.exists():
+                if not place.is_dir():
+                    raise NotADirectoryError(errno.ENOTDIR, f"'{place}' is a file, not a folder", str(place))
+                break
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.dir = Path(tempfile.mkdtemp(prefix=f".{self.out.name}-new-", dir=self.out.parent))
         return self

@@ -111,6 +111,18 @@ def test_bad_options_are_one_line_errors(tiny, tmp_path, capsys):
         main(["mmd", "--sigmas", "a,b"])
 
 
+def test_an_output_folder_that_is_a_file_or_under_one_is_one_line_before_any_work(tiny, tmp_path, capsys,
+                                                                                 monkeypatch):
+    (tmp_path / "afile").write_text("mine")
+    monkeypatch.setattr("analysis.__main__._from_runs", lambda *a: pytest.fail("the work ran"))
+    for out in (tmp_path / "afile", tmp_path / "afile" / "sub"):
+        assert main(["tables", str(tiny), "--out", str(out)]) == 2
+        assert capsys.readouterr().err == (f"analysis tables: error: cannot write to '{out}': "
+                                           f"'{tmp_path / 'afile'}' is a file, not a folder\n")
+    assert (tmp_path / "afile").read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "afile", "multirun"]
+
+
 def test_nothing_usable_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     for command in ("tables", "sensitivity", "ablation", "curves", "aggregate"):
