@@ -197,6 +197,21 @@ def test_an_env_with_other_spaces_is_refused_in_one_line(run_dir, capsys):
     assert code == 2 and err.startswith("plas-eval: error: --export writes files and evaluates nothing")
 
 
+def test_a_json_or_export_file_that_cannot_be_written_is_one_line_before_any_evaluation(run_dir, tmp_path, capsys,
+                                                                                       monkeypatch):
+    (tmp_path / "afile").write_text("mine")
+    (tmp_path / "folder").mkdir()
+    monkeypatch.setattr("plas.cli.eval.evaluate", lambda *a: pytest.fail("it evaluated"))
+    for option, name, why in [("--json", tmp_path / "afile" / "eval.json", f"'{tmp_path / 'afile'}' is a file, "
+                                                                            "not a folder"),
+                              ("--json", tmp_path / "folder", "it is a folder"),
+                              ("--export", tmp_path / "afile" / "p.ts", f"'{tmp_path / 'afile'}' is a file, "
+                                                                        "not a folder")]:
+        code, out, err = eval_main(capsys, run_dir, option, name)
+        assert (code, out, err) == (2, "", f"plas-eval: error: cannot write {name}: {why}\n")
+    assert (tmp_path / "afile").read_text() == "mine"
+
+
 class Marker:
     """Unpickling this would create a folder: a policy file must never run what it holds."""
 

@@ -25,7 +25,7 @@ from gymnasium.wrappers import RecordVideo
 from plas.cli import fail
 from plas.envs.evaluator import EVAL_SEED_OFFSET, Evaluator, env_dims, make_env
 from plas.policy import Policy, PolicyFileError, load_policy, observation_layout
-from plas.utils import resolve_device
+from plas.utils import atomic_write_bytes, resolve_device
 
 PROG = "plas-eval"
 DEFAULT_EPISODES = 10  # for a policy whose run did not evaluate
@@ -146,7 +146,10 @@ def export(policy: Policy, files: list[str]) -> None:
             session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
             got, kind = session.run(None, {"obs": obs})[0], "ONNX"
         else:
-            policy.export_torchscript(path)
+            try:
+                policy.export_torchscript(path)
+            except OSError as e:  # (a full disk, a read-only folder)
+                fail(PROG, f"cannot write {path}: {e.strerror or e}")
             module = torch.jit.load(str(path), map_location=policy.device)
             got, kind = module(torch.as_tensor(obs, device=policy.device)).detach().cpu().numpy(), "TorchScript"
         print(f"[{PROG}] wrote {path} ({kind}: obs batch (n, {policy.obs_dim}) -> actions (n, "
@@ -169,6 +172,8 @@ def main(argv: list[str] | None = None) -> None:
     except (PolicyFileError, ValueError, RuntimeError) as e:
         fail(PROG, str(e))
     info = policy.info
+    for name in [*(args.export or []), *([args.json] if args.json else [])]:
+        check_writable(name)
     if args.export:
         if args.video or args.json or args.episodes is not None:
             fail(PROG, "--export writes files and evaluates nothing: run plas-eval again without it to evaluate")
@@ -199,8 +204,23 @@ def main(argv: list[str] | None = None) -> None:
     }
     print_report(report, same_env and episodes == info.get("eval_episodes") and seed == info.get("seed"))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+        try:
+            atomic_write_bytes(Path(args.json), lambda f: f.write((json.dumps(report, indent=2) + "\n").encode()))
+        except OSError as e:
+            fail(PROG, f"cannot write {args.json}: {e.strerror or e}")
+
+
+def check_writable(name: str) -> None:
+    """A file to write (--json, --export) that is a folder or lies under a file is refused before the evaluation,
+    not after it."""
+    path = Path(name)
+    if path.is_dir():
+        fail(PROG, f"cannot write {path}: it is a folder")
+    for place in path.parents:
+        if place.exists():
+            if not place.is_dir():
+                fail(PROG, f"cannot write {path}: '{place}' is a file, not a folder")
+            return
 
 
 def print_report(report: dict, as_the_run: bool) -> None:
