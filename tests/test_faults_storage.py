@@ -81,6 +81,19 @@ def test_a_file_size_limit_while_caching_the_cvae_leaves_no_partial_file_and_the
     assert_same_run(run_dir, reference / "run")
 
 
+def test_a_file_size_limit_while_hydra_writes_the_run_record_is_one_line_naming_the_run_and_leaves_nothing(
+        tmp_path, tmp_path_factory, plas_env):
+    """Hydra writes .hydra/config.yaml (1.3 kB) through an open file: the EFBIG names no file."""
+    run_dir = tmp_path / "outputs" / "runs" / "run"
+    job = run([*STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={run_dir}"],
+              fault_env(plas_env), tmp_path / "out",
+              preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000)))
+    assert job.proc.returncode == 2
+    assert_no_traceback(job)
+    assert error_line(job) == f"plas: error: cannot write the run directory (hydra.run.dir): {run_dir}: File too large"
+    assert not (tmp_path / "outputs").exists()  # not the half-written record, nor the folders made for it
+
+
 @pytest.fixture
 def read_only_place(tmp_path):
     """(folder, make_read_only(bool)): a tmpfs remounted read-only as root; a folder chmod-ed otherwise."""

@@ -4,6 +4,7 @@ directory it cannot make) in the commands' one-line form: `PROG: error: ...`, ex
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -27,6 +28,7 @@ class _Composing:
     def __init__(self) -> None:
         self.active, self.saved = False, None
         self.made_from: Path | None = None  # the topmost folder of hydra.run.dir that did not exist at the start
+        self.run_dir: Path | None = None  # hydra.run.dir, where it did not exist at the start (this command makes it)
 
     def __enter__(self) -> _Composing:
         self.active, self.saved = True, os.environ.get(self.VAR)
@@ -74,6 +76,7 @@ class ComposingDone(Callback):
             folder = Path(str(config.hydra.run.dir)).absolute()
         except OmegaConfBaseException:
             return  # (Hydra reports the interpolation error itself, in one line)
+        COMPOSING.run_dir = None if folder.exists() else folder
         while not folder.parent.exists():
             folder = folder.parent
         COMPOSING.made_from = None if folder.exists() else folder
@@ -84,6 +87,14 @@ class ComposingDone(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         COMPOSING.done()
 
+
+
+def _discard_run_dir() -> None:
+    """The run directory this command made and could not write its .hydra/ record into (a full disk, a file size
+    limit) is removed, with the folders above it that it made: nothing half-written is left."""
+    if COMPOSING.run_dir is not None and COMPOSING.run_dir.is_dir():
+        shutil.rmtree(COMPOSING.run_dir, ignore_errors=True)
+        remove_made_folders(COMPOSING.run_dir)
 
 
 def run_app(prog: str, app: Callable[[], object], settings: Sequence[str] | None = None, listed_in: str = "") -> None:
@@ -98,5 +109,8 @@ def run_app(prog: str, app: Callable[[], object], settings: Sequence[str] | None
                 raise
             if isinstance(e, OSError) and not isinstance(e, HydraException):  # (a missing config is both)
                 # making the run directory or writing its .hydra/ record
-                fail(prog, f"cannot write the run directory (hydra.run.dir): {e.filename}: {e.strerror}")
+                # (Hydra writes .hydra/*.yaml through open files: such an error names no file)
+                where = e.filename or COMPOSING.run_dir or "?"
+                _discard_run_dir()
+                fail(prog, f"cannot write the run directory (hydra.run.dir): {where}: {e.strerror or e}")
             fail(prog, composition_error(e, settings, listed_in))
