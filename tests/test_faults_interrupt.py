@@ -4,12 +4,15 @@ command it prints resumes the run), no traceback, each (phase, step) of the log 
 to an uninterrupted one. The training loop's side of it is tested in-process below."""
 
 import os
+import pty
 import signal
+import subprocess
 import sys
 import time
 
 import pytest
 import torch
+from conftest import PLAS
 from fault_helpers import (
     STEPS,
     Job,
@@ -245,3 +248,43 @@ def test_ctrl_c_while_the_command_still_imports_is_one_line_and_leaves_nothing(t
     assert_no_traceback(job)
     assert last_line(job).startswith("plas: interrupted by SIGINT"), job.stderr[-2000:]
     assert not run_dir.exists()
+
+
+@pytest.mark.slow  # a signal and a resume; SIGHUP's handler is checked in the default run just below
+def test_sighup_from_a_closed_terminal_stops_the_run_checkpointed_and_the_same_command_resumes_exactly(
+        tmp_path, tmp_path_factory, plas_env):
+    data, reference, env = fault_data(tmp_path_factory), reference_run(tmp_path_factory), fault_env(plas_env)
+    run_dir = tmp_path / "run"
+    args = [*STEPS, f"dataset.path={data}", f"hydra.run.dir={run_dir}"]
+    terminal, child = pty.openpty()
+    proc = subprocess.Popen([*PLAS, *args], env=env, stdout=child, stderr=child,
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL))  # (not nohup's)
+    os.close(child)
+    while not any(r["phase"] == "policy" and r["step"] >= 50 for r in log_rows(run_dir, strict=False)):
+        assert proc.poll() is None
+        time.sleep(0.01)
+    os.close(terminal)  # the terminal is gone: the last line cannot be written, the exit code says it
+    proc.send_signal(signal.SIGHUP)
+    assert proc.wait(timeout=120) == 128 + signal.SIGHUP
+    s = summary(run_dir)
+    assert s["status"] == "interrupted" and s["error"].startswith("interrupted by SIGHUP after policy step ")
+    assert torch.load(run_dir / "checkpoints" / "policy.pt", weights_only=False)["step"] == s["policy_steps_done"]
+    job = run(args, env, tmp_path / "2")
+    assert job.proc.returncode == 0, job.stderr[-3000:]
+    assert_same_run(run_dir, reference / "run")
+
+
+def test_sighup_is_handled_like_sigterm_unless_ignored_as_under_nohup():
+    before = signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    try:
+        with interrupt.handling():
+            with pytest.raises(Interrupted) as e:
+                os.kill(os.getpid(), signal.SIGHUP)
+                for _ in range(1000):
+                    pass
+        assert e.value.exit_code == 129 and e.value.where() == "interrupted by SIGHUP"
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)  # nohup
+        with interrupt.handling():
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, before)

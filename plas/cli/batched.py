@@ -57,8 +57,7 @@ def main(argv: list[str] | None = None) -> None:
         fail("plas-batched", str(e))
     except Interrupted as e:  # the members not completed are trained again by the same command
         command = ["plas-batched", *(sys.argv[1:] if argv is None else argv)]
-        print(interrupt.resume_line("plas-batched", command, e), file=sys.stderr, flush=True)
-        sys.exit(e.exit_code)
+        interrupt.say_and_exit(interrupt.resume_line("plas-batched", command, e), e)
     except OSError as e:  # a full disk, a read-only directory, a CVAE lock held too long
         if (line := storage_problem(e)) is None:
             raise

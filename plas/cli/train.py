@@ -157,8 +157,7 @@ def main() -> None:
             run_app("plas", app)
         except Interrupted as e:
             command = (["python", "-m", "plas"] if sys.argv[0].endswith("__main__.py") else ["plas"]) + sys.argv[1:]
-            print(interrupt.resume_line("plas", command, e, e.dir_key), file=sys.stderr, flush=True)
-            sys.exit(e.exit_code)
+            interrupt.say_and_exit(interrupt.resume_line("plas", command, e, e.dir_key), e)
 
 
 if __name__ == "__main__":

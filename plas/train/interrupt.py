@@ -1,6 +1,6 @@
-"""Ctrl-C (SIGINT) and SIGTERM: a run stops at the end of the training step it is in, checkpoints that step,
+"""Ctrl-C (SIGINT), SIGTERM and SIGHUP: a run stops at the end of the training step it is in, checkpoints that step,
 ends with status `interrupted`, and the command says how to resume and exits with 128 + the signal's number
-(130, 143).
+(130, 143, 129).
 
 The console scripts install the handler (`handling()`). Inside the training loop (`deferred()`) a first signal
 only asks to stop: the loop finishes the step (its update, log row, evaluation), saves it and raises
@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import shlex
 import signal
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# SIGHUP (the terminal closed, an ssh session dropped) stops a run as SIGTERM does, checkpointed, instead of
+# killing it mid-step with its status left `running`; under nohup (SIGHUP ignored) it stays ignored.
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -81,7 +84,8 @@ def handling() -> Iterator[None]:
     global _state
     _state = _State()
     try:
-        previous = {s: signal.signal(s, _handler) for s in SIGNALS}
+        previous = {s: signal.signal(s, _handler) for s in SIGNALS
+                    if not (s == signal.SIGHUP and signal.getsignal(s) == signal.SIG_IGN)}
     except ValueError:  # not the main thread: leave the signals alone
         yield
         return
@@ -125,3 +129,13 @@ def resume_line(name: str, command: list[str], e: Interrupted, dir_key: str | No
         args.append(f"{dir_key}={Path(e.run_dir).resolve()}")
     note = f"; {e.note}" if e.note else ""
     return f"{name}: {e.where()}{note}; to resume, run the same command: {shlex.join(args)}"
+
+
+def say_and_exit(line: str, e: Interrupted) -> None:
+    """The command's last line, then exit 128 + the signal's number; a terminal that closed (SIGHUP) takes no
+    line, which changes nothing of the exit."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except OSError:
+        pass
+    sys.exit(e.exit_code)
