@@ -166,6 +166,25 @@ def test_summary_command(tree, capsys):
     assert "no column 'nonsense'" in capsys.readouterr().err
 
 
+def test_a_summary_table_that_cannot_be_written_is_one_line_and_leaves_no_temporary_file(tree, capsys):
+    (tree / "summary.csv").unlink(missing_ok=True)
+    (tree / "summary.csv").mkdir()  # a folder where the table goes
+    with pytest.raises(SystemExit) as e:
+        main(["summary", str(tree)])
+    assert e.value.code == 2
+    assert capsys.readouterr().err == (f"plas-sweep: error: cannot write the summary table: {tree / 'summary.csv'}: "
+                                       "Is a directory\n")
+    assert not list(tree.glob(".summary.*.tmp")) and not list(tree.glob("*.tmp"))
+    (tree / "summary.csv").rmdir()
+
+
+@pytest.mark.parametrize("option", ["--steps", "--repeats", "--threads"])
+def test_cost_refuses_a_count_below_one_in_one_line(option, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["cost", "figure6", "dataset=hopper-medium", "seed=0", option, "0"])
+    assert e.value.code == 2 and capsys.readouterr().err == f"plas-sweep: error: setting '{option}' must be >= 1\n"
+
+
 @pytest.mark.slow
 def test_compute_cost_counts_cvae_trainings_of_a_narrowed_figure6():
     c = compute_cost("figure6", ["dataset=hopper-medium,hopper-medium-replay", "seed=0"], steps=3, repeats=1)

@@ -86,6 +86,8 @@ def _from_sweep_file(a: argparse.Namespace) -> int:
               f"directories: plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
         return 0
     if a.cmd == "cost":
+        if bad := [f"--{k}" for k in ("steps", "repeats", "threads") if getattr(a, k) < 1]:
+            fail("plas-sweep", f"setting '{bad[0]}' must be >= 1")
         torch.set_num_threads(a.threads)
         c = compute_cost(a.name, a.overrides, a.steps, a.repeats)
         for k, v in c["rates_steps_per_s"].items():
@@ -113,7 +115,10 @@ def _summary(a: argparse.Namespace) -> int:
     by = [c for c in a.by.split(",") if c]
     if unknown := [c for c in by if c not in TABLE_COLUMNS]:
         fail("plas-sweep", f"--by: no column {unknown[0]!r} in the summary table ({', '.join(TABLE_COLUMNS)})")
-    write_table(sweep_dir)
+    try:
+        write_table(sweep_dir)
+    except OSError as e:  # a read-only sweep, a full disk, a folder where summary.csv goes
+        fail("plas-sweep", f"cannot write the summary table: {e.filename2 or e.filename}: {e.strerror or e}")
     df = pd.DataFrame(sweep_rows(sweep_dir), columns=list(TABLE_COLUMNS))
     print("\n".join(overview(df)))
     with pd.option_context("display.width", 200, "display.max_columns", None):

@@ -20,7 +20,7 @@ from plas.train.run_dir import (
     shared_settings_digest,
     walk_runs,
 )
-from plas.utils import file_lock
+from plas.utils import atomic_write_bytes, file_lock
 
 TABLE_COLUMNS = ("job", "overrides", "dataset", "seed", "max_latent_action", "epsilon", "policy_steps", "status",
                  "final_normalized_score", "last_k_normalized_score", "final_return", "settings_digest",
@@ -102,11 +102,10 @@ def write_table(sweep_dir: Path) -> Path:
     sweep_dir = Path(sweep_dir)
     with file_lock(sweep_dir / ".summary.lock"):
         df = pd.DataFrame(sweep_rows(sweep_dir), columns=list(TABLE_COLUMNS))
-        df.to_csv(sweep_dir / "summary.csv.tmp", index=False)
-        (sweep_dir / "summary.csv.tmp").replace(sweep_dir / "summary.csv")
+        # (atomic: a failed write, say a folder where summary.csv goes or a full disk, leaves no temporary file)
+        atomic_write_bytes(sweep_dir / "summary.csv", lambda f: f.write(df.to_csv(index=False).encode()))
         text = f"# {sweep_dir}\n\n" + "\n\n".join(overview(df)) + "\n\n" + _markdown(df.drop(columns=["error"])) + "\n"
-        (sweep_dir / "summary.md.tmp").write_text(text)
-        (sweep_dir / "summary.md.tmp").replace(sweep_dir / "summary.md")
+        atomic_write_bytes(sweep_dir / "summary.md", lambda f: f.write(text.encode()))
     return sweep_dir / "summary.csv"
 
 
