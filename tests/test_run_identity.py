@@ -2,6 +2,7 @@
 baseline that every run records in summary.json."""
 
 import json
+import os
 import subprocess
 
 import numpy as np
@@ -12,6 +13,7 @@ from conftest import PLAS, REPO, write_d4rl_file
 from plas.algo.networks import CVAE, DecoderPolicy
 from plas.config import compose, settings_digest
 from plas.files import read_json
+from plas.train import provenance
 from plas.train.run_dir import configuration
 
 
@@ -95,3 +97,20 @@ def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, 
     out3, s3 = run("c", "policy.max_latent_action=0.5")
     assert s3["cvae_reused"] is True and s3["settings_digest"] != s["settings_digest"]
     assert s3["decoder_baseline"] == {**base, "reused": True} and "cached with the CVAE" in out3
+
+
+def test_the_git_provenance_never_writes_the_checkouts_index(tmp_path, monkeypatch):
+    """`git status` refreshes a stale index (writing .git/index.lock, which a run killed or out of disk
+    meanwhile leaves behind, blocking the user's git): the provenance asks without the optional locks."""
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "a.txt").write_text("a")
+    git("add", "a.txt")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "a")
+    os.utime(tmp_path / "a.txt", (1, 1))  # its stat data no longer match the index: a refresh would rewrite it
+    index = (tmp_path / ".git" / "index").read_bytes()
+    monkeypatch.setattr(provenance, "SOURCE_DIR", tmp_path)
+    assert provenance._git("status", "--porcelain", "--untracked-files=no") == ""
+    assert (tmp_path / ".git" / "index").read_bytes() == index

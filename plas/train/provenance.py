@@ -27,7 +27,10 @@ def now() -> str:
 
 def _git(*args: str) -> str | None:
     try:
-        out = subprocess.run(["git", "-C", str(SOURCE_DIR), *args], capture_output=True, text=True, timeout=10)
+        # --no-optional-locks: `git status` would otherwise refresh the checkout's index, writing .git/index.lock,
+        # which a run killed (or out of disk) meanwhile leaves behind, blocking the user's next git command
+        out = subprocess.run(["git", "--no-optional-locks", "-C", str(SOURCE_DIR), *args], capture_output=True,
+                             text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() if out.returncode == 0 else None
