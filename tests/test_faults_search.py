@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -206,6 +207,25 @@ def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_on
     line = str(e.value)
     assert line.startswith(f"setting 'hydra.sweeper.storage' (sqlite:///{root / 'optuna.db'}): cannot use the "
                            "study's database: ") and "\n" not in line, line
+
+
+@pytest.mark.parametrize("sweep", ["interval(3, 1)", "choice()", "range(3, 1)", "tag(log, interval(0, 1))"])
+def test_a_search_parameter_that_holds_no_value_is_one_line_naming_it(tmp_path, sweep, fast_identity):
+    with pytest.raises(SearchError) as e:
+        search(tmp_path / "search", params={MLA: sweep})
+    assert str(e.value).startswith(f"search parameter '{MLA}': '{MLA}={sweep}' holds no value to search ("), e.value
+    assert not (tmp_path / "search").exists()
+
+
+@pytest.mark.slow  # about 12 s: six tries of one second each
+def test_a_postgresql_server_that_never_answers_is_one_line_after_the_connect_timeout(monkeypatch):
+    monkeypatch.setattr("plas.sweeps.search.CONNECT_TIMEOUT", 1)
+    with socket.create_server(("127.0.0.1", 0)) as server:  # accepts connections, never says a word
+        port = server.getsockname()[1]
+        start = time.monotonic()
+        with pytest.raises(SearchError, match="cannot use the study's database: .*timeout"):
+            make_storage(f"postgresql://plas@127.0.0.1:{port}/optuna")
+    assert time.monotonic() - start < 30
 
 
 # ---- pruner warm-up -------------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ import sqlalchemy.exc
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
 from hydra.core.utils import JobStatus
+from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
@@ -87,12 +88,28 @@ DRIVER_PACKAGES = {"psycopg": "psycopg[binary]", "psycopg2": "psycopg2-binary", 
                    "mysqldb": "mysqlclient", "pymysql": "PyMySQL", "mysqlconnector": "mysql-connector-python"}
 
 
+CONNECT_TIMEOUT = 10  # seconds a PostgreSQL server gets to answer each of make_storage's 6 tries
+
+
 class SearchError(ValueError):
     """A bad search setting, reported before any trial starts."""
 
 
 # ---- search space ------------------------------------------------------------------------------------
 def _distribution(key: str, override) -> BaseDistribution:
+    """The Optuna distribution of a sweep; one that holds no value (`choice()`, `range(3, 1)`, `interval(3, 1)`,
+    a log scale from 0) is a SearchError naming the parameter."""
+    try:
+        return _sweep_distribution(key, override)
+    except (ValueError, HydraException) as e:
+        if isinstance(e, SearchError):
+            raise
+        why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise SearchError(f"search parameter '{key}': {override.input_line!r} holds no value to search ({why})") \
+            from None
+
+
+def _sweep_distribution(key: str, override) -> BaseDistribution:
     value = override._value  # the parsed sweep (ChoiceSweep / RangeSweep / IntervalSweep)
     if isinstance(value, (ChoiceSweep, RangeSweep)):
         return CategoricalDistribution(list(override.sweep_iterator()))
@@ -112,7 +129,12 @@ def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str
     parser = OverridesParser.create()
     merged: dict[str, str] = {}
     for line in [f"{k}={v}" for k, v in (params or {}).items()] + list(arguments):
-        merged[parser.parse_override(line).get_key_element()] = line
+        try:
+            merged[parser.parse_override(line).get_key_element()] = line
+        except HydraException as e:  # e.g. choice(): Hydra refuses an empty choice while parsing it
+            why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise SearchError(f"search parameter '{line.partition('=')[0]}': {line!r} holds no value to search "
+                              f"({why})") from None
     space, fixed = {}, []
     for key, line in merged.items():
         override = parser.parse_override(line)
@@ -223,6 +245,8 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
     """The study's storage; a driver that is not installed is a SearchError naming the pip package."""
     shown, url = url, connection_url(url)
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
+    if url.startswith("postgresql"):  # a host that does not answer: refused after the retries below, not hours
+        engine_kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT}
     retry = None
     if heartbeat_interval and max_retries:
         retry = RETRY(max_retry=max_retries, inherit_intermediate_values=True)
