@@ -317,8 +317,10 @@ def test_console_script_bad_env_is_one_line(tmp_path):
 
 
 @pytest.mark.slow
-def test_killed_collection_leaves_no_file_and_resumes(tmp_path):
-    """SIGKILL (no chance to clean up) in the middle of SAC training, then the same command again."""
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_killed_collection_leaves_no_file_and_resumes(tmp_path, sig):
+    """SIGKILL (no chance to clean up) or SIGTERM (a Slurm pre-emption: one line, exit code 143) in the middle of
+    SAC training, then the same command again."""
     import os
     import signal
     import time
@@ -339,8 +341,13 @@ def test_killed_collection_leaves_no_file_and_resumes(tmp_path):
             break
         time.sleep(0.2)
     assert state_file is not None and proc.poll() is None, "the collection ended before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    os.kill(proc.pid, getattr(signal, sig))
+    code = proc.wait()
+    if sig == "SIGTERM":
+        err = proc.stderr.read()
+        assert code == 143 and "Traceback" not in err, err[-2000:]
+        assert err.strip().splitlines()[-1] == ("plas-collect: interrupted by SIGTERM; run the same command again to "
+                                                "resume from the last checkpoint")
     killed_at = json.loads(state_file.read_text())["steps"]
     assert not out.exists() and 0 < killed_at < 3000
     again = subprocess.run(args, capture_output=True, text=True, timeout=600)

@@ -18,6 +18,8 @@ from plas.cli.composing import COMPOSING, remove_made_folders, run_app
 from plas.config import CONFIG_DIR
 from plas.data.collect.recipe import CollectError, collect, collect_keys
 from plas.data.transitions import DatasetError
+from plas.train import interrupt
+from plas.train.interrupt import Interrupted
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="collect")
@@ -29,10 +31,11 @@ def app(cfg: DictConfig) -> str:
         if e.name != "stable_baselines3":
             raise
         fail("plas-collect", "SAC needs stable-baselines3: pip install -e '.[collect]'")
-    except KeyboardInterrupt:
-        print("plas-collect: interrupted; run the same command again to resume from the last checkpoint",
+    except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (a Slurm pre-emption), SIGHUP: plas.train.interrupt
+        name = e.name if isinstance(e, Interrupted) else "SIGINT"
+        print(f"plas-collect: interrupted by {name}; run the same command again to resume from the last checkpoint",
               file=sys.stderr)
-        sys.exit(130)
+        sys.exit(e.exit_code if isinstance(e, Interrupted) else 130)
     except (CollectError, DatasetError) as e:
         _discard_log_dir(Path(HydraConfig.get().runtime.output_dir))
         fail("plas-collect", str(e))
@@ -48,7 +51,8 @@ def _discard_log_dir(log_dir: Path) -> None:
 
 
 def main() -> None:
-    run_app("plas-collect", app, collect_keys(), "conf/collect.yaml lists every setting")
+    with interrupt.handling():  # (SIGTERM would otherwise kill the collection without a word)
+        run_app("plas-collect", app, collect_keys(), "conf/collect.yaml lists every setting")
 
 
 if __name__ == "__main__":
