@@ -15,6 +15,7 @@ from types import SimpleNamespace
 
 import optuna
 import pytest
+import sqlalchemy.exc
 from conftest import PLAS, write_d4rl_file
 from fault_helpers import Job, assert_no_traceback, fault_env, log_rows, resume_command, summary
 from hydra.core.utils import JobReturn, JobStatus
@@ -207,6 +208,23 @@ def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_on
     line = str(e.value)
     assert line.startswith(f"setting 'hydra.sweeper.storage' (sqlite:///{root / 'optuna.db'}): cannot use the "
                            "study's database: ") and "\n" not in line, line
+
+
+def test_two_sweepers_starting_together_on_a_fresh_sqlite_study_retry_the_table_race(tmp_path, monkeypatch):
+    """The loser of the race to create Optuna's tables (UNIQUE constraint failed: alembic_version) tries again."""
+    real, calls = optuna.storages.RDBStorage, []
+
+    def racing(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise sqlalchemy.exc.IntegrityError("INSERT INTO alembic_version", {}, Exception(
+                "UNIQUE constraint failed: alembic_version.version_num"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", racing)
+    monkeypatch.setattr("plas.sweeps.search.time.sleep", lambda s: None)
+    make_storage(f"sqlite:///{tmp_path / 'optuna.db'}")
+    assert len(calls) == 2
 
 
 @pytest.mark.parametrize("sweep", ["interval(3, 1)", "choice()", "range(3, 1)", "tag(log, interval(0, 1))"])

@@ -258,17 +258,21 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
             raise missing_driver(shown, e) from None
         except sqlalchemy.exc.DBAPIError as e:
             # Workers starting together on a fresh database race to create Optuna's tables (PostgreSQL:
-            # duplicate type "studydirection"); the loser finds them made on its next try. An SQLite file that
-            # is not a database, or cannot be opened, stays so: no retry.
-            if attempt == 5 or (url.startswith("sqlite") and not _transient(e)):
+            # duplicate type "studydirection"; SQLite: UNIQUE constraint failed: alembic_version); the loser finds
+            # them made on its next try. An SQLite file that is not a database, or cannot be opened, stays so.
+            if attempt == 5 or (url.startswith("sqlite") and _lasting(e)):
                 raise storage_error(shown, e) from None
             time.sleep(0.5 + random.random())
     raise AssertionError("unreachable")
 
 
-def _transient(e: sqlalchemy.exc.DBAPIError) -> bool:
-    text = str(e.orig).lower()
-    return "locked" in text or "already exists" in text
+# SQLite's errors for a file that no retry will mend (garbage, truncated, a directory, unreadable, out of space)
+LASTING_SQLITE_ERRORS = ("not a database", "unable to open", "malformed", "disk i/o error", "readonly",
+                         "database or disk is full")
+
+
+def _lasting(e: sqlalchemy.exc.DBAPIError) -> bool:
+    return any(words in str(e.orig).lower() for words in LASTING_SQLITE_ERRORS)
 
 
 def storage_error(url: str, e: sqlalchemy.exc.SQLAlchemyError) -> SearchError:
