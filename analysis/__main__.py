@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -31,6 +32,7 @@ OWNED = {
     "aggregate": ("aggregate.*", "aggregate_*"),
 }
 RUN_FILES = ("runs.csv", "configurations.csv")
+MAX_POINTS = 10_000  # mmd --points: a curve's grid (the defaults are 121 and 241); more only takes longer
 
 
 def _floats(text: str) -> list[float]:
@@ -109,6 +111,10 @@ def _check(args) -> str | None:
     if args.dpi < 10 or args.dpi > 2400:
         return "setting '--dpi' must be between 10 and 2400"
     if args.command == "mmd":
+        if args.sigmas is not None and not all(math.isfinite(v) and v > 0 for v in args.sigmas):
+            return "setting '--sigmas' must be finite numbers > 0 (BEAR's kernel width)"
+        if args.points is not None and not 2 <= args.points <= MAX_POINTS:
+            return f"setting '--points' must be between 2 and {MAX_POINTS}"
         return None
     if args.metric == "last-k" and args.k is not None and args.k < 1:
         return "setting '--k' must be >= 1"

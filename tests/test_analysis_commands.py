@@ -109,6 +109,14 @@ def test_bad_options_are_one_line_errors(tiny, tmp_path, capsys):
     assert "'--confidence'" in err and "'--k' must be >= 1" in err and "needs '--metric last-k'" in err
     with pytest.raises(SystemExit):
         main(["mmd", "--sigmas", "a,b"])
+    capsys.readouterr()
+    for bad in (["--sigmas", "0"], ["--sigmas", "nan"], ["--sigmas", "1,-1"], ["--sigmas", "inf"], ["--points", "0"],
+                ["--points", "1"], ["--points", "100000000000"]):
+        assert main(["mmd", "--out", str(tmp_path / "mmd"), *bad]) == 2, bad
+    err = capsys.readouterr().err.splitlines()
+    assert err == 4 * ["analysis mmd: error: setting '--sigmas' must be finite numbers > 0 (BEAR's kernel width)"] \
+        + 3 * ["analysis mmd: error: setting '--points' must be between 2 and 10000"]
+    assert not (tmp_path / "mmd").exists()
 
 
 def test_an_output_folder_that_is_a_file_or_under_one_is_one_line_before_any_work(tiny, tmp_path, capsys,
