@@ -109,6 +109,26 @@ def test_bad_options_are_one_line_errors(tiny, tmp_path, capsys):
     assert "'--confidence'" in err and "'--k' must be >= 1" in err and "needs '--metric last-k'" in err
     with pytest.raises(SystemExit):
         main(["mmd", "--sigmas", "a,b"])
+    capsys.readouterr()
+    for bad in (["--sigmas", "0"], ["--sigmas", "nan"], ["--sigmas", "1,-1"], ["--sigmas", "inf"], ["--points", "0"],
+                ["--points", "1"], ["--points", "100000000000"]):
+        assert main(["mmd", "--out", str(tmp_path / "mmd"), *bad]) == 2, bad
+    err = capsys.readouterr().err.splitlines()
+    assert err == 4 * ["analysis mmd: error: setting '--sigmas' must be finite numbers > 0 (BEAR's kernel width)"] \
+        + 3 * ["analysis mmd: error: setting '--points' must be between 2 and 10000"]
+    assert not (tmp_path / "mmd").exists()
+
+
+def test_an_output_folder_that_is_a_file_or_under_one_is_one_line_before_any_work(tiny, tmp_path, capsys,
+                                                                                 monkeypatch):
+    (tmp_path / "afile").write_text("mine")
+    monkeypatch.setattr("analysis.__main__._from_runs", lambda *a: pytest.fail("the work ran"))
+    for out in (tmp_path / "afile", tmp_path / "afile" / "sub"):
+        assert main(["tables", str(tiny), "--out", str(out)]) == 2
+        assert capsys.readouterr().err == (f"analysis tables: error: cannot write to '{out}': "
+                                           f"'{tmp_path / 'afile'}' is a file, not a folder\n")
+    assert (tmp_path / "afile").read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "afile", "multirun"]
 
 
 def test_nothing_usable_is_one_line_and_exit_2(tmp_path, capsys):

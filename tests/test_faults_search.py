@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import csv
 import signal
+import socket
 import subprocess
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import optuna
 import pytest
+import sqlalchemy.exc
 from conftest import PLAS, write_d4rl_file
 from fault_helpers import Job, assert_no_traceback, fault_env, log_rows, resume_command, summary
 from hydra.core.utils import JobReturn, JobStatus
@@ -20,6 +23,7 @@ from omegaconf import OmegaConf
 from optuna.trial import TrialState
 
 from hydra_plugins.plas_optuna_sweeper.optuna_sweeper import WARMUP_EVALS
+from plas.cli.sweep import main as sweep_command
 from plas.config import compose
 from plas.sweeps.search import (
     DIR_ATTR,
@@ -180,6 +184,68 @@ def test_a_job_that_comes_back_interrupted_is_run_again_up_to_max_retries(tmp_pa
                                                                                  (TrialState.FAIL, True)]
 
 
+def damage_db(root: Path, how: str) -> None:
+    root.mkdir(parents=True)
+    db = root / "optuna.db"
+    if how == "garbage":
+        db.write_bytes(bytes(range(256)) * 20)
+    elif how == "directory":
+        db.mkdir()
+    else:  # a real study, cut in half
+        search(tmp := root.parent / "whole", n_trials=1)
+        whole = (tmp / "optuna.db").read_bytes()
+        db.write_bytes(whole[:len(whole) // 2])
+
+
+@pytest.mark.parametrize("how", ["garbage", "directory", "truncated"])
+def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_once(tmp_path, how, fast_identity):
+    root = tmp_path / "search"
+    damage_db(root, how)
+    start = time.monotonic()
+    with pytest.raises(SearchError) as e:
+        search(root, n_trials=1)
+    assert time.monotonic() - start < 5  # (no retries: the file stays what it is)
+    line = str(e.value)
+    assert line.startswith(f"setting 'hydra.sweeper.storage' (sqlite:///{root / 'optuna.db'}): cannot use the "
+                           "study's database: ") and "\n" not in line, line
+
+
+def test_two_sweepers_starting_together_on_a_fresh_sqlite_study_retry_the_table_race(tmp_path, monkeypatch):
+    """The loser of the race to create Optuna's tables (UNIQUE constraint failed: alembic_version) tries again."""
+    real, calls = optuna.storages.RDBStorage, []
+
+    def racing(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise sqlalchemy.exc.IntegrityError("INSERT INTO alembic_version", {}, Exception(
+                "UNIQUE constraint failed: alembic_version.version_num"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", racing)
+    monkeypatch.setattr("plas.sweeps.search.time.sleep", lambda s: None)
+    make_storage(f"sqlite:///{tmp_path / 'optuna.db'}")
+    assert len(calls) == 2
+
+
+@pytest.mark.parametrize("sweep", ["interval(3, 1)", "choice()", "range(3, 1)", "tag(log, interval(0, 1))"])
+def test_a_search_parameter_that_holds_no_value_is_one_line_naming_it(tmp_path, sweep, fast_identity):
+    with pytest.raises(SearchError) as e:
+        search(tmp_path / "search", params={MLA: sweep})
+    assert str(e.value).startswith(f"search parameter '{MLA}': '{MLA}={sweep}' holds no value to search ("), e.value
+    assert not (tmp_path / "search").exists()
+
+
+@pytest.mark.slow  # about 12 s: six tries of one second each
+def test_a_postgresql_server_that_never_answers_is_one_line_after_the_connect_timeout(monkeypatch):
+    monkeypatch.setattr("plas.sweeps.search.CONNECT_TIMEOUT", 1)
+    with socket.create_server(("127.0.0.1", 0)) as server:  # accepts connections, never says a word
+        port = server.getsockname()[1]
+        start = time.monotonic()
+        with pytest.raises(SearchError, match="cannot use the study's database: .*timeout"):
+            make_storage(f"postgresql://plas@127.0.0.1:{port}/optuna")
+    assert time.monotonic() - start < 30
+
+
 # ---- pruner warm-up -------------------------------------------------------------------------------------
 def composed_pruner(name: str) -> dict:
     hc = compose(["+sweep=optuna-mla", f"hydra/sweeper/pruner={name}"], return_hydra_config=True).hydra
@@ -263,3 +329,20 @@ def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path
     assert "resum" in (run_dir / "console.log").read_text().lower()
     assert not (sweep / "trial-0001").exists()
     assert [(r["dir"], r["state"]) for r in trials_csv(sweep)] == [("trial-0000", "FAIL"), ("trial-0000", "COMPLETE")]
+
+
+# ---- plas-sweep with odd arguments ------------------------------------------------------------------------
+@pytest.mark.parametrize("argv, line", [
+    (["list", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
+    (["list", "figure6", "nokey=1"], "plas-sweep: error: unknown setting 'nokey'"),
+    (["list", "figure6", "dataset=nope"], "plas-sweep: error: unknown dataset 'nope'"),
+    (["batched", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
+    (["batched", "figure6", "dataset=="], "plas-sweep: error: cannot parse override 'dataset=='"),
+    (["cost", "figure6", "seed=x=y"], "plas-sweep: error: cannot parse override 'seed=x=y'"),
+], ids=["unknown-sweep", "unknown-key", "unknown-option", "batched-unknown-sweep", "bad-syntax", "cost-bad-syntax"])
+def test_plas_sweep_refuses_an_unknown_sweep_key_or_option_in_one_line_before_printing(argv, line, capsys):
+    with pytest.raises(SystemExit) as e:
+        sweep_command(argv)
+    out, err = capsys.readouterr()
+    assert e.value.code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith(line), err

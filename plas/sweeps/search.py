@@ -25,6 +25,7 @@ import sqlalchemy.exc
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
 from hydra.core.utils import JobStatus
+from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
@@ -87,12 +88,28 @@ DRIVER_PACKAGES = {"psycopg": "psycopg[binary]", "psycopg2": "psycopg2-binary", 
                    "mysqldb": "mysqlclient", "pymysql": "PyMySQL", "mysqlconnector": "mysql-connector-python"}
 
 
+CONNECT_TIMEOUT = 10  # seconds a PostgreSQL server gets to answer each of make_storage's 6 tries
+
+
 class SearchError(ValueError):
     """A bad search setting, reported before any trial starts."""
 
 
 # ---- search space ------------------------------------------------------------------------------------
 def _distribution(key: str, override) -> BaseDistribution:
+    """The Optuna distribution of a sweep; one that holds no value (`choice()`, `range(3, 1)`, `interval(3, 1)`,
+    a log scale from 0) is a SearchError naming the parameter."""
+    try:
+        return _sweep_distribution(key, override)
+    except (ValueError, HydraException) as e:
+        if isinstance(e, SearchError):
+            raise
+        why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise SearchError(f"search parameter '{key}': {override.input_line!r} holds no value to search ({why})") \
+            from None
+
+
+def _sweep_distribution(key: str, override) -> BaseDistribution:
     value = override._value  # the parsed sweep (ChoiceSweep / RangeSweep / IntervalSweep)
     if isinstance(value, (ChoiceSweep, RangeSweep)):
         return CategoricalDistribution(list(override.sweep_iterator()))
@@ -112,7 +129,12 @@ def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str
     parser = OverridesParser.create()
     merged: dict[str, str] = {}
     for line in [f"{k}={v}" for k, v in (params or {}).items()] + list(arguments):
-        merged[parser.parse_override(line).get_key_element()] = line
+        try:
+            merged[parser.parse_override(line).get_key_element()] = line
+        except HydraException as e:  # e.g. choice(): Hydra refuses an empty choice while parsing it
+            why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise SearchError(f"search parameter '{line.partition('=')[0]}': {line!r} holds no value to search "
+                              f"({why})") from None
     space, fixed = {}, []
     for key, line in merged.items():
         override = parser.parse_override(line)
@@ -223,6 +245,8 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
     """The study's storage; a driver that is not installed is a SearchError naming the pip package."""
     shown, url = url, connection_url(url)
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
+    if url.startswith("postgresql"):  # a host that does not answer: refused after the retries below, not hours
+        engine_kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT}
     retry = None
     if heartbeat_interval and max_retries:
         retry = RETRY(max_retry=max_retries, inherit_intermediate_values=True)
@@ -232,13 +256,31 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
                                               grace_period=grace_period, heartbeat_stale_trial_callback=retry)
         except ImportError as e:
             raise missing_driver(shown, e) from None
-        except sqlalchemy.exc.DBAPIError:
+        except sqlalchemy.exc.DBAPIError as e:
             # Workers starting together on a fresh database race to create Optuna's tables (PostgreSQL:
-            # duplicate type "studydirection"); the loser finds them made on its next try.
-            if attempt == 5:
-                raise
+            # duplicate type "studydirection"; SQLite: UNIQUE constraint failed: alembic_version); the loser finds
+            # them made on its next try. An SQLite file that is not a database, or cannot be opened, stays so.
+            if attempt == 5 or (url.startswith("sqlite") and _lasting(e)):
+                raise storage_error(shown, e) from None
             time.sleep(0.5 + random.random())
     raise AssertionError("unreachable")
+
+
+# SQLite's errors for a file that no retry will mend (garbage, truncated, a directory, unreadable, out of space)
+LASTING_SQLITE_ERRORS = ("not a database", "unable to open", "malformed", "disk i/o error", "readonly",
+                         "database or disk is full")
+
+
+def _lasting(e: sqlalchemy.exc.DBAPIError) -> bool:
+    return any(words in str(e.orig).lower() for words in LASTING_SQLITE_ERRORS)
+
+
+def storage_error(url: str, e: sqlalchemy.exc.SQLAlchemyError) -> SearchError:
+    """The one line for a study database that cannot be used: garbage or truncated, a directory, unreadable, a
+    server that does not answer."""
+    why = str(getattr(e, "orig", None) or e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): cannot use the study's database: "
+                       f"{mask_secrets(why)}")
 
 
 def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
@@ -373,8 +415,11 @@ class Search:
             os.environ[PASSWORD_ENV] = self.password
         self.storage = make_storage(self.url, s.heartbeat_interval, s.grace_period, s.max_retries)
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
-        study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
-                                    pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        try:
+            study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
+                                        pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+        except sqlalchemy.exc.SQLAlchemyError as e:  # (a truncated SQLite file opens, then fails here)
+            raise storage_error(self.shown, e) from None
         check_study_identity(study, self.identity, str(s.study_name), self.shown)
         self._check_same_space(study)
         self._record_sweep_dir()
