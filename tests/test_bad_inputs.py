@@ -43,6 +43,16 @@ def _at(row, value, otherwise=0.0, width=None):
     return col if width is None else np.repeat(col[:, None], width, axis=1).astype(np.float32)
 
 
+def _virtual(key, source_file):
+    """`key` as a virtual dataset whose only source is array /r of `source_file` (which need not exist)."""
+    def change(f):
+        layout = h5py.VirtualLayout(shape=(N,), dtype="f4")
+        layout[:] = h5py.VirtualSource(source_file, "r", shape=(N,))
+        del f[key]
+        f.create_virtual_dataset(key, layout, fillvalue=0)
+    return change
+
+
 # (name, how the file is damaged, key named in the line, words of the line)
 DATA_FAULTS = [
     ("strings", _replace("observations", np.array([["a"] * 11] * N, dtype="S3")), "observations", "strings"),
@@ -84,6 +94,12 @@ DATA_FAULTS = [
      "cannot stay finite"),
     ("observations of 1e30", _replace("observations", np.full((N, 11), 1e30, np.float32)), "observations",
      "cannot stay finite"),
+    ("virtual dataset of a missing file", _virtual("rewards", "/nonexistent/source.h5"), "rewards",
+     "virtual dataset whose source /nonexistent/source.h5:r is missing"),
+    ("virtual dataset of a missing array", _virtual("rewards", "."), "rewards", "virtual dataset whose source"),
+    ("dangling link in metadata", lambda f: f.__setitem__("metadata/env_id", h5py.ExternalLink("/nonexistent.h5",
+                                                                                              "/x")),
+     "metadata/env_id", "cannot be read"),
     ("3-D observations", _replace("observations", np.ones((N, 11, 1), np.float32)), "observations", "2-D"),
     ("scalar rewards", _replace("rewards", np.float32(1.0)), "rewards", "shape"),
 ]
@@ -116,6 +132,20 @@ def test_a_good_file_of_integers_and_booleans_is_read(tmp_path):
                                                    _replace("terminals", _at(5, 1).astype(np.int8))(f)))
     data = RunInputs(data_config(path)).data
     assert data.observations.dtype == np.float32 and data.terminals.max() == 1.0
+
+
+def test_metadata_that_is_not_utf8_is_read_and_compared_not_a_crash(tmp_path):
+    path = corpus_file(tmp_path, "utf8", lambda f: f.__setitem__("metadata/env_id", np.bytes_(b"Hop\xffper-v5")))
+    with pytest.raises(DatasetError, match=r"was collected in Hop\\xffper-v5, but dataset.env_id is Hopper-v5"):
+        RunInputs(data_config(path, "dataset.env_id=Hopper-v5"))
+
+
+def test_a_virtual_dataset_whose_sources_are_there_is_read(tmp_path):
+    source = tmp_path / "source.h5"
+    with h5py.File(source, "w") as f:
+        f["r"] = np.full(N, 0.5, np.float32)
+    path = corpus_file(tmp_path, "vds", _virtual("rewards", str(source)))
+    assert (RunInputs(data_config(path)).data.rewards == 0.5).all()
 
 
 def test_clip_actions_clips_only_when_asked_and_says_how_many(tmp_path, capsys):

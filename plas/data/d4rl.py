@@ -84,10 +84,33 @@ def _read_key(f: h5py.File, key: str, path: Path) -> np.ndarray:
     if not isinstance(node, h5py.Dataset):
         what = "a group" if isinstance(node, h5py.Group) else f"a {type(node).__name__}"
         raise DatasetError(f"{path}: key '{key}' is {what}, not an array (D4RL layout: one array per key)")
+    if node.is_virtual:
+        _check_virtual_sources(node, key, path)
     try:
         return np.asarray(node[()])
     except (OSError, ValueError, TypeError) as e:  # damaged chunks, a compression filter h5py lacks
         raise DatasetError(f"{path}: key '{key}' cannot be read ({str(e).splitlines()[0]})") from None
+
+
+def _check_virtual_sources(node: h5py.Dataset, key: str, path: Path) -> None:
+    """A virtual dataset whose source file or array is missing reads as its fill value, without an error:
+    every source must be there (a relative file name is looked for beside the file, as HDF5 does, and in the
+    working directory)."""
+    for src in node.virtual_sources():
+        if src.file_name == ".":
+            found = src.dset_name in node.file
+        else:
+            candidates = [p for p in (path.parent / src.file_name, Path(src.file_name)) if p.is_file()]
+            found = False
+            for candidate in candidates[:1]:
+                try:
+                    with h5py.File(candidate, "r") as other:
+                        found = isinstance(other.get(src.dset_name), h5py.Dataset)
+                except OSError:
+                    found = False
+        if not found:
+            raise DatasetError(f"{path}: key '{key}' is a virtual dataset whose source {src.file_name}:"
+                               f"{src.dset_name} is missing (HDF5 would read fill values in its place)")
 
 
 def _dtype_words(dtype: np.dtype) -> str:

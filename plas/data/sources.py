@@ -200,9 +200,14 @@ def file_metadata(path: Path) -> dict:
     with h5py.File(path, "r") as f:
         group = f.get("metadata")
         for key in group if isinstance(group, h5py.Group) else ():
-            if isinstance(group[key], h5py.Dataset) and group[key].shape == ():
-                value = group[key][()]
-                out[key] = value.decode() if isinstance(value, bytes) else value
+            try:
+                node = group[key]
+                value = node[()] if isinstance(node, h5py.Dataset) and node.shape == () else None
+            except (KeyError, OSError, ValueError, TypeError):  # a dangling link, a damaged or unreadable entry
+                raise DatasetError(f"{path}: key 'metadata/{key}' cannot be read (a link that leads nowhere or "
+                                   "damaged data)") from None
+            if value is not None:  # bytes that are not UTF-8 are kept readable, never a crash
+                out[key] = value.decode(errors="backslashreplace") if isinstance(value, bytes) else value
     return out
 
 
@@ -219,7 +224,7 @@ def behaviour_returns(ds: DictConfig, files: list[str]) -> dict | None:
     record it): {"returns": [...], "normalized_scores": [...] or None}; None when a file carries none."""
     try:
         values = [file_metadata(Path(f)).get("behaviour_return_mean") for f in files]
-    except OSError:
+    except (OSError, DatasetError):  # the files are read (and refused in one line) before training
         return None
     values = [float(v) for v in values if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)]
     if len(values) != len(files) or not values or not all(np.isfinite(values)):
