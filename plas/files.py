@@ -26,6 +26,7 @@ CHECKSUM = "sha256"  # the key of a JSON object's checksum
 _TAG = b"plas-sha256:"
 _END = b"PK\x05\x06"  # a zip's end-of-central-directory record: the last 22 bytes, plus its comment
 _COMMENT = len(_TAG) + 64
+TORCH_LIMIT = 2**34  # a size no policy file reaches (16 GiB): only devices and endless files are refused
 JSON_LIMIT = 16 * 2**20  # the largest JSON object plas reads back (a summary is a few KB, a baseline cache a few MB)
 
 
@@ -90,6 +91,11 @@ def _verify_torch(path: Path, data: bytes) -> bool:
     if bad is not None:
         raise DamagedFile(path, f"its part {bad!r} fails its CRC-32 (bit-flipped)")
     return False
+
+
+def check_torch(path: Path) -> None:
+    """Verify a torch file's bytes without loading it: DamagedFile (or OSError) if it is not as plas wrote it."""
+    _verify_torch(path, read_bytes(path, TORCH_LIMIT))
 
 
 def load_torch(path: Path, map_location=None) -> tuple[object, bool]:

@@ -207,6 +207,20 @@ def test_a_damaged_summary_is_not_trusted_and_the_run_is_finished_from_its_check
     assert same_policy(done, root / "done")
 
 
+@pytest.mark.parametrize("kind", ["bit-flip", "missing"])
+def test_a_completed_run_whose_policy_file_is_damaged_is_finished_again_not_skipped(made, tmp_path, capsys, kind):
+    root, data = made
+    copy(made, tmp_path, "done", "cache")
+    policy = tmp_path / "done" / "policy.pt"
+    damage(policy, kind) if kind != "missing" else policy.unlink()
+    summary = run(settings(data, tmp_path / "cache"), tmp_path / "done")
+    out = capsys.readouterr().out
+    assert f"{policy}: " in out and "finished again from its checkpoint" in out and "already completed" not in out
+    assert summary["status"] == "completed" and load_torch(policy)[1]  # rewritten, with its checksum
+    assert load_torch(policy)[0].keys() == load_torch(root / "done" / "policy.pt")[0].keys()
+    assert same_policy(tmp_path / "done", root / "done")
+
+
 def test_damaged_train_log_rows_are_discarded_on_resume(made, tmp_path, capsys):
     root, data = made
     copy(made, tmp_path, "stopped", "cache")

@@ -18,6 +18,7 @@ from plas.config import SettingError, settings_digest
 from plas.data.batch import TensorBuffer
 from plas.data.sources import behaviour_returns
 from plas.envs.evaluator import Evaluator
+from plas.files import DamagedFile, check_torch
 from plas.policy import save_policy
 from plas.train.baseline import decoder_baseline
 from plas.train.cvae_cache import check_cache_entries, cvae_key, cvae_phase
@@ -26,7 +27,7 @@ from plas.train.loop import Diverged, Pruned, check_finite, to_floats, train_loo
 from plas.train.modes import check_device_settings, step_function, use_device
 from plas.train.prepare import RunInputs
 from plas.train.provenance import now, provenance
-from plas.train.run_dir import SUMMARY, RunDirectory, RunRefused, load_summary
+from plas.train.run_dir import POLICY, SUMMARY, RunDirectory, RunRefused, load_summary
 from plas.train.tracking import Tracking
 from plas.utils import flush_denormals, resolve_device, resolve_path, set_seed, unwritable
 
@@ -294,6 +295,14 @@ def completed_summary(cfg: DictConfig, run_dir: Path, say: bool = True) -> dict 
     if differ:
         raise RunRefused(f"run directory {run_dir} holds a completed run of other settings ({'; '.join(differ)}): "
                          "give this run another hydra.run.dir")
+    policy_file = Path(run_dir) / POLICY
+    try:  # the run's product: a completed run whose policy.pt is damaged or gone is finished again (rewriting it)
+        check_torch(policy_file)
+    except (DamagedFile, OSError) as e:
+        if say:
+            print(f"[plas] {policy_file}: {e.reason if isinstance(e, DamagedFile) else e.strerror or e}; the run is "
+                  "finished again from its checkpoint (or trained again without one)", flush=True)
+        return None
     return summary
 
 
