@@ -276,3 +276,15 @@ def test_a_completed_run_of_other_settings_is_refused_not_returned(made, tmp_pat
     with pytest.raises(RunRefused, match="holds a completed run of other settings"):
         run(compose([*settings_overrides(data, root / "cache"), "eval.last_k=3"]), tmp_path / "done")
     assert run(settings(data, root / "cache"), tmp_path / "done")["status"] == "completed"  # its own: skipped
+
+
+def test_a_completed_run_on_other_data_is_refused_not_returned(made, tmp_path):
+    """dataset.path is not in the settings digest: the file's content is compared (its fingerprint)."""
+    root, data = made
+    copy(made, tmp_path, "done")
+    other = write_d4rl_file(tmp_path / "other.hdf5", n=300, seed=5)
+    with pytest.raises(RunRefused, match=r"holds a completed run on other data \(data_fingerprint") as e:
+        run(settings(other, root / "cache"), tmp_path / "done")
+    assert "\n" not in str(e.value) and str(other) in str(e.value)
+    shutil.copy(data, tmp_path / "same.hdf5")  # the same content elsewhere is the same run
+    assert run(settings(tmp_path / "same.hdf5", root / "cache"), tmp_path / "done")["status"] == "completed"

@@ -16,7 +16,7 @@ from plas.algo.networks import CVAE, LatentPolicy
 from plas.algo.plas import PolicyTrainer
 from plas.config import SettingError, settings_digest
 from plas.data.batch import TensorBuffer
-from plas.data.sources import behaviour_returns
+from plas.data.sources import behaviour_returns, fingerprint, load_transitions
 from plas.envs.evaluator import Evaluator
 from plas.files import DamagedFile, check_torch
 from plas.policy import save_policy
@@ -278,6 +278,21 @@ def check_cache_dir(cfg: DictConfig, inputs: RunInputs) -> None:
         raise SettingError(f"setting 'cvae_cache_dir' ({cache}): {problem}, and it does not hold this run's CVAE")
 
 
+def _check_same_data(cfg: DictConfig, run_dir: Path, summary: dict) -> None:
+    """dataset.path is not in the settings digest (the data's content is, through its fingerprint): a completed
+    run found where this command names a file of its own must have been trained on that file's content. (Files
+    found by a pattern or made on first use are not read here: a skip never makes a dataset.)"""
+    ds = cfg.dataset
+    path = resolve_path(ds.path) if ds.path and not ds.sources and "{name}" not in str(ds.path) else None
+    if path is None or not path.is_file() or summary.get("data_fingerprint") is None:
+        return
+    data, _ = load_transitions(ds)
+    if fingerprint(data) != summary["data_fingerprint"]:
+        raise RunRefused(f"run directory {run_dir} holds a completed run on other data (data_fingerprint "
+                         f"{summary['data_fingerprint']!r} there, {fingerprint(data)!r} for {path} here): give this "
+                         "run another hydra.run.dir")
+
+
 def completed_summary(cfg: DictConfig, run_dir: Path, say: bool = True) -> dict | None:
     """The summary of a completed run of these settings in run_dir, else None. A damaged summary.json is not
     trusted (a line says so): the run is resumed from its checkpoint, or trained again. A completed run of other
@@ -295,6 +310,7 @@ def completed_summary(cfg: DictConfig, run_dir: Path, say: bool = True) -> dict 
     if differ:
         raise RunRefused(f"run directory {run_dir} holds a completed run of other settings ({'; '.join(differ)}): "
                          "give this run another hydra.run.dir")
+    _check_same_data(cfg, run_dir, summary)
     policy_file = Path(run_dir) / POLICY
     try:  # the run's product: a completed run whose policy.pt is damaged or gone is finished again (rewriting it)
         check_torch(policy_file)
