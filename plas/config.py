@@ -84,6 +84,9 @@ RATE = Rule(lambda v: 0 < v <= 1, "must be in (0, 1]")
 LAYERS = Rule(lambda v: len(v) >= 1 and all(_is_int(h) and h > 0 for h in v),
               "must be a non-empty list of positive integers")
 NON_EMPTY = Rule(bool, "is empty", show=False)
+# the dataset's name is a folder of the default run directory (outputs/runs/<name>/...): one folder, never a path
+FOLDER_NAME = Rule(lambda v: bool(v) and v not in (".", "..") and not set(v) & set("/\\\0") and len(v) <= 200,
+                   "must be one folder name (1-200 characters, no '/' or '\\', not '.' or '..')")
 PRECISION = one_of("fp32", "bf16", "tf32")
 IMPL = one_of("fast", "reference")
 PRECISION_DOC = ("fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; BENCHMARKS.md) | "
@@ -267,7 +270,7 @@ class DatasetConfig:
     """The dataset: where its transitions come from, how to read them, the env to evaluate in."""
 
     name: str = setting(MISSING, "the dataset's name: run directories, D4RL's reference returns, messages",
-                        NON_EMPTY)
+                        FOLDER_NAME)
     env: str | None = setting(None, "env family of a D4RL dataset (hopper, antmaze, door, ...; conf/dataset/base/"
                                     "ENV.yaml); with level: the name and plas-collect's file")
     level: str | None = setting(None, "the D4RL dataset within its family (medium-replay, umaze-diverse, "
@@ -465,7 +468,8 @@ def _fits(value: Any, tp: Any) -> bool:
 
 
 def _show(value: Any) -> str:
-    return repr(value) if isinstance(value, str) else str(value)
+    text = repr(value) if isinstance(value, str) else str(value)
+    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"  # the line stays readable
 
 
 # ---- checks of values --------------------------------------------------------------------------------------

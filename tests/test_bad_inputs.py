@@ -192,6 +192,9 @@ SETTING_FAULTS = [
     ("flush_denormals=1", "setting 'flush_denormals' must be true or false, got 1"),
     ("dataset.clip_actions='yes'", "setting 'dataset.clip_actions' must be true or false, got 'yes'"),
     ("dataset.max_episode_steps=0", "setting 'dataset.max_episode_steps' must be null or >= 1"),
+    ("dataset.name=../../escape", "setting 'dataset.name' must be one folder name (1-200 characters, no '/'"),
+    ("dataset.name=..", "setting 'dataset.name' must be one folder name"),
+    ("dataset.name=" + "x" * 5000, "got 'xxxxxxxxxx"),  # a long value is shortened: "... (5002 characters)"
     ("foo=1", "unknown setting 'foo'"),
     ("+foo=1", "unknown setting 'foo'"),
     ("++policy.foo=1", "unknown setting 'policy.foo'"),
@@ -209,7 +212,7 @@ SETTING_FAULTS = [
 def test_each_bad_setting_is_one_line_naming_it(override, line):
     with pytest.raises(SettingError) as e:
         check_overrides([override])
-    assert "\n" not in str(e.value) and line in str(e.value), str(e.value)
+    assert "\n" not in str(e.value) and line in str(e.value) and len(str(e.value)) < 400, str(e.value)
 
 
 def test_every_float_setting_is_in_the_inf_corpus():
