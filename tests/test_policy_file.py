@@ -197,6 +197,26 @@ def test_an_env_with_other_spaces_is_refused_in_one_line(run_dir, capsys):
     assert code == 2 and err.startswith("plas-eval: error: --export writes files and evaluates nothing")
 
 
+def test_output_paths_that_cannot_be_written_are_refused_in_one_line_before_evaluating(run_dir, tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    (tmp_path / "adir").mkdir()
+    for args, words in [
+        (["--video", afile], f"--video {afile}: not a directory"),
+        (["--video", afile / "sub"], f"--video {afile / 'sub'}: cannot be written ({afile} is not a directory)"),
+        (["--json", tmp_path / "adir"], f"--json {tmp_path / 'adir'}: is a directory"),
+        (["--json", afile / "r.json"], f"cannot be written ({afile} is not a directory)"),
+        (["--export", tmp_path / "adir"], "is a directory"),
+        (["--export", afile / "p.ts"], f"cannot be written ({afile} is not a directory)"),
+        (["--export", "/proc/plas-nonexistent/p.ts"], "/proc/plas-nonexistent"),  # only the write can tell
+        (["--device", "garbage"], "--device garbage: "),
+    ]:
+        code, out, err = eval_main(capsys, run_dir, *args)
+        assert code == 2 and "per episode" not in out and len(err.strip().splitlines()) == 1, (args, err)
+        assert err.startswith("plas-eval: error: ") and words in err, (args, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"] and not any((tmp_path / "adir").iterdir())
+
+
 class Marker:
     """Unpickling this would create a folder: a policy file must never run what it holds."""
 

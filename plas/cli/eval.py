@@ -25,7 +25,7 @@ from gymnasium.wrappers import RecordVideo
 from plas.cli import fail
 from plas.envs.evaluator import EVAL_SEED_OFFSET, Evaluator, env_dims, make_env
 from plas.policy import Policy, PolicyFileError, load_policy, observation_layout
-from plas.utils import resolve_device
+from plas.utils import resolve_device, unwritable
 
 PROG = "plas-eval"
 DEFAULT_EPISODES = 10  # for a policy whose run did not evaluate
@@ -154,6 +154,20 @@ def export(policy: Policy, files: list[str]) -> None:
               f"{float(np.abs(got - expected).max()):.3g})")
 
 
+def check_outputs(args: argparse.Namespace) -> None:
+    """Every file or folder the command will write must be makeable, checked before anything is evaluated."""
+    places = [("--video", Path(args.video), True)] if args.video else []
+    places += [("--json", Path(args.json), False)] if args.json else []
+    places += [("--export", Path(name), False) for name in args.export or []]
+    for option, path, is_folder in places:
+        if is_folder and path.exists() and not path.is_dir():
+            fail(PROG, f"{option} {path}: not a directory (it names the folder the MP4s go to)")
+        if not is_folder and path.is_dir():
+            fail(PROG, f"{option} {path}: is a directory (give a file name)")
+        if problem := unwritable(path if is_folder else path.parent):
+            fail(PROG, f"{option} {path}: cannot be written ({problem})")
+
+
 def normalised(returns: np.ndarray, refs: list | None) -> np.ndarray | None:
     if not refs:
         return None
@@ -165,13 +179,24 @@ def main(argv: list[str] | None = None) -> None:
     args = parse(argv)
     try:
         device = resolve_device(args.device)
+    except (ValueError, RuntimeError) as e:
+        fail(PROG, f"--device {args.device}: {str(e).splitlines()[0] if str(e) else 'not a device'}")
+    try:
         policy = load_policy(args.policy, device)
     except (PolicyFileError, ValueError, RuntimeError) as e:
         fail(PROG, str(e))
     info = policy.info
+    if args.export and (args.video or args.json or args.episodes is not None):
+        fail(PROG, "--export writes files and evaluates nothing: run plas-eval again without it to evaluate")
+    check_outputs(args)
+    try:
+        run(args, policy, info)
+    except OSError as e:  # a place the checks could not foresee (/proc, a full disk): one line, no traceback
+        fail(PROG, f"{e.filename}: {e.strerror}" if e.filename and e.strerror else f"{type(e).__name__}: {e}")
+
+
+def run(args: argparse.Namespace, policy: Policy, info: dict) -> None:
     if args.export:
-        if args.video or args.json or args.episodes is not None:
-            fail(PROG, "--export writes files and evaluates nothing: run plas-eval again without it to evaluate")
         export(policy, args.export)
         return
     env_id = args.env_id or info.get("env_id")
