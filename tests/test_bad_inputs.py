@@ -4,6 +4,7 @@ must end in one line naming the file and key (or the setting), before anything i
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -138,6 +139,18 @@ def test_metadata_that_is_not_utf8_is_read_and_compared_not_a_crash(tmp_path):
     path = corpus_file(tmp_path, "utf8", lambda f: f.__setitem__("metadata/env_id", np.bytes_(b"Hop\xffper-v5")))
     with pytest.raises(DatasetError, match=r"was collected in Hop\\xffper-v5, but dataset.env_id is Hopper-v5"):
         RunInputs(data_config(path, "dataset.env_id=Hopper-v5"))
+
+
+def test_a_data_path_that_is_not_a_file_says_what_it_is(tmp_path):
+    (tmp_path / "adir").mkdir()
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "zero").symlink_to("/dev/zero")
+    (tmp_path / "loop").symlink_to("loop")
+    for name, words in (("adir", "is a directory"), ("fifo", "is not a regular file"),
+                        ("zero", "is not a regular file"), ("loop", "file not found")):
+        with pytest.raises(DatasetError) as e:
+            RunInputs(data_config(tmp_path / name))
+        assert str(tmp_path / name) in str(e.value) and words in str(e.value), str(e.value)
 
 
 def test_a_virtual_dataset_whose_sources_are_there_is_read(tmp_path):

@@ -36,6 +36,10 @@ def locate(path: str | None, file_name: str | None, dataset_name: str) -> Path:
         p = Path(path).expanduser()
         if p.is_file():
             return p
+        if p.exists():  # (a link to one is followed: /dev/zero, a folder)
+            kind = "a directory" if p.is_dir() else "not a regular file (a device, a named pipe or a socket)"
+            raise DatasetError(f"dataset '{dataset_name}': {p} is {kind}; set dataset.path to a D4RL-layout HDF5 "
+                               "file")
         raise DatasetError(f"dataset '{dataset_name}': file not found: {p} (set dataset.path to an existing "
                            "D4RL-layout HDF5 file)")
     file_name = file_name or d4rl_file_name(dataset_name)
