@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 from conftest import PLAS, write_d4rl_file
 
+from plas.cli.batched import main as batched_main
+from plas.cli.sweep import main as sweep_main
 from plas.config import SETTINGS, SettingError, _unwrap, check_overrides, compose, validate
 from plas.data.transitions import DatasetError
 from plas.train.prepare import RunInputs
@@ -328,3 +330,40 @@ def test_a_refused_command_removes_the_default_output_folders_it_made_and_keeps_
     r = subprocess.run([*program, *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == before
+
+
+# ---- the other commands' options -------------------------------------------------------------------------
+def _refusal(capsys, main, argv) -> str:
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1, (argv, err)
+    return err[0]
+
+
+def test_plas_sweep_refuses_bad_sweeps_overrides_and_options_in_one_line(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for argv, words in [
+        (["list", "nope"], "Could not find 'sweep/nope'"),
+        (["list", "figure6", "seed=abc"], "setting 'seed' must be an integer, got 'abc'"),
+        (["list", "figure6", "foo=1"], "unknown setting 'foo'"),
+        (["cost", "figure6", "--steps", "-1"], "--steps must be at least 1, got -1"),
+        (["cost", "figure6", "--repeats", "0"], "--repeats must be at least 1, got 0"),
+        (["batched", "figure6", "--out", afile], f"--out {afile}: cannot be written ({afile} is not a directory)"),
+    ]:
+        line = _refusal(capsys, sweep_main, argv)
+        assert line.startswith("plas-sweep: error: ") and words in line, (argv, line)
+
+
+def test_plas_batched_refuses_an_out_that_cannot_be_written_before_training(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    data = write_d4rl_file(tmp_path / "d.hdf5", n=N)
+    for out in (afile, afile / "sub"):
+        line = _refusal(capsys, batched_main, ["--members", "seed=0,1", "--out", out, "experiment=debug",
+                                       "dataset=hopper-medium", f"dataset.path={data}", "dataset.env_id=null",
+                                       f"cvae_cache_dir={tmp_path / 'cache'}"])
+        assert line == f"plas-batched: error: --out {out}: cannot be written ({afile} is not a directory)", line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "d.hdf5"]

@@ -18,7 +18,7 @@ from plas.train import interrupt
 from plas.train.batched import VARYING, compose_members, run_batched
 from plas.train.interrupt import Interrupted
 from plas.train.run_dir import already_completed
-from plas.utils import storage_problem
+from plas.utils import storage_problem, unwritable
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(2)
         raise
     out = Path(args.out)
+    if problem := unwritable(out):  # before anything is trained (a file there, a read-only place)
+        fail("plas-batched", f"--out {out}: cannot be written ({problem})")
     dirs = [out / str(k) for k in range(len(cfgs))]
     done = {k: s for k, d in enumerate(dirs) if (s := already_completed(d)) is not None}
     for k in done:  # like `plas` and the sweeps: rerunning the command trains only what is not done

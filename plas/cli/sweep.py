@@ -4,14 +4,18 @@ sweep as `plas-batched` commands (the jobs that share a dataset as members of on
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
 
 import pandas as pd
 import torch
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
 
 from plas.cli import fail
+from plas.config import SettingError, check_overrides, composition_error
 from plas.sweeps.batched import batched_commands
 from plas.sweeps.cost import compute_cost
 from plas.sweeps.grid import expand_sweep, resolve_jobs, sweep_tree
@@ -24,6 +28,7 @@ from plas.sweeps.summary import (
     sweep_rows,
     write_table,
 )
+from plas.utils import unwritable
 
 
 # ---- the command -------------------------------------------------------------------------------------
@@ -57,6 +62,27 @@ def main(argv: list[str] | None = None) -> int:
     sm.add_argument("--score", default="final_normalized_score",
                     choices=["final_normalized_score", "last_k_normalized_score", "final_return"])
     a = ap.parse_args(argv)
+    if a.cmd == "summary":
+        return summary(a)
+    for option, value, least in (("--steps", getattr(a, "steps", 1), 1), ("--repeats", getattr(a, "repeats", 1), 1),
+                                 ("--threads", getattr(a, "threads", 1), 1)):
+        if value < least:
+            fail("plas-sweep", f"{option} must be at least {least}, got {value}")
+    if a.cmd == "batched" and a.out and (problem := unwritable(Path(a.out))):
+        fail("plas-sweep", f"--out {a.out}: cannot be written ({problem})")
+    try:  # the schema's checks of the overrides, then what Hydra raises composing the sweep: one line each
+        check_overrides(a.overrides)
+        return expand(a)
+    except SettingError as e:
+        fail("plas-sweep", str(e))
+    except (HydraException, OmegaConfBaseException) as e:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        fail("plas-sweep", composition_error(e))
+
+
+def expand(a: argparse.Namespace) -> int:
+    """list, cost and batched: the sweep's jobs composed, timed or grouped into plas-batched commands."""
     if a.cmd == "list":
         jobs = expand_sweep(a.name, a.overrides)
         if a.resolve:
@@ -87,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"# {len(commands)} processes, {members} runs (run them one after another on a GPU, e.g. "
               f"plas-sweep batched {a.name} | sh; plas-sweep summary on the --out directory collects them)")
         return 0
+    raise ValueError(f"unknown command {a.cmd!r}")
+
+
+def summary(a: argparse.Namespace) -> int:
+    """The sweep's summary table, rebuilt from its run directories, and its overview."""
     sweep_dir = Path(a.sweep_dir)
     if not sweep_dir.is_dir():
         fail("plas-sweep", f"no directory {sweep_dir}")
