@@ -118,7 +118,8 @@ def test_a_small_file_system_is_refused_for_real(tmp_path):
     ({"agent": {"torch_threads": 0}}, "setting 'agent.torch_threads' must be a positive integer, got 0"),
     ({"agent": {"batch_size": True}}, "setting 'agent.batch_size' must be a positive integer, got True"),
     ({"medium": {"fraction": float("inf")}}, "setting 'medium.fraction' must be a finite number in (0, 1]"),
-    ({"expert": {"target_return": float("-inf")}}, "setting 'expert.target_return' must be null or a finite"),
+    ({"expert": {"target_return": float("-inf")}}, "setting 'expert.target_return' must be null or a finite number, "
+                                                    "got -inf"),
     ({"progress": 1}, "setting 'progress' must be true or false, got 1"),
     ({"agent": {"lr": 1e-3}}, "unknown setting 'agent.lr' (conf/collect.yaml lists every setting)"),
     ({"agent": {"learning_rat": 1e-3}}, "unknown setting 'agent.learning_rat' (did you mean 'agent.learning_rate'?)"),

@@ -66,8 +66,8 @@ def _number(cfg: DictConfig, key: str, ok, says: str, optional: bool = False) ->
     if value is None and optional:
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not ok(value):
-        raise CollectError(f"setting '{key}' must be {'null or ' if optional else ''}a finite number {says}, "
-                           f"got {value!r}")
+        raise CollectError(f"setting '{key}' must be {'null or ' if optional else ''}a finite number"
+                           f"{' ' + says if says else ''}, got {value!r}")
 
 
 def check_settings(cfg: DictConfig) -> None:
