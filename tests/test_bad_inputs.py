@@ -4,6 +4,7 @@ must end in one line naming the file and key (or the setting), before anything i
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -15,6 +16,8 @@ import numpy as np
 import pytest
 from conftest import PLAS, write_d4rl_file
 
+from plas.cli.batched import main as batched_main
+from plas.cli.sweep import main as sweep_main
 from plas.config import SETTINGS, SettingError, _unwrap, check_overrides, compose, validate
 from plas.data.transitions import DatasetError
 from plas.train.prepare import RunInputs
@@ -41,6 +44,16 @@ def _group(key):
 def _at(row, value, otherwise=0.0, width=None):
     col = np.where(np.arange(N) == row, value, otherwise)
     return col if width is None else np.repeat(col[:, None], width, axis=1).astype(np.float32)
+
+
+def _virtual(key, source_file):
+    """`key` as a virtual dataset whose only source is array /r of `source_file` (which need not exist)."""
+    def change(f):
+        layout = h5py.VirtualLayout(shape=(N,), dtype="f4")
+        layout[:] = h5py.VirtualSource(source_file, "r", shape=(N,))
+        del f[key]
+        f.create_virtual_dataset(key, layout, fillvalue=0)
+    return change
 
 
 # (name, how the file is damaged, key named in the line, words of the line)
@@ -84,6 +97,12 @@ DATA_FAULTS = [
      "cannot stay finite"),
     ("observations of 1e30", _replace("observations", np.full((N, 11), 1e30, np.float32)), "observations",
      "cannot stay finite"),
+    ("virtual dataset of a missing file", _virtual("rewards", "/nonexistent/source.h5"), "rewards",
+     "virtual dataset whose source /nonexistent/source.h5:r is missing"),
+    ("virtual dataset of a missing array", _virtual("rewards", "."), "rewards", "virtual dataset whose source"),
+    ("dangling link in metadata", lambda f: f.__setitem__("metadata/env_id", h5py.ExternalLink("/nonexistent.h5",
+                                                                                              "/x")),
+     "metadata/env_id", "cannot be read"),
     ("3-D observations", _replace("observations", np.ones((N, 11, 1), np.float32)), "observations", "2-D"),
     ("scalar rewards", _replace("rewards", np.float32(1.0)), "rewards", "shape"),
 ]
@@ -116,6 +135,32 @@ def test_a_good_file_of_integers_and_booleans_is_read(tmp_path):
                                                    _replace("terminals", _at(5, 1).astype(np.int8))(f)))
     data = RunInputs(data_config(path)).data
     assert data.observations.dtype == np.float32 and data.terminals.max() == 1.0
+
+
+def test_metadata_that_is_not_utf8_is_read_and_compared_not_a_crash(tmp_path):
+    path = corpus_file(tmp_path, "utf8", lambda f: f.__setitem__("metadata/env_id", np.bytes_(b"Hop\xffper-v5")))
+    with pytest.raises(DatasetError, match=r"was collected in Hop\\xffper-v5, but dataset.env_id is Hopper-v5"):
+        RunInputs(data_config(path, "dataset.env_id=Hopper-v5"))
+
+
+def test_a_data_path_that_is_not_a_file_says_what_it_is(tmp_path):
+    (tmp_path / "adir").mkdir()
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "zero").symlink_to("/dev/zero")
+    (tmp_path / "loop").symlink_to("loop")
+    for name, words in (("adir", "is a directory"), ("fifo", "is not a regular file"),
+                        ("zero", "is not a regular file"), ("loop", "file not found")):
+        with pytest.raises(DatasetError) as e:
+            RunInputs(data_config(tmp_path / name))
+        assert str(tmp_path / name) in str(e.value) and words in str(e.value), str(e.value)
+
+
+def test_a_virtual_dataset_whose_sources_are_there_is_read(tmp_path):
+    source = tmp_path / "source.h5"
+    with h5py.File(source, "w") as f:
+        f["r"] = np.full(N, 0.5, np.float32)
+    path = corpus_file(tmp_path, "vds", _virtual("rewards", str(source)))
+    assert (RunInputs(data_config(path)).data.rewards == 0.5).all()
 
 
 def test_clip_actions_clips_only_when_asked_and_says_how_many(tmp_path, capsys):
@@ -162,6 +207,9 @@ SETTING_FAULTS = [
     ("flush_denormals=1", "setting 'flush_denormals' must be true or false, got 1"),
     ("dataset.clip_actions='yes'", "setting 'dataset.clip_actions' must be true or false, got 'yes'"),
     ("dataset.max_episode_steps=0", "setting 'dataset.max_episode_steps' must be null or >= 1"),
+    ("dataset.name=../../escape", "setting 'dataset.name' must be one folder name (1-200 characters, no '/'"),
+    ("dataset.name=..", "setting 'dataset.name' must be one folder name"),
+    ("dataset.name=" + "x" * 5000, "got 'xxxxxxxxxx"),  # a long value is shortened: "... (5002 characters)"
     ("foo=1", "unknown setting 'foo'"),
     ("+foo=1", "unknown setting 'foo'"),
     ("++policy.foo=1", "unknown setting 'policy.foo'"),
@@ -179,7 +227,7 @@ SETTING_FAULTS = [
 def test_each_bad_setting_is_one_line_naming_it(override, line):
     with pytest.raises(SettingError) as e:
         check_overrides([override])
-    assert "\n" not in str(e.value) and line in str(e.value), str(e.value)
+    assert "\n" not in str(e.value) and line in str(e.value) and len(str(e.value)) < 400, str(e.value)
 
 
 def test_every_float_setting_is_in_the_inf_corpus():
@@ -282,3 +330,40 @@ def test_a_refused_command_removes_the_default_output_folders_it_made_and_keeps_
     r = subprocess.run([*program, *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == before
+
+
+# ---- the other commands' options -------------------------------------------------------------------------
+def _refusal(capsys, main, argv) -> str:
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1, (argv, err)
+    return err[0]
+
+
+def test_plas_sweep_refuses_bad_sweeps_overrides_and_options_in_one_line(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for argv, words in [
+        (["list", "nope"], "Could not find 'sweep/nope'"),
+        (["list", "figure6", "seed=abc"], "setting 'seed' must be an integer, got 'abc'"),
+        (["list", "figure6", "foo=1"], "unknown setting 'foo'"),
+        (["cost", "figure6", "--steps", "-1"], "--steps must be at least 1, got -1"),
+        (["cost", "figure6", "--repeats", "0"], "--repeats must be at least 1, got 0"),
+        (["batched", "figure6", "--out", afile], f"--out {afile}: cannot be written ({afile} is not a directory)"),
+    ]:
+        line = _refusal(capsys, sweep_main, argv)
+        assert line.startswith("plas-sweep: error: ") and words in line, (argv, line)
+
+
+def test_plas_batched_refuses_an_out_that_cannot_be_written_before_training(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    data = write_d4rl_file(tmp_path / "d.hdf5", n=N)
+    for out in (afile, afile / "sub"):
+        line = _refusal(capsys, batched_main, ["--members", "seed=0,1", "--out", out, "experiment=debug",
+                                       "dataset=hopper-medium", f"dataset.path={data}", "dataset.env_id=null",
+                                       f"cvae_cache_dir={tmp_path / 'cache'}"])
+        assert line == f"plas-batched: error: --out {out}: cannot be written ({afile} is not a directory)", line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "d.hdf5"]

@@ -207,6 +207,20 @@ def test_a_damaged_summary_is_not_trusted_and_the_run_is_finished_from_its_check
     assert same_policy(done, root / "done")
 
 
+@pytest.mark.parametrize("kind", ["bit-flip", "missing"])
+def test_a_completed_run_whose_policy_file_is_damaged_is_finished_again_not_skipped(made, tmp_path, capsys, kind):
+    root, data = made
+    copy(made, tmp_path, "done", "cache")
+    policy = tmp_path / "done" / "policy.pt"
+    damage(policy, kind) if kind != "missing" else policy.unlink()
+    summary = run(settings(data, tmp_path / "cache"), tmp_path / "done")
+    out = capsys.readouterr().out
+    assert f"{policy}: " in out and "finished again from its checkpoint" in out and "already completed" not in out
+    assert summary["status"] == "completed" and load_torch(policy)[1]  # rewritten, with its checksum
+    assert load_torch(policy)[0].keys() == load_torch(root / "done" / "policy.pt")[0].keys()
+    assert same_policy(tmp_path / "done", root / "done")
+
+
 def test_damaged_train_log_rows_are_discarded_on_resume(made, tmp_path, capsys):
     root, data = made
     copy(made, tmp_path, "stopped", "cache")
@@ -262,3 +276,15 @@ def test_a_completed_run_of_other_settings_is_refused_not_returned(made, tmp_pat
     with pytest.raises(RunRefused, match="holds a completed run of other settings"):
         run(compose([*settings_overrides(data, root / "cache"), "eval.last_k=3"]), tmp_path / "done")
     assert run(settings(data, root / "cache"), tmp_path / "done")["status"] == "completed"  # its own: skipped
+
+
+def test_a_completed_run_on_other_data_is_refused_not_returned(made, tmp_path):
+    """dataset.path is not in the settings digest: the file's content is compared (its fingerprint)."""
+    root, data = made
+    copy(made, tmp_path, "done")
+    other = write_d4rl_file(tmp_path / "other.hdf5", n=300, seed=5)
+    with pytest.raises(RunRefused, match=r"holds a completed run on other data \(data_fingerprint") as e:
+        run(settings(other, root / "cache"), tmp_path / "done")
+    assert "\n" not in str(e.value) and str(other) in str(e.value)
+    shutil.copy(data, tmp_path / "same.hdf5")  # the same content elsewhere is the same run
+    assert run(settings(tmp_path / "same.hdf5", root / "cache"), tmp_path / "done")["status"] == "completed"

@@ -4,6 +4,7 @@ sweep as `plas-batched` commands (the jobs that share a dataset as members of on
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -27,6 +28,7 @@ from plas.sweeps.summary import (
     sweep_rows,
     write_table,
 )
+from plas.utils import unwritable
 
 
 # ---- the command -------------------------------------------------------------------------------------
@@ -61,17 +63,26 @@ def main(argv: list[str] | None = None) -> int:
                     choices=["final_normalized_score", "last_k_normalized_score", "final_return"])
     a = ap.parse_args(argv)
     if a.cmd == "summary":
-        return _summary(a)
-    try:
-        check_overrides(a.overrides)  # (as `plas -m` checks them: a malformed or unknown one named)
-        return _from_sweep_file(a)
+        return summary(a)
+    for option, value, least in (("--steps", getattr(a, "steps", 1), 1), ("--repeats", getattr(a, "repeats", 1), 1),
+                                 ("--threads", getattr(a, "threads", 1), 1)):
+        if value < least:
+            fail("plas-sweep", f"{option} must be at least {least}, got {value}")
+    if a.cmd == "batched" and a.out and (problem := unwritable(Path(a.out))):
+        fail("plas-sweep", f"--out {a.out}: cannot be written ({problem})")
+    try:  # the schema's checks of the overrides, then what Hydra raises composing the sweep: one line each
+        check_overrides(a.overrides)
+        return expand(a)
     except SettingError as e:
         fail("plas-sweep", str(e))
-    except (HydraException, OmegaConfBaseException) as e:  # an unknown sweep, key or group option; bad syntax
+    except (HydraException, OmegaConfBaseException) as e:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
         fail("plas-sweep", composition_error(e))
 
 
-def _from_sweep_file(a: argparse.Namespace) -> int:
+def expand(a: argparse.Namespace) -> int:
+    """list, cost and batched: the sweep's jobs composed, timed or grouped into plas-batched commands."""
     if a.cmd == "list":
         jobs = expand_sweep(a.name, a.overrides)
         tree = sweep_tree(a.name, a.overrides)  # (composed before anything is printed: a bad override fails here)
@@ -105,10 +116,11 @@ def _from_sweep_file(a: argparse.Namespace) -> int:
         print(f"# {len(commands)} processes, {members} runs (run them one after another on a GPU, e.g. "
               f"plas-sweep batched {a.name} | sh; plas-sweep summary on the --out directory collects them)")
         return 0
-    raise AssertionError(a.cmd)
+    raise ValueError(f"unknown command {a.cmd!r}")
 
 
-def _summary(a: argparse.Namespace) -> int:
+def summary(a: argparse.Namespace) -> int:
+    """The sweep's summary table, rebuilt from its run directories, and its overview."""
     sweep_dir = Path(a.sweep_dir)
     if not sweep_dir.is_dir():
         fail("plas-sweep", f"no directory {sweep_dir}")
