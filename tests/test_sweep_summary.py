@@ -182,7 +182,7 @@ def test_a_summary_table_that_cannot_be_written_is_one_line_and_leaves_no_tempor
 def test_cost_refuses_a_count_below_one_in_one_line(option, capsys):
     with pytest.raises(SystemExit) as e:
         main(["cost", "figure6", "dataset=hopper-medium", "seed=0", option, "0"])
-    assert e.value.code == 2 and capsys.readouterr().err == f"plas-sweep: error: setting '{option}' must be >= 1\n"
+    assert e.value.code == 2 and capsys.readouterr().err == f"plas-sweep: error: {option} must be at least 1, got 0\n"
 
 
 @pytest.mark.slow

@@ -97,8 +97,6 @@ def expand(a: argparse.Namespace) -> int:
               f"directories: plas -m +sweep={a.name} {' '.join(a.overrides)} hydra/launcher=list)")
         return 0
     if a.cmd == "cost":
-        if bad := [f"--{k}" for k in ("steps", "repeats", "threads") if getattr(a, k) < 1]:
-            fail("plas-sweep", f"setting '{bad[0]}' must be >= 1")
         torch.set_num_threads(a.threads)
         c = compute_cost(a.name, a.overrides, a.steps, a.repeats)
         for k, v in c["rates_steps_per_s"].items():
