@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from plas.train.run_dir import EVAL_COLUMNS, EVALS, DamagedFile, read_eval_csv
+from plas.train.run_dir import EVAL_COLUMNS, EVALS, DamagedFile, evals_sha256, read_eval_csv
 
 # eval.csv holds repr() of the very floats summary.json was made from, so they agree to the last bit; the
 # tolerance only absorbs the summation order of a mean.
@@ -118,4 +118,8 @@ def checked_evals(run_dir: Path, summary: dict) -> pd.DataFrame | None:
         _agree(f"last_k_return (k = {k})", summary.get("last_k_return"), _mean(tail["return_mean"]))
         _agree(f"last_k_normalized_score (k = {k})", summary.get("last_k_normalized_score"),
                _mean(tail["normalized_score"]))
+    recorded = summary.get("eval_csv_sha256")  # (runs written before plas recorded it have none)
+    if isinstance(recorded, str) and evals_sha256(path) != recorded:
+        raise BadEvals(f"{EVALS} was changed after the run wrote it (its sha256 is not the one summary.json "
+                       "records)")
     return df

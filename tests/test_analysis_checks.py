@@ -17,6 +17,7 @@ from analysis.__main__ import main
 from analysis.evals import BadEvals, checked_evals
 from analysis.runs import Metric, load_runs
 from plas.files import read_json, write_json
+from plas.train.run_dir import evals_sha256
 
 HEADER = "step,return_mean,return_std,normalized_score,episodes,wall_seconds\n"
 
@@ -159,3 +160,21 @@ def test_dpi_and_formats(tmp_path):
     assert widths[120] == pytest.approx(3 * widths[40], rel=0.1)
     code, _, err = _run(["curves", str(runs), "--out", str(tmp_path / "x"), "--dpi", "0"])
     assert code == 2 and "'--dpi'" in err
+
+
+def test_an_edited_row_that_agrees_with_the_summary_is_found_by_the_recorded_digest(tmp_path):
+    """The row checks catch an edited last row; a plausible edit further up is caught by eval_csv_sha256, which a
+    finished run records (a run without it, written before plas recorded it, is checked row by row only)."""
+    path = write_run(tmp_path / "runs" / "r", "hopper-medium", 0, [1000.0, 1100.0, 1200.0, 1300.0], last_k=2)
+    summary = read_json(path / "summary.json")  # (written by the runner's own summary())
+    assert summary["eval_csv_sha256"] == evals_sha256(path / "eval.csv")
+    [run], _ = load_runs([tmp_path / "runs"], Metric("final"))
+    assert run.included
+    _edit(path, lambda t: t.replace("\n10,1000.0,", "\n10,1050.0,"))
+    [run], _ = load_runs([tmp_path / "runs"], Metric("final"))
+    assert not run.included and run.reason.endswith(
+        "eval.csv was changed after the run wrote it (its sha256 is not the one summary.json records)"), run.reason
+    del summary["eval_csv_sha256"]  # no digest recorded: the edit, agreeing with the summary, passes
+    write_json(summary, path / "summary.json")
+    [run], _ = load_runs([tmp_path / "runs"], Metric("final"))
+    assert run.included

@@ -1,6 +1,7 @@
 """Run identity and provenance (settings digest, data fingerprint, CVAE key, code and packages) and the decoder
 baseline that every run records in summary.json."""
 
+import hashlib
 import json
 import os
 import subprocess
@@ -73,6 +74,7 @@ def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, 
     out, s = run("a")
     assert s["settings_digest"] == settings_digest(compose(common)) and len(s["data_fingerprint"]) == 32
     assert s["seed"] == 0 and len(s["cvae_key"]) == 20
+    assert s["eval_csv_sha256"] == hashlib.sha256((tmp_path / "a" / "eval.csv").read_bytes()).hexdigest()
     p = s["provenance"]
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)
     if head.returncode == 0:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import hashlib
 import io
 import math
 import os
@@ -23,6 +24,7 @@ from plas.files import (
     json_line,
     load_torch,
     parse_json_line,
+    read_bytes,
     read_json,
     read_text,
     save_torch,
@@ -151,6 +153,11 @@ class RunDirectory:
             f.write(text.encode())
         atomic_write_bytes(self.path / EVALS, write)
 
+    def evals_sha256(self) -> str | None:
+        """The sha256 of eval.csv as it is now (recorded in a finished run's summary.json, so that an edited row
+        is found; None without one)."""
+        return evals_sha256(self.path / EVALS)
+
     def write_baseline(self, baseline: dict) -> None:
         write_json(baseline, self.path / BASELINE)
 
@@ -192,7 +199,7 @@ _OBJECTS = {
 }
 SUMMARY_SCHEMA = {
     **dict.fromkeys(("settings_digest", "data_fingerprint", "dataset", "env_id", "status", "cvae_key", "device",
-                     "error"), "text"),
+                     "error", "eval_csv_sha256"), "text"),
     **dict.fromkeys(("seed", "last_k", "policy_steps_done", "policy_steps", "cvae_steps", "transitions"), "whole"),
     **dict.fromkeys(("max_latent_action", "epsilon", "final_return", "final_normalized_score", "last_k_return",
                      "last_k_normalized_score", "wall_seconds"), "number"),
@@ -319,6 +326,13 @@ def hydra_record_dir(output_dir: str) -> str | None:
     path = Path(output_dir)
     holds_run = any((path / name).exists() for name in OUR_FILES) and (path / HYDRA_RECORD).is_dir()
     return None if holds_run or is_locked(path / LOCK) else HYDRA_RECORD
+
+
+def evals_sha256(path: Path) -> str | None:
+    """The sha256 of the eval.csv at `path` (read as read_eval_csv reads it), None where there is none."""
+    if not os.path.lexists(path):
+        return None
+    return hashlib.sha256(read_bytes(path, EVALS_LIMIT)).hexdigest()
 
 
 def read_eval_csv(path: Path) -> list[dict]:

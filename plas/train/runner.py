@@ -134,6 +134,8 @@ class Run:
             "decoder_baseline": self.baseline, "data_behaviour": self.behaviour,
             "wall_seconds": round(time.time() - self.start, 3), "device": str(self.device), "error": error,
             "provenance": {**self.provenance, "ended_at": None if status == "running" else now()},
+            # eval.csv is written before this summary and not after it: its digest makes a hand-edited row visible
+            "eval_csv_sha256": None if status == "running" else self.dir.evals_sha256(),
         }
         self.dir.write_summary(out)
         if status != "running":
