@@ -87,6 +87,12 @@ def test_member_overrides_zip_and_refuse_other_keys():
         _member_overrides(["policy.actor_lr=1,2"])
 
 
+def test_two_members_of_one_seed_and_settings_are_refused_as_the_same_run():
+    with pytest.raises(SystemExit, match=r"^plas-batched: error: members 0 and 2 are the same run \(seed 0, max "
+                                         r"latent action 1.0, epsilon 0.0\)$"):
+        compose_members(["experiment=debug"], ["seed=0,1,0", "policy.max_latent_action=1,1,1"])
+
+
 def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, monkeypatch):
     from plas.train.runner import run
 

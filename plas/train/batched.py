@@ -68,6 +68,15 @@ def check_members(cfgs: list[DictConfig]) -> None:
             diff = sorted(k for k in set(base) | set(other) if base.get(k) != other.get(k))
             raise SystemExit(f"plas-batched: error: member {i} differs from member 0 in {', '.join(diff)} "
                              f"(members may differ only in {', '.join(VARYING)}; epsilon all 0 or all > 0)")
+    # Two members of one seed, max latent action and epsilon are one run trained twice (the same numbers twice,
+    # counted as two seeds nowhere, but costing a member's time): refused.
+    seen: dict[tuple, int] = {}
+    for i, cfg in enumerate(cfgs):
+        same = seen.setdefault((int(cfg.seed), float(cfg.policy.max_latent_action),
+                                float(cfg.perturbation.epsilon)), i)
+        if same != i:
+            raise SystemExit(f"plas-batched: error: members {same} and {i} are the same run (seed {cfg.seed}, max "
+                             f"latent action {cfg.policy.max_latent_action}, epsilon {cfg.perturbation.epsilon})")
 
 
 def compose_members(overrides: list[str], member_spec: list[str]) -> tuple[list[DictConfig], list[list[str]]]:
