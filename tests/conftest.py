@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import h5py
@@ -20,6 +21,22 @@ from plas.config import CVAEConfig, DatasetConfig, PerturbationConfig, PolicyCon
 torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_system_temp(tmp_path_factory):
+    """The system temp folder, for this process and the commands the tests start, is one inside the session's
+    own: what libraries put there on their own (wandb's debug log, torch's caches, and what plas already removes
+    itself: SB3's logger folders, gymnasium-robotics' maze XML files) never reaches the machine's /tmp."""
+    folder = tmp_path_factory.mktemp("system-temp")
+    saved = os.environ.get("TMPDIR"), tempfile.tempdir
+    os.environ["TMPDIR"], tempfile.tempdir = str(folder), str(folder)
+    yield folder
+    if saved[0] is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = saved[0]
+    tempfile.tempdir = saved[1]
 
 
 def dataset_config(**values):

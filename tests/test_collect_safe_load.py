@@ -20,7 +20,7 @@ from stable_baselines3 import SAC  # noqa: E402
 
 from plas.data.collect.preflight import CollectError  # noqa: E402
 from plas.data.collect.record import make_env  # noqa: E402
-from plas.data.collect.sac import _save_model, load_sac  # noqa: E402
+from plas.data.collect.sac import _save_model, load_sac, quiet_logger  # noqa: E402
 
 ENV, STEPS = "Hopper-v5", 1000
 AGENT = {"train_freq": 1, "device": "cpu"}
@@ -41,6 +41,7 @@ def model_zip(tmp_path_factory) -> Path:
     env = make_env(ENV, STEPS)
     model = SAC("MlpPolicy", env, learning_starts=20, buffer_size=200, batch_size=16, train_freq=1,
                 policy_kwargs={"net_arch": [16, 16]}, seed=0, device="cpu", verbose=0)
+    model.set_logger(quiet_logger())
     model.learn(40)
     path = tmp_path_factory.mktemp("sac") / "model-40.zip"
     _save_model(model, path)
@@ -78,6 +79,7 @@ def test_a_checkpoint_loads_to_the_agent_sac_load_gives(model_zip):
     # and with an env, as a resumed run loads it: it goes on training
     env = make_env(ENV, STEPS)
     resumed = load_sac(model_zip, ENV, STEPS, AGENT, env=env)
+    resumed.set_logger(quiet_logger())
     resumed.learn(5, reset_num_timesteps=False)
     assert resumed.num_timesteps == 45
     env.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import tempfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -202,3 +203,16 @@ def test_plas_registered_envs_are_d4rl_tasks():
     ant = gym.make("plas/AntMaze_UMaze_D4RL-v4").unwrapped
     ant.reset(seed=0)
     assert ant.continuing_task is False  # an episode ends at the goal: its return is a success (0 or 1)
+
+
+@pytest.mark.parametrize("env_id", ["plas/PointMaze_UMaze_D4RL-v3", "plas/AntMaze_UMaze_D4RL-v4"])
+def test_a_maze_env_leaves_no_model_file_in_the_system_temp_folder(env_id):
+    """gymnasium-robotics writes the maze's XML to <temp>/ant_maze<time>.xml and keeps it; plas.envs.make removes it
+    once MuJoCo has read it, and the env still runs."""
+    temp = Path(tempfile.gettempdir())
+    before = set(temp.glob("ant_maze*.xml"))
+    env = make(env_id)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    env.close()
+    assert set(temp.glob("ant_maze*.xml")) == before

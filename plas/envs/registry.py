@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -178,9 +179,20 @@ def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True
     else:
         _ensure_registered(env_id)
         env = gym.make(env_id, **kwargs)
+    _remove_maze_xml(env)
     if flatten and isinstance(env.observation_space, gym.spaces.Dict):
         env = FlattenDict(env)
     return env
+
+
+def _remove_maze_xml(env: gym.Env) -> None:
+    """gymnasium-robotics 1.4.2's maze envs write their MuJoCo model to `<system temp>/ant_maze<time>.xml` (beside,
+    not inside, the TemporaryDirectory they open) and never remove it: one file per env made, for every
+    evaluation. MuJoCo has read it once the env exists, so it goes here."""
+    inner = getattr(env.unwrapped, "ant_env", None) or getattr(env.unwrapped, "point_env", None)
+    path = Path(str(getattr(inner, "fullpath", "")))
+    if path.name.startswith("ant_maze") and path.suffix == ".xml" and path.parent == Path(tempfile.gettempdir()):
+        path.unlink(missing_ok=True)
 
 
 

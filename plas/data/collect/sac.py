@@ -77,6 +77,13 @@ def load_sac(path: Path, env_id: str, max_episode_steps: int, agent: dict, env=N
                     custom_objects={k: rebuilt[k] for k in pickled})
 
 
+def quiet_logger():
+    """An SB3 logger that writes nowhere: plas records the run itself (state.json, evaluations, progress)."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
+
+
 def _save_model(model, path: Path) -> None:
     atomic_write_bytes(path, lambda f: model.save(f))  # SB3 leaves the replay buffer out of the zip
 
@@ -219,6 +226,7 @@ class TrainingRun:
         try:
             remaining = max_steps - state["steps"]
             if remaining > 0:
+                model.set_logger(quiet_logger())  # (SB3's default makes a /tmp/SB3-<time> folder per learn())
                 model.learn(remaining, callback=hooks, reset_num_timesteps=False)
             if state["steps"] < model.num_timesteps and not self._done(state, goal, expert_target, max_steps):
                 hooks._checkpoint(model.num_timesteps, force=True)  # the step budget ran out
