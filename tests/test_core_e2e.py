@@ -133,6 +133,8 @@ def test_console_script_is_installed(plas_env):
     assert proc.returncode == 0 and "dataset" in proc.stdout
 
 
+# Slow: two whole runs; tests/test_perf_fastpaths.py checks fast = reference step by step in the default run
+@pytest.mark.slow
 def test_reference_and_fast_implementations_give_the_same_run(tmp_path, plas_env):
     """`cvae.impl=reference policy.impl=reference` (the readable plas.algo.plas) and the default fast kernels
     train the same run: every logged loss and every evaluation agree to float32 rounding."""

@@ -84,7 +84,7 @@ def test_sigterm_in_the_cvae_phase_then_ctrl_c_in_the_policy_phase_resume_exactl
     assert not list(cache.glob("*.partial.pt"))
 
 
-@pytest.mark.parametrize("phase", ["cvae", "policy"])
+@pytest.mark.parametrize("phase", [pytest.param("cvae", marks=pytest.mark.slow), "policy"])  # (one phase by default)
 def test_sigkill_before_the_first_checkpoint_and_killed_writes_leave_nothing_on_the_next_start(
         tmp_path, tmp_path_factory, plas_env, phase):
     """The kill leaves the log's rows of the phase after the last checkpoint (here: no checkpoint at all), and

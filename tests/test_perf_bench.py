@@ -8,6 +8,9 @@ import torch
 from plas.bench.__main__ import main
 
 
+# Slow: the benchmark is a leaf nothing imports; its JSON and projection arithmetic are tested in
+# tests/test_perf_gpu.py
+@pytest.mark.slow
 def test_bench_sections_run_and_report(tmp_path, capsys):
     out = tmp_path / "bench.json"
     threads = torch.get_num_threads()

@@ -30,6 +30,7 @@ def table(sweep_dir: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow  # a parallel sweep of several jobs (about 40 s on 2 cores)
 def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_or_resumes(tmp_path, plas_env):
     # 4 jobs on one (dataset, seed), 3 at a time; the max latent action -1 is refused before training.
     cmd = tiny_sweep(tmp_path, "max_latent_action=mla2", "policy.max_latent_action=0.5,1.0,2.0,-1.0",

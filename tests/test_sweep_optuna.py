@@ -138,6 +138,9 @@ def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.St
     return cmd, study, pruned
 
 
+# Slow: the job hook's pruning is tested in-process below; tests/test_faults_search.py keeps a real search in the
+# default run
+@pytest.mark.slow
 def test_sqlite_search_really_prunes_and_records_a_failed_trial_and_goes_on(tmp_path, plas_env):
     _, study, _ = prune_and_fail(tmp_path, plas_env)
     name, identity = search_identity(tmp_path)
@@ -226,6 +229,7 @@ def get_json(url: str):
         return json.loads(response.read())
 
 
+@pytest.mark.slow  # a real search, then the dashboard's server
 def test_optuna_dashboard_serves_a_real_searchs_study_on_loopback(tmp_path, plas_env):
     dashboard = shutil.which("optuna-dashboard", path=str(Path(sys.executable).parent))
     if dashboard is None:
