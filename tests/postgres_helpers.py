@@ -17,6 +17,9 @@ import pytest
 PASSWORD = "Pl4s@s3cret/77:x"  # the superuser's (plas), with characters a URL must escape
 ESCAPED = "Pl4s%40s3cret%2F77%3Ax"
 OPEN_USER = "plas_open"  # connects from 127.0.0.1 without a password
+# The machine's temp folder, read at import: before tests/conftest.py points the session's at a private one inside
+# pytest's folder (mode 700, which the server's user, nobody, cannot enter).
+SYSTEM_TEMP = tempfile.gettempdir()
 # First match wins: the server's own socket (the fixture's setup) and OPEN_USER are trusted, the rest need it.
 HBA = f"""local all all trust
 host all {OPEN_USER} 127.0.0.1/32 trust
@@ -34,7 +37,8 @@ class Server:
     """A running cluster; `database(owner)` makes a fresh database and returns its URL (without password)."""
 
     def __init__(self) -> None:
-        self.base = Path(tempfile.mkdtemp(prefix="plas-pg-"))  # directly in /tmp: the server's user must reach it
+        # Directly in the machine's temp folder (removed at the end), not in pytest's: the server's user must reach it.
+        self.base = Path(tempfile.mkdtemp(prefix="plas-pg-", dir=SYSTEM_TEMP))
         self.as_user: list[str] = []
         self.port = _free_port()
         self.data = self.base / "data"
