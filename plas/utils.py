@@ -306,6 +306,13 @@ def is_locked(path: Path) -> bool:
     return False
 
 
+def first_line(e: BaseException, default: str | None = None) -> str:
+    """An exception's message cut to its first non-empty line (for a one-line refusal); without one, `default`,
+    or the exception's type name."""
+    text = str(e).strip()
+    return text.splitlines()[0] if text else default or type(e).__name__
+
+
 # The password of a URL (scheme://user:password@host...): what mask_secrets hides.
 _URL_PASSWORD = re.compile(r"(?P<head>\b[a-zA-Z][a-zA-Z0-9+.-]*://[^:/@\s'\"]*:)(?P<password>[^\s'\"]+)(?=@)")
 MASK = "***"

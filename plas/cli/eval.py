@@ -25,7 +25,7 @@ from gymnasium.wrappers import RecordVideo
 from plas.cli import fail
 from plas.envs.evaluator import EVAL_SEED_OFFSET, Evaluator, env_dims, make_env
 from plas.policy import Policy, PolicyFileError, load_policy, observation_layout
-from plas.utils import atomic_write_bytes, resolve_device, unwritable
+from plas.utils import atomic_write_bytes, first_line, resolve_device, unwritable
 
 PROG = "plas-eval"
 DEFAULT_EPISODES = 10  # for a policy whose run did not evaluate
@@ -56,7 +56,7 @@ def check_env(env_id: str, policy: Policy, max_episode_steps: int | None) -> Non
     try:
         env = make_env(env_id, max_episode_steps)
     except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
-        fail(PROG, f"cannot make env '{env_id}' ({str(e).splitlines()[0] if str(e) else type(e).__name__})")
+        fail(PROG, f"cannot make env '{env_id}' ({first_line(e)})")
     try:
         obs_dim, action_dim, max_action = env_dims(env)
     except ValueError as e:
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         device = resolve_device(args.device)
     except (ValueError, RuntimeError) as e:
-        fail(PROG, f"--device {args.device}: {str(e).splitlines()[0] if str(e) else 'not a device'}")
+        fail(PROG, f"--device {args.device}: {first_line(e, 'not a device')}")
     try:
         policy = load_policy(args.policy, device)
     except (PolicyFileError, ValueError, RuntimeError) as e:

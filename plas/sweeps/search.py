@@ -35,7 +35,7 @@ from plas.config import sweep_digest
 from plas.train.interrupt import Interrupted
 from plas.train.loop import Pruned
 from plas.train.run_dir import configuration
-from plas.utils import MASK, mask_secrets
+from plas.utils import MASK, first_line, mask_secrets
 
 log = logging.getLogger(__name__)
 # Heartbeats, retries and Trial(study, trial_id) are marked experimental; they are what multi-worker needs.
@@ -104,9 +104,8 @@ def _distribution(key: str, override) -> BaseDistribution:
     except (ValueError, HydraException) as e:
         if isinstance(e, SearchError):
             raise
-        why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise SearchError(f"search parameter '{key}': {override.input_line!r} holds no value to search ({why})") \
-            from None
+        raise SearchError(f"search parameter '{key}': {override.input_line!r} holds no value to search "
+                          f"({first_line(e)})") from None
 
 
 def _sweep_distribution(key: str, override) -> BaseDistribution:
@@ -132,9 +131,8 @@ def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str
         try:
             merged[parser.parse_override(line).get_key_element()] = line
         except HydraException as e:  # e.g. choice(): Hydra refuses an empty choice while parsing it
-            why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise SearchError(f"search parameter '{line.partition('=')[0]}': {line!r} holds no value to search "
-                              f"({why})") from None
+                              f"({first_line(e)})") from None
     space, fixed = {}, []
     for key, line in merged.items():
         override = parser.parse_override(line)
@@ -278,7 +276,7 @@ def _lasting(e: sqlalchemy.exc.DBAPIError) -> bool:
 def storage_error(url: str, e: sqlalchemy.exc.SQLAlchemyError) -> SearchError:
     """The one line for a study database that cannot be used: garbage or truncated, a directory, unreadable, a
     server that does not answer."""
-    why = str(getattr(e, "orig", None) or e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    why = first_line(getattr(e, "orig", None) or e)
     return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): cannot use the study's database: "
                        f"{mask_secrets(why)}")
 
