@@ -716,6 +716,12 @@ def compose(overrides: Sequence[str] = (), config_name: str = "config",
         return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
 
 
+def to_config(cfg: DictConfig) -> Config:
+    """The composed config as the schema's typed object (dataclasses, resolved): what the code below the
+    command line reads, once converted at the edge."""
+    return OmegaConf.to_object(cfg)
+
+
 def composition_error(e: BaseException, settings: Sequence[str] | None = None, listed_in: str = "") -> str:
     """One line for an error Hydra or OmegaConf raised while composing (a config file's unknown key or wrong
     value, a missing config, ...): the schema's words where the error names a key, else the error's first
@@ -772,10 +778,12 @@ def _drop(tree: Any, parts: list[str]) -> None:
                 del node[parts[0]]
 
 
-def settings_digest(cfg: DictConfig, exclude: Sequence[str] = ()) -> str:
+def settings_digest(cfg: DictConfig | Config, exclude: Sequence[str] = ()) -> str:
     """A short hash of every setting that changes a run's results (all but NOT_IN_DIGEST and `exclude`):
     runs with the same digest differ only in their seed. A sweep's directory names hash the settings its jobs
     share by passing the swept keys as `exclude`."""
+    if is_dataclass(cfg):
+        cfg = OmegaConf.structured(cfg)
     tree = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
     for key in (*NOT_IN_DIGEST, *exclude):
         _drop(tree, key.split("."))
