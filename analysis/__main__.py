@@ -1,4 +1,5 @@
-"""`python -m analysis <command>` (also `plas-analysis`): tables, sensitivity, ablation, mmd, curves, aggregate."""
+"""`python -m analysis <command>` (also `plas-analysis`): tables, sensitivity, ablation, mmd, curves, \
+aggregate."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from analysis import runs as R
 from analysis.common import NothingUsable, Outputs
 
 COMMANDS = {
-    "tables": "Tables 2-5: this run set's Latent / Latent+P beside the paper's numbers and its own BC baseline",
+    "tables": "Tables 2-5: this run set's Latent / Latent+P beside the paper's numbers and its own BC "
+              "baseline",
     "sensitivity": "Figure 6: normalised score vs max latent action, one panel per dataset",
     "ablation": "Figure 7: normalised score vs max perturbation epsilon, one panel per dataset",
     "mmd": "Figures 8 and 9: the appendix's MMD simulations (no runs needed)",
@@ -21,8 +23,8 @@ COMMANDS = {
 }
 
 
-# The files each command writes (their names are fixed): an invocation deletes these in --out before moving its
-# own in, so that no figure or table of an earlier invocation is left beside the new ones.
+# The files each command writes (their names are fixed): an invocation deletes these in --out before moving
+# its own in, so that no figure or table of an earlier invocation is left beside the new ones.
 OWNED = {
     "tables": ("table[2345].*", "table[2345]_configs.*", "paper_consistency.*"),
     "sensitivity": ("figure6.*", "figure6_*"),
@@ -47,22 +49,26 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="command")
     for name, help_ in COMMANDS.items():
         c = sub.add_parser(name, help=help_, description=help_)
-        c.add_argument("--out", type=Path, default=None, help=f"output folder (default outputs/analysis/{name})")
-        c.add_argument("--dpi", type=int, default=200, help="resolution of the PNG figures (PDF and SVG are vector)")
+        c.add_argument("--out", type=Path, default=None,
+                       help=f"output folder (default outputs/analysis/{name})")
+        c.add_argument("--dpi", type=int, default=200,
+                       help="resolution of the PNG figures (PDF and SVG are vector)")
         if name == "mmd":
             c.add_argument("--samples", type=int, default=10, help="samples per distribution in one estimate")
             c.add_argument("--repeats", type=int, default=500, help="estimates averaged per point")
-            c.add_argument("--sigmas", type=_floats, default=None, help="kernel sigmas (default 0.1,1,5,10,20)")
+            c.add_argument("--sigmas", type=_floats, default=None,
+                           help="kernel sigmas (default 0.1,1,5,10,20)")
             c.add_argument("--points", type=int, default=None,
                            help="grid points per curve (default 121 for Figure 8, 241 for Figure 9)")
             c.add_argument("--spread", choices=("std", "var"), default="std",
                            help="read N(m, v) with v a standard deviation (default) or a variance")
             c.add_argument("--seed", type=int, default=0)
             continue
-        c.add_argument("paths", nargs="+", type=Path, help="run or multirun directories (searched recursively)")
+        c.add_argument("paths", nargs="+", type=Path,
+                       help="run or multirun directories (searched recursively)")
         c.add_argument("--metric", choices=("final", "last-k"), default="final",
-                       help="the number each run contributes: its final evaluation (default) or the mean of its "
-                            "last k evaluations")
+                       help="the number each run contributes: its final evaluation (default) or the mean "
+                            "of its last k evaluations")
         c.add_argument("--k", type=int, default=None,
                        help="k for --metric last-k (default: each run's eval.last_k from summary.json)")
         c.add_argument("--dataset", default=None, help="comma-separated dataset names to keep (default all)")
@@ -71,7 +77,8 @@ def parser() -> argparse.ArgumentParser:
         c.add_argument("--config", default=None,
                        help="comma-separated configuration ids (or prefixes of the settings digest) to keep")
         if name == "aggregate":
-            c.add_argument("--reps", type=int, default=2000, help="bootstrap replications (rliable's default: 50000)")
+            c.add_argument("--reps", type=int, default=2000,
+                           help="bootstrap replications (rliable's default: 50000)")
             c.add_argument("--confidence", type=float, default=0.95)
             c.add_argument("--seed", type=int, default=0)
     return p
@@ -82,7 +89,8 @@ def _filter(runs, args) -> tuple[list, str]:
     names = {d.strip() for d in args.dataset.split(",")} if args.dataset else None
     prefixes = [p.strip() for p in args.config.split(",") if p.strip()] if args.config else None
     for r in runs:
-        if not r.summary:  # no summary.json, or one that cannot be read: which runs it is unknown, so it is listed
+        # no summary.json, or one that cannot be read: which runs it is unknown, so it is listed
+        if not r.summary:
             keep.append(r)
             continue
         if names is not None and r.dataset not in names:
@@ -143,8 +151,8 @@ def _from_runs(args, out: Path) -> str:
     if filtered:
         print(f"  {filtered}")
     if not any(r.included for r in runs):
-        raise NothingUsable(f"no usable run in {', '.join(map(str, args.paths))} ({len(runs)} run directories "
-                            "considered, none counted: see the lines above)")
+        raise NothingUsable(f"no usable run in {', '.join(map(str, args.paths))} ({len(runs)} run "
+                            "directories considered, none counted: see the lines above)")
     inventory.runs_frame(runs).to_csv(out / "runs.csv", index=False)
     inventory.configurations_frame(runs).to_csv(out / "configurations.csv", index=False)
     header = f"Number per run: {metric.describe()}"

@@ -55,18 +55,21 @@ def score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str], 
     Returns (matrices, tasks, n, notes)."""
     notes = []
     df = df.dropna(subset=["normalized_score"])
-    df = df.assign(task=[r if r == d else f"{r} [{d}]" for r, d in zip(df.paper_row, df.dataset, strict=True)])
+    df = df.assign(task=[r if r == d else f"{r} [{d}]"
+                         for r, d in zip(df.paper_row, df.dataset, strict=True)])
     tasks_by = {s: set(df.loc[df.setting == s, "task"]) for s in ("Latent", "Latent+P")}
     tasks = sorted(tasks_by["Latent"] & tasks_by["Latent+P"])
     for s, t in tasks_by.items():
         if t - set(tasks):
-            notes.append(f"left out (no runs of the other setting): {s} on {', '.join(sorted(t - set(tasks)))}")
+            notes.append(f"left out (no runs of the other setting): {s} on "
+                         f"{', '.join(sorted(t - set(tasks)))}")
     if not tasks:
         return {}, [], 0, notes
     counts = df[df.task.isin(tasks)].groupby(["setting", "task"]).size()
     n = int(counts.min())
     if counts.max() > n:
-        notes.append(f"runs per task cut to {n} (the smallest count; first seeds kept) for the stratified bootstrap")
+        notes.append(f"runs per task cut to {n} (the smallest count; first seeds kept) for the stratified "
+                     "bootstrap")
     mats = {}
     for s in ("Latent", "Latent+P"):
         cols = [df[(df.setting == s) & (df.task == t)].sort_values("seed")["normalized_score"].to_numpy()[:n]
@@ -82,7 +85,8 @@ def _chosen(df: pd.DataFrame, tasks: list[str]) -> str:
     return "; ".join(f"{t} {s}: {c} ({k} seeds)" for (t, s, c), k in counts.items())
 
 
-def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, confidence: float, dpi: int) -> str:
+def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, confidence: float,
+        dpi: int) -> str:
     df = choose_configs(included_frame(runs), "best")
     mats, tasks, n, notes = score_matrices(df)
     if not mats:
@@ -99,7 +103,8 @@ def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, con
     with warnings.catch_warnings():  # arch's notice that RandomState will give way to Generator
         warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
         points, intervals = library.get_interval_estimates(mats, agg, reps=reps,
-                                                           confidence_interval_size=confidence, random_state=rs)
+                                                           confidence_interval_size=confidence,
+                                                           random_state=rs)
         pair = "Latent+P,Latent"
         p_points, p_int = library.get_interval_estimates({pair: [mats["Latent+P"], mats["Latent"]]},
                                                          metrics.probability_of_improvement, reps=reps,
@@ -107,20 +112,24 @@ def run(runs: list[RunRecord], out: Path, header: str, reps: int, seed: int, con
     rows = []
     for s in mats:
         for i, metric in enumerate(("IQM", "optimality gap")):
-            rows.append({"metric": metric, "setting": s, "estimate": points[s][i], "ci_low": intervals[s][0, i],
-                         "ci_high": intervals[s][1, i]})
+            rows.append({"metric": metric, "setting": s, "estimate": points[s][i],
+                         "ci_low": intervals[s][0, i], "ci_high": intervals[s][1, i]})
     rows.append({"metric": "P(Latent+P > Latent)", "setting": pair, "estimate": float(p_points[pair]),
                  "ci_low": float(np.ravel(p_int[pair])[0]), "ci_high": float(np.ravel(p_int[pair])[1])})
     table = pd.DataFrame(rows)
-    table["tasks"], table["runs_per_task"], table["reps"], table["confidence"] = len(tasks), n, reps, confidence
-    # shown on the 0-100 scale with one decimal: scores in normalised-score points, the probability in percent
-    shown = table.assign(**{c: [f"{v * 100:.1f}" for v in table[c]] for c in ("estimate", "ci_low", "ci_high")})
+    table["tasks"], table["runs_per_task"], table["reps"], table["confidence"] = (len(tasks), n, reps,
+                                                                                  confidence)
+    # shown on the 0-100 scale with one decimal: scores in normalised-score points, the probability in
+    # percent
+    shown = table.assign(**{c: [f"{v * 100:.1f}" for v in table[c]]
+                            for c in ("estimate", "ci_low", "ci_high")})
     shown["confidence"] = [f"{v:.0%}" for v in table.confidence]
-    chosen = df.assign(task=[r if r == d else f"{r} [{d}]" for r, d in zip(df.paper_row, df.dataset, strict=True)])
+    chosen = df.assign(task=[r if r == d else f"{r} [{d}]"
+                             for r, d in zip(df.paper_row, df.dataset, strict=True)])
     note = (f"{header}; tasks: {', '.join(tasks)}; {n} runs (seeds) per task; {reps} stratified bootstrap "
-            f"replications, {confidence:.0%} intervals; IQM and optimality gap (gamma = 100) in normalised-score "
-            "points, the probability of improvement in percent; one configuration per task and setting, chosen as "
-            f"in the tables: {_chosen(chosen, tasks)}")
+            f"replications, {confidence:.0%} intervals; IQM and optimality gap (gamma = 100) in "
+            "normalised-score points, the probability of improvement in percent; one configuration per task "
+            f"and setting, chosen as in the tables: {_chosen(chosen, tasks)}")
     md = write_table(table, out, "aggregate", "Aggregate metrics (rliable)", note, shown)
     paths = _plot(table, out, dpi, n, len(tasks), confidence)
     return "\n".join([md] + [f"  {x}" for x in notes] + [f"  wrote {', '.join(str(p) for p in paths)}"])

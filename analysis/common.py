@@ -1,6 +1,6 @@
 """What the commands share: the counted runs as one frame, choosing one configuration per (dataset, setting),
-writing tables (Markdown, CSV, LaTeX) and figures (PNG, PDF, SVG; Agg backend), and publishing a command's files
-so that none of an earlier invocation is left beside them."""
+writing tables (Markdown, CSV, LaTeX) and figures (PNG, PDF, SVG; Agg backend), and publishing a command's
+files so that none of an earlier invocation is left beside them."""
 
 from __future__ import annotations
 
@@ -22,8 +22,9 @@ from analysis.runs import RunRecord, paper_row, short_id, shown  # noqa: E402
 
 KEYS = ["paper_row", "dataset", "setting"]
 FORMATS = ("png", "pdf", "svg")
-# Sizes for a figure printed at its own size in a 7-inch-wide appendix column: 8 pt text, 7 pt ticks and legends;
-# PDF fonts as TrueType (Type 3 fonts are refused by some publishers) and SVG text left as text (editable).
+# Sizes for a figure printed at its own size in a 7-inch-wide appendix column: 8 pt text, 7 pt ticks
+# and legends; PDF fonts as TrueType (Type 3 fonts are refused by some publishers) and SVG text left
+# as text (editable).
 PAGE_WIDTH = 6.9
 plt.rcParams.update({"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7,
                      "ytick.labelsize": 7, "legend.fontsize": 7, "legend.title_fontsize": 7,
@@ -51,16 +52,16 @@ def included_frame(runs: list[RunRecord]) -> pd.DataFrame:
              "cvae_key": r.summary.get("cvae_key"), "baseline_return": r.baseline[0],
              "baseline_score": r.baseline[1], "behaviour_return": r.behaviour[0],
              "behaviour_score": r.behaviour[1], "path": shown(r.path)} for r in runs if r.included]
-    cols = ["paper_row", "dataset", "setting", "seed", "max_latent_action", "epsilon", "policy_steps", "return",
-            "normalized_score", "configuration", "config_id", "config", "family", "family_id", "cvae_key",
-            "baseline_return", "baseline_score", "behaviour_return", "behaviour_score", "path"]
+    cols = ["paper_row", "dataset", "setting", "seed", "max_latent_action", "epsilon", "policy_steps",
+            "return", "normalized_score", "configuration", "config_id", "config", "family", "family_id",
+            "cvae_key", "baseline_return", "baseline_score", "behaviour_return", "behaviour_score", "path"]
     return pd.DataFrame(rows, columns=cols)
 
 
 def choose_configs(df: pd.DataFrame, pick: str) -> pd.DataFrame:
-    """Keep, per (paper row, dataset, setting), one configuration: with pick='best' the one with the highest mean
-    normalised score (mean return where there is none) among the configurations with the most seeds, as the
-    paper's Table 4 reports the best of its searched values (a one-seed trial never beats a three-seed
+    """Keep, per (paper row, dataset, setting), one configuration: with pick='best' the one with the highest
+    mean normalised score (mean return where there is none) among the configurations with the most seeds, as
+    the paper's Table 4 reports the best of its searched values (a one-seed trial never beats a three-seed
     configuration by luck); with pick='all' every configuration stays. Adds 'configs_seen' (configurations on
     the line), 'candidates' (those with the most seeds, among which the best was picked) and 'fewer_seeds'."""
     df = df.copy()
@@ -82,9 +83,11 @@ def choose_configs(df: pd.DataFrame, pick: str) -> pd.DataFrame:
 
 
 def choice_note(n: int, candidates: int, fewer: int) -> str:
-    """Why a cell shows the configuration it shows: the best of N with n seeds, and how many were not compared."""
+    """Why a cell shows the configuration it shows: the best of N with n seeds, and how many were not
+    compared."""
     seeds = f"{n} seed{'s' if n != 1 else ''}"
-    why = f"best of {candidates} with {seeds}" if candidates > 1 else (f"the only one with {seeds}" if fewer else "")
+    why = (f"best of {candidates} with {seeds}" if candidates > 1
+           else (f"the only one with {seeds}" if fewer else ""))
     if fewer:
         why += f"; {fewer} with fewer seeds not compared"
     return why
@@ -104,12 +107,13 @@ def one_decimal(df: pd.DataFrame) -> pd.DataFrame:
 
 def write_table(df: pd.DataFrame, out: Path, name: str, title: str, note: str = "",
                 display: pd.DataFrame | None = None) -> str:
-    """name.csv holds the numbers (df, unrounded); name.md and name.tex show `display` (formatted text; df with
-    one decimal when None). Returns the Markdown text."""
+    """name.csv holds the numbers (df, unrounded); name.md and name.tex show `display` (formatted text; df
+    with one decimal when None). Returns the Markdown text."""
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / f"{name}.csv", index=False)
     shown = (one_decimal(df) if display is None else display).fillna("")
-    md = f"### {title}\n\n" + (f"{note}\n\n" if note else "") + shown.astype(str).to_markdown(index=False, disable_numparse=True) + "\n"
+    md = (f"### {title}\n\n" + (f"{note}\n\n" if note else "")
+          + shown.astype(str).to_markdown(index=False, disable_numparse=True) + "\n")
     (out / f"{name}.md").write_text(md)
     latex = shown.astype(str).map(_latex_escape)
     latex.columns = [_latex_escape(str(c)) for c in latex.columns]
@@ -131,7 +135,8 @@ def panel_grid(n: int, height: float = 2.0, most: int = 3, **kw) -> tuple[plt.Fi
     in reading order, unused ones hidden."""
     cols = max(1, min(n, most))
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(PAGE_WIDTH * cols / most, height * rows), squeeze=False, **kw)
+    fig, axes = plt.subplots(rows, cols, figsize=(PAGE_WIDTH * cols / most, height * rows), squeeze=False,
+                             **kw)
     flat = list(axes.flat)
     for ax in flat[n:]:
         ax.set_visible(False)
@@ -139,8 +144,8 @@ def panel_grid(n: int, height: float = 2.0, most: int = 3, **kw) -> tuple[plt.Fi
 
 
 def save_figure(fig: plt.Figure, out: Path, name: str, dpi: int, caption: str = "") -> list[Path]:
-    """name.png (at `dpi`), name.pdf and name.svg; the caption (what the figure shows, how many seeds, what the
-    bands are) goes to name_caption.txt, not into the figure: an appendix sets its own caption."""
+    """name.png (at `dpi`), name.pdf and name.svg; the caption (what the figure shows, how many seeds, what
+    the bands are) goes to name_caption.txt, not into the figure: an appendix sets its own caption."""
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / f"{name}.{fmt}" for fmt in FORMATS]
     for p in paths:

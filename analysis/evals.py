@@ -104,7 +104,8 @@ def checked_evals(run_dir: Path, summary: dict) -> pd.DataFrame | None:
     """The run's evaluations (one row per eval.csv line, numbers), None when there is no eval.csv; BadEvals
     naming the first problem. Only a completed run's summary is compared (a running one is still writing)."""
     path = Path(run_dir) / EVALS
-    if not os.path.lexists(path):  # anything else at that path (a directory, a dead link) is rejected by _rows
+    # anything else at that path (a directory, a dead link) is rejected by _rows
+    if not os.path.lexists(path):
         return None
     df = _rows(path)
     _order(df, summary)

@@ -43,7 +43,8 @@ DASHES = ("--", "-.", (0, (6, 2, 1, 2, 1, 2)), (0, (8, 3)))
 
 def _unique_names(df: pd.DataFrame, key: str, name: pd.Series, ident: pd.Series) -> dict[str, str]:
     """A name per value of `key` (a family or configuration) that reads the same in every panel (the settings
-    a person reads, e.g. '3000 steps'), with its id appended where two of them in one panel would read alike."""
+    a person reads, e.g. '3000 steps'), with its id appended where two of them in one panel would read
+    alike."""
     names = dict(zip(df[key], name, strict=True))
     ids = dict(zip(df[key], ident, strict=True))
     clash = set()
@@ -61,13 +62,14 @@ def _family_names(df: pd.DataFrame) -> tuple[dict[str, str], list[str]]:
     names = _unique_names(df, "family", df["policy_steps"].map(lambda v: f"{v} steps"),
                           df["family_id"].str.split("/").str[0])
     steps = dict(zip(df.family, df.policy_steps, strict=True))
-    order = sorted(set(names.values()), key=lambda n: (-max(steps[f] or 0 for f in names if names[f] == n), n))
+    order = sorted(set(names.values()),
+                   key=lambda n: (-max(steps[f] or 0 for f in names if names[f] == n), n))
     return names, order
 
 
 def reference_lines(ax, d: pd.DataFrame, value: str, names: dict[str, str], order: list[str]) -> None:
-    """BC (ours) per family, dashed (one dash per family): the mean over seeds of the decoder baseline (one per
-    (CVAE, seed): the runs of a family share their CVAE and so its evaluation); and the data's behaviour
+    """BC (ours) per family, dashed (one dash per family): the mean over seeds of the decoder baseline (one
+    per (CVAE, seed): the runs of a family share their CVAE and so its evaluation); and the data's behaviour
     return, dotted, where the data file records it."""
     for family, fam in d.groupby("family"):
         base = fam.dropna(subset=[BASELINE[value]]).drop_duplicates(["cvae_key", "seed"])[BASELINE[value]]
@@ -94,15 +96,16 @@ def _reference_handles(df: pd.DataFrame, value: str, order: list[str]) -> list[L
 def _figure_legend(fig, handles: list[Line2D], title: str, ncol: int) -> None:
     """One legend for the whole figure, below the panels (a legend inside a column-width panel hides it)."""
     fig.tight_layout()
-    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=max(1, min(ncol, len(handles))),
-               frameon=False, title=title)
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               ncol=max(1, min(ncol, len(handles))), frameon=False, title=title)
 
 
 def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: str, header: str,
                    dpi: int) -> str:
     """Score vs the setting `x` (max_latent_action or epsilon). A line joins the configurations of one family
-    (equal in every setting but the swept ones) at one value of `fixed`: a debug run and a real run at the same
-    x are two lines (two markers), never one mean. Colours: the values of `fixed`, the same in every panel."""
+    (equal in every setting but the swept ones) at one value of `fixed`: a debug run and a real run at the
+    same x are two lines (two markers), never one mean. Colours: the values of `fixed`, the same in every
+    panel."""
     df = included_frame(runs)
     if df.empty:
         raise NothingUsable(f"no counted run to plot in {name}")
@@ -125,7 +128,8 @@ def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: s
             shift = (i - (len(lines) - 1) / 2) * 0.5 / len(lines)  # side by side at one x, within 0.5 of it
             ls = s[(s.family == family) & (s[fixed] == v)].sort_values(x)
             ax.errorbar([xs.index(u) + shift for u in ls[x]], ls["mean"], yerr=ls["std"].fillna(0.0),
-                        color=colours[v], lw=1.2, marker=MARKERS[rank % len(MARKERS)], ms=3, capsize=2, zorder=3)
+                        color=colours[v], lw=1.2, marker=MARKERS[rank % len(MARKERS)], ms=3, capsize=2,
+                        zorder=3)
             pts = d[(d.family == family) & (d[fixed] == v)]
             ax.scatter([xs.index(u) + shift for u in pts[x]], pts[value], s=6, color=colours[v], alpha=0.45,
                        lw=0, zorder=2)
@@ -143,9 +147,9 @@ def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: s
     title = (f"mean ± sd over {_seeds(stats['n'])} (dots: single seeds)" if stats["n"].max() > 1
              else "one seed per point (no sd)")
     _figure_legend(fig, handles, title, 3)
-    caption = (f"{ylabel.capitalize()} against the {AXIS[x]}; {header[0].lower() + header[1:]}. Points: mean ± "
-               f"sample sd over {_seeds(stats['n'])}, dots: single seeds; dashed: BC (ours), the CVAE decoder alone "
-               "at z = 0, mean over seeds; dotted: the data's behaviour return.")
+    caption = (f"{ylabel.capitalize()} against the {AXIS[x]}; {header[0].lower() + header[1:]}. Points: "
+               f"mean ± sample sd over {_seeds(stats['n'])}, dots: single seeds; dashed: BC (ours), the CVAE "
+               "decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
     paths = save_figure(fig, out, name, dpi, caption)
     return (f"{name}: {len(df)} runs in {df.configuration.nunique()} configurations, {len(panels)} panels; "
             f"wrote {', '.join(str(p) for p in paths)}, {out / (name + '.csv')}")
@@ -169,7 +173,8 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
         raise NothingUsable("no counted run with an eval.csv to draw learning curves from")
     value, ylabel = _value_column(df)
     df["panel"] = [_panel_label(r, d) for r, d in zip(df.paper_row, df.dataset, strict=True)]
-    lines = _unique_names(df, "configuration", df.setting + ", " + df.config, df.config_id.str.split("/").str[0])
+    lines = _unique_names(df, "configuration", df.setting + ", " + df.config,
+                          df.config_id.str.split("/").str[0])
     df["line"] = df.configuration.map(lines)
     families, order = _family_names(df)
     df.drop(columns=["panel"]).to_csv(out / "curves.csv", index=False)
@@ -186,7 +191,8 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
             ax.plot(s["step"], s["mean"], color=colours[line], lw=1.2)
             if g.seed.nunique() > 1:
                 sd = s["std"].fillna(0.0)
-                ax.fill_between(s["step"], s["mean"] - sd, s["mean"] + sd, color=colours[line], alpha=0.2, lw=0)
+                ax.fill_between(s["step"], s["mean"] - sd, s["mean"] + sd, color=colours[line], alpha=0.2,
+                                lw=0)
         reference_lines(ax, d, value, families, order)
         ax.set_title(panel)
         ax.set_xlabel("policy step")
@@ -197,8 +203,8 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
              else "line: one seed per configuration (no band)")
     _figure_legend(fig, handles + _reference_handles(df, value, order), title, 2)
     caption = (f"Learning curves: {ylabel} at every evaluation of each counted run; line: mean over the "
-               f"{_seeds(seeds)} of one configuration, band: ± sample sd over them; dashed: BC (ours), the CVAE "
-               "decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
+               f"{_seeds(seeds)} of one configuration, band: ± sample sd over them; dashed: BC (ours), the "
+               "CVAE decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
     paths = save_figure(fig, out, "curves", dpi, caption)
-    return (f"curves: {df.path.nunique()} runs in {df.configuration.nunique()} configurations, {len(panels)} panels; "
-            f"wrote {', '.join(str(p) for p in paths)}, {out / 'curves.csv'}")
+    return (f"curves: {df.path.nunique()} runs in {df.configuration.nunique()} configurations, "
+            f"{len(panels)} panels; wrote {', '.join(str(p) for p in paths)}, {out / 'curves.csv'}")

@@ -1,5 +1,6 @@
-"""What every command prints first and writes beside its results: the run directories found, the configurations
-they form, what was left out and why (duplicates included), and the grid jobs that have no directory."""
+"""What every command prints first and writes beside its results: the run directories found, the
+configurations they form, what was left out and why (duplicates included), and the grid jobs that have no
+directory."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ from analysis.runs import Metric, RunRecord, SweepGap, paper_row, shown
 
 
 def runs_frame(runs: list[RunRecord]) -> pd.DataFrame:
-    """runs.csv: one row per run directory found: its identity, settings, status, whether it counts and why not,
-    its number and its decoder baseline."""
-    cols = ["path", "configuration", "config_id", "dataset", "paper_row", "seed", "max_latent_action", "epsilon",
-            "setting", "policy_steps", "status", "included", "reason", "duplicate_of", "return", "normalized_score",
-            "baseline_return", "baseline_score", "git_commit"]
+    """runs.csv: one row per run directory found: its identity, settings, status, whether it counts and why
+    not, its number and its decoder baseline."""
+    cols = ["path", "configuration", "config_id", "dataset", "paper_row", "seed", "max_latent_action",
+            "epsilon", "setting", "policy_steps", "status", "included", "reason", "duplicate_of", "return",
+            "normalized_score", "baseline_return", "baseline_score", "git_commit"]
     return pd.DataFrame([{"path": shown(r.path), "configuration": r.configuration, "config_id": r.config_id,
                           "dataset": r.dataset, "paper_row": paper_row(r.dataset), "seed": r.seed,
                           "max_latent_action": r.mla, "epsilon": r.epsilon, "setting": r.setting,
@@ -25,9 +26,10 @@ def runs_frame(runs: list[RunRecord]) -> pd.DataFrame:
 
 
 def configurations_frame(runs: list[RunRecord]) -> pd.DataFrame:
-    """configurations.csv: one row per configuration of the counted runs: its settings, seeds and mean numbers."""
-    cols = ["configuration", "config_id", "dataset", "setting", "max_latent_action", "epsilon", "policy_steps",
-            "n", "seeds", "return_mean", "score_mean", "baseline_score_mean", "family"]
+    """configurations.csv: one row per configuration of the counted runs: its settings, seeds and mean
+    numbers."""
+    cols = ["configuration", "config_id", "dataset", "setting", "max_latent_action", "epsilon",
+            "policy_steps", "n", "seeds", "return_mean", "score_mean", "baseline_score_mean", "family"]
     groups: dict[str, list[RunRecord]] = {}
     for r in runs:
         if r.included:
@@ -36,8 +38,9 @@ def configurations_frame(runs: list[RunRecord]) -> pd.DataFrame:
     for key, rs in sorted(groups.items()):
         r0, scores = rs[0], [r.score for r in rs if r.score is not None]
         base = [r.baseline[1] for r in rs if r.baseline[1] is not None]
-        rows.append({"configuration": key, "config_id": r0.config_id, "dataset": r0.dataset, "setting": r0.setting,
-                     "max_latent_action": r0.mla, "epsilon": r0.epsilon, "policy_steps": r0.policy_steps,
+        rows.append({"configuration": key, "config_id": r0.config_id, "dataset": r0.dataset,
+                     "setting": r0.setting, "max_latent_action": r0.mla, "epsilon": r0.epsilon,
+                     "policy_steps": r0.policy_steps,
                      "n": len(rs), "seeds": " ".join(str(s) for s in sorted(r.seed for r in rs)),
                      "return_mean": sum(r.ret for r in rs) / len(rs),
                      "score_mean": sum(scores) / len(scores) if scores else None,
@@ -51,8 +54,8 @@ def _gap_lines(gaps: list[SweepGap], show: int) -> list[str]:
         if g.note:
             lines.append(f"  sweep {g.root}: {g.note}")
         elif g.missing:
-            lines.append(f"  missing: {len(g.missing)} of the {g.expected} jobs of the sweep in {g.root} have no "
-                         "run directory (not launched yet, refused before training, or deleted):")
+            lines.append(f"  missing: {len(g.missing)} of the {g.expected} jobs of the sweep in {g.root} "
+                         "have no run directory (not launched yet, refused before training, or deleted):")
             for job in g.missing[:show]:
                 lines.append("    " + " ".join(o for o in job if not o.startswith(("+sweep=", "sweep="))))
             if len(g.missing) > show:
@@ -75,8 +78,8 @@ def report(runs: list[RunRecord], missing: list[str], metric: Metric, gaps: list
     lines += _gap_lines(gaps or [], show)
     dups = sum(r.duplicate_of is not None for r in runs)
     if dups:
-        lines.append(f"  duplicates: {dups} run directories repeat a (configuration, seed) already counted; each "
-                     "(configuration, seed) counted once")
+        lines.append(f"  duplicates: {dups} run directories repeat a (configuration, seed) already counted; "
+                     "each (configuration, seed) counted once")
     commits: dict[str, set[str]] = {}
     for r in used:
         commits.setdefault(r.config_id, set()).add(str(r.git_commit)[:10])

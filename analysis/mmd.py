@@ -17,7 +17,8 @@ DEFAULT_SIGMAS = (0.1, 1.0, 5.0, 10.0, 20.0)
 
 
 def kernel(diff: np.ndarray, name: str, sigma: float) -> np.ndarray:
-    """BEAR's kernels, with sigma as BEAR writes it (not squared): exp(-d^2 / (2 sigma)), exp(-|d| / (2 sigma))."""
+    """BEAR's kernels, with sigma as BEAR writes it (not squared): exp(-d^2 / (2 sigma)),
+    exp(-|d| / (2 sigma))."""
     if name == "gaussian":
         return np.exp(-np.square(diff) / (2.0 * sigma))
     if name == "laplacian":
@@ -73,7 +74,8 @@ def _scale(value: np.ndarray | float, spread: str) -> np.ndarray | float:
     return np.sqrt(value) if spread == "var" else value
 
 
-def _curve_block(diff_xx: np.ndarray, diff_xy: np.ndarray, kyy: np.ndarray, name: str, sigma: float) -> np.ndarray:
+def _curve_block(diff_xx: np.ndarray, diff_xy: np.ndarray, kyy: np.ndarray, name: str,
+                 sigma: float) -> np.ndarray:
     """BEAR's loss for a block of x values: diff arrays (X or 1, R, n, m) -> (X, R)."""
     kxx = kernel(diff_xx, name, sigma).mean(axis=(-2, -1))
     kxy = kernel(diff_xy, name, sigma).mean(axis=(-2, -1))
@@ -138,7 +140,8 @@ def plot(df: pd.DataFrame, figure: str, s: Settings) -> plt.Figure:
             ax = axes[i][j]
             c = d[(d.kernel == name) & (d.sigma == sigma)]
             sns.lineplot(data=c, x="x", y="mmd", ax=ax, color=palette[i], linewidth=1.4)
-            ax.fill_between(c.x, c.mmd - 2 * c["sem"], c.mmd + 2 * c["sem"], color=palette[i], alpha=0.25, lw=0)
+            ax.fill_between(c.x, c.mmd - 2 * c["sem"], c.mmd + 2 * c["sem"], color=palette[i], alpha=0.25,
+                            lw=0)
             best = c.loc[c.mmd.idxmin()]
             ax.plot(best.x, best.mmd, "v", color="black", ms=5)
             for ref in ((1.0,) if figure == "figure8" else (-1.5, 1.5)):
@@ -160,9 +163,10 @@ def caption(figure: str, s: Settings) -> str:
     setup = (f"behaviour N(0, 1), agent N(0, x) (x a {what})" if figure == "figure8" else
              f"behaviour uniform on [-2, -1] U [1, 2], agent N(x, 0.5) (0.5 a {what})")
     return (f"BEAR's sampled MMD loss against x: {setup}; {s.samples} samples per distribution, mean of "
-            f"{s.repeats} estimates per point, band: ± 2 standard errors; rows: kernels, columns: kernel sigma; "
-            "triangle: the minimum; dotted: "
-            + ("x = 1." if figure == "figure8" else "the centres of the behaviour's two intervals, x = ±1.5."))
+            f"{s.repeats} estimates per point, band: ± 2 standard errors; rows: kernels, columns: kernel "
+            "sigma; triangle: the minimum; dotted: "
+            + ("x = 1." if figure == "figure8"
+               else "the centres of the behaviour's two intervals, x = ±1.5."))
 
 
 def run(out: Path, s: Settings, dpi: int) -> str:

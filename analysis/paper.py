@@ -71,7 +71,8 @@ def check_consistency() -> list[Mismatch]:
                 implied = 100.0 * (float(r_cell) - lo) / (hi - lo)
                 tol = 100.0 * _half_ulp(r_cell) / (hi - lo) + _half_ulp(s_cell) + 1e-9
                 if abs(float(s_cell) - implied) > tol:
-                    out.append(Mismatch(score_table, dataset, column, float(r_cell), implied, float(s_cell), tol))
+                    out.append(Mismatch(score_table, dataset, column, float(r_cell), implied, float(s_cell),
+                                        tol))
     return out
 
 

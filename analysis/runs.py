@@ -98,7 +98,8 @@ class RunRecord:
 
     @property
     def family_key(self) -> str:
-        """The line of Figures 6 and 7 the run belongs to: its family, or its own configuration when unknown."""
+        """The line of Figures 6 and 7 the run belongs to: its family, or its own configuration when
+        unknown."""
         return self.family or f"own:{self.configuration}"
 
     @property
@@ -107,7 +108,8 @@ class RunRecord:
 
     @property
     def baseline(self) -> tuple[float | None, float | None]:
-        """The decoder baseline (z = 0) of the run: (return, normalised score); (None, None) when not recorded."""
+        """The decoder baseline (z = 0) of the run: (return, normalised score); (None, None) when not
+        recorded."""
         b = self.summary.get("decoder_baseline")
         try:
             return (number(b.get("return_mean")), number(b.get("normalized_score"))) if isinstance(b, dict) \
@@ -117,8 +119,8 @@ class RunRecord:
 
     @property
     def behaviour(self) -> tuple[float | None, float | None]:
-        """The data's behaviour return and normalised score, when its one file records it; a dataset of several
-        source files has no single behaviour return: (None, None)."""
+        """The data's behaviour return and normalised score, when its one file records it; a dataset of
+        several source files has no single behaviour return: (None, None)."""
         b = self.summary.get("data_behaviour")
         if not isinstance(b, dict) or not isinstance(b.get("returns"), list) or len(b["returns"]) != 1:
             return None, None
@@ -204,7 +206,8 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
     with its summary (or none), and finite numbers."""
     if not os.path.lexists(path / SUMMARY):
         problem = hydra_config(path)[1]
-        return RunRecord(path, "missing", reason=f"no {SUMMARY} (the job never started or died before writing)"
+        return RunRecord(path, "missing",
+                         reason=f"no {SUMMARY} (the job never started or died before writing)"
                          + (f"; {problem}" if problem else ""))
     summary, problem = load_summary(path)
     if summary is None:
@@ -216,8 +219,8 @@ def load_run(path: Path, metric: Metric) -> RunRecord:
         run.reason = _STATUS.get(status, status) + (f": {error}" if error else "")
         return run
     if run.configuration is None:
-        run.reason = (f"no settings_digest / data_fingerprint in {SUMMARY} (written before runs recorded their "
-                      "identity): its configuration is unknown, so it is never pooled with other runs")
+        run.reason = (f"no settings_digest / data_fingerprint in {SUMMARY} (written before runs recorded "
+                      "their identity): its configuration is unknown, so it is never pooled with other runs")
         return run
     if not isinstance(run.seed, int) or isinstance(run.seed, bool):
         run.reason = f"no integer seed in {SUMMARY} ({run.seed!r})"
@@ -257,7 +260,8 @@ def _metric_values(run: RunRecord, metric: Metric) -> tuple[float | None, float 
     except BadEvals as e:
         raise BadEvals(f"{SUMMARY}: {e}") from None
     if df is None:
-        run.reason = f"--k {metric.k} needs the run's eval.csv (gone; {SUMMARY} holds only its last {s.get('last_k')})"
+        run.reason = (f"--k {metric.k} needs the run's eval.csv (gone; {SUMMARY} holds only its last "
+                      f"{s.get('last_k')})")
         return None, None
     tail = df.tail(metric.k)
     if tail.empty:
@@ -267,8 +271,8 @@ def _metric_values(run: RunRecord, metric: Metric) -> tuple[float | None, float 
 
 
 def mark_duplicates(runs: list[RunRecord]) -> None:
-    """The same (configuration, seed) found in several directories (a sweep passed twice, a copy, a rerun beside
-    the original) counts once: the first in path order; the others are left out as duplicates of it."""
+    """The same (configuration, seed) found in several directories (a sweep passed twice, a copy, a rerun
+    beside the original) counts once: the first in path order; the others are left out as duplicates of it."""
     first: dict[tuple[str, int], RunRecord] = {}
     for r in sorted(runs, key=lambda r: str(r.path)):
         if not r.included:
@@ -310,18 +314,19 @@ class SweepGap:
 
 
 def _job_grid(multirun: dict) -> list[list[str]]:
-    """Every job of a basic-sweeper multirun, as Hydra's BasicSweeper expands it: hydra.sweeper.params then the
-    command line's overrides (hydra.overrides.task), the later setting of a key winning."""
+    """Every job of a basic-sweeper multirun, as Hydra's BasicSweeper expands it: hydra.sweeper.params then
+    the command line's overrides (hydra.overrides.task), the later setting of a key winning."""
     hydra = multirun.get("hydra") or {}
     params = (hydra.get("sweeper") or {}).get("params") or {}
-    arguments = [f"{k}={v}" for k, v in params.items()] + list((hydra.get("overrides") or {}).get("task") or [])
+    arguments = ([f"{k}={v}" for k, v in params.items()]
+                 + list((hydra.get("overrides") or {}).get("task") or []))
     overrides = OverridesParser.create().parse_overrides(arguments)
     return BasicSweeper.split_arguments(overrides, None)[0]
 
 
 def sweep_gaps(paths: list[str | Path], run_dirs: list[Path] | None = None) -> list[SweepGap]:
-    """For every grid multirun under the paths (a multirun.yaml of Hydra's basic sweeper), the jobs that have no
-    job directory (.hydra/overrides.yaml) below it: not launched yet (an interrupted sweep), refused before
+    """For every grid multirun under the paths (a multirun.yaml of Hydra's basic sweeper), the jobs that have
+    no job directory (.hydra/overrides.yaml) below it: not launched yet (an interrupted sweep), refused before
     training (a bad setting leaves no directory), or deleted. Other sweepers (Optuna) have no fixed grid and
     are not checked. run_dirs: the run directories already found under the paths (find_run_dirs)."""
     if run_dirs is None:

@@ -26,12 +26,12 @@ BASELINE = {"return": "baseline_return", "normalized_score": "baseline_score"}
 BEHAVIOUR = {"return": "behaviour_return", "normalized_score": "behaviour_score"}
 _LOCOMOTION = ("hopper", "halfcheetah", "walker2d")
 NAN = float("nan")
-NOTE = ("Cells: mean ± sample sd over seeds (n seeds), the configuration's settings and its id (settings digest / "
-        "data fingerprint, 8 characters each); where a line has several configurations, the one with the best mean "
-        "among those with the most seeds ('best of N with n seeds'; tableN_configs lists them all). BC (ours): the "
-        "run's CVAE decoder alone at z = 0, evaluated on the policy's episodes, mean ± sd over the seeds of the "
-        "Latent cell's configuration (Latent+P's where there is no Latent cell). behaviour (data): the data file's "
-        "own behaviour return, where the file records it.")
+NOTE = ("Cells: mean ± sample sd over seeds (n seeds), the configuration's settings and its id (settings "
+        "digest / data fingerprint, 8 characters each); where a line has several configurations, the one "
+        "with the best mean among those with the most seeds ('best of N with n seeds'; tableN_configs lists "
+        "them all). BC (ours): the run's CVAE decoder alone at z = 0, evaluated on the policy's episodes, "
+        "mean ± sd over the seeds of the Latent cell's configuration (Latent+P's where there is no Latent "
+        "cell). behaviour (data): the data file's own behaviour return, where the file records it.")
 
 
 def _table_of(row: str) -> tuple[str, str]:
@@ -46,7 +46,8 @@ def _fmt(x: float | None) -> str:
 
 
 def _mine(table: str, df: pd.DataFrame) -> pd.DataFrame:
-    ret_table = table if table in paper.RETURN_TABLES else {v: k for k, v in paper.RETURN_TABLES.items()}[table]
+    ret_table = (table if table in paper.RETURN_TABLES
+                 else {v: k for k, v in paper.RETURN_TABLES.items()}[table])
     if df.empty:
         return df
     return df[[_table_of(r)[0] == ret_table for r in df["paper_row"]]]
@@ -63,8 +64,8 @@ def _reference(runs: pd.DataFrame, value: str) -> tuple[dict, str, float]:
     base = r[BASELINE[value]].dropna()
     stats = {"mean": base.mean() if len(base) else NAN, "std": base.std() if len(base) > 1 else NAN,
              "n": len(base), "config": r["config_id"].iloc[0]}
-    cell = "" if not len(base) else f"{stats['mean']:.1f}" + (f" ± {stats['std']:.1f}" if len(base) > 1 else "") \
-        + f" (n={len(base)})"
+    cell = "" if not len(base) else f"{stats['mean']:.1f}" \
+        + (f" ± {stats['std']:.1f}" if len(base) > 1 else "") + f" (n={len(base)})"
     behaviour = r[BEHAVIOUR[value]].dropna()
     return stats, cell, float(behaviour.iloc[0]) if len(behaviour) else NAN
 
@@ -83,12 +84,13 @@ def build(table: str, df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     never pooled with D4RL's file. Runs on datasets the paper has no row for are added at the end."""
     ref, value = paper.load(table), VALUE[table]
     mine = _mine(table, df)
-    by = ["paper_row", "dataset", "setting", "configuration", "config_id", "config", "configs_seen", "candidates",
-          "fewer_seeds"]
+    by = ["paper_row", "dataset", "setting", "configuration", "config_id", "config", "configs_seen",
+          "candidates", "fewer_seeds"]
     stats = seed_stats(mine, value, by) if not mine.empty else pd.DataFrame(columns=by + ["mean", "std", "n"])
     lines = [(row, ds) for row in ref.index
              for ds in (sorted(set(stats.loc[stats.paper_row == row, "dataset"])) or [""])]
-    lines += sorted({(r, d) for r, d in zip(stats.paper_row, stats.dataset, strict=True) if r not in ref.index})
+    lines += sorted({(r, d) for r, d in zip(stats.paper_row, stats.dataset, strict=True)
+                     if r not in ref.index})
     baselines = paper.baselines(table)
     numbers, display = [], []
     for row, ds in lines:
@@ -136,7 +138,8 @@ def build_all_configs(table: str, df: pd.DataFrame, chosen: set[tuple]) -> pd.Da
         return pd.DataFrame(columns=cols)
     key = ["paper_row", "dataset", "setting", "configuration", "config_id", "config"]
     stats = seed_stats(mine, VALUE[table], key)
-    seeds = mine.groupby(key)["seed"].apply(lambda s: " ".join(map(str, sorted(s)))).rename("seeds").reset_index()
+    seeds = (mine.groupby(key)["seed"].apply(lambda s: " ".join(map(str, sorted(s)))).rename("seeds")
+             .reset_index())
     stats = stats.merge(seeds, on=key)
     ref = paper.load(table)
     stats["paper"] = [ref.at[r, s] if (r in ref.index and s in ref.columns) else NAN
@@ -160,9 +163,10 @@ def run(runs: list[RunRecord], out: Path, header: str) -> str:
         write_table(build_all_configs(table, every, chosen), out, f"{table}_configs",
                     paper.TITLES[table] + ": every configuration run", header)
     mism = paper.mismatch_frame(paper.check_consistency())
-    # a check of the paper against itself, not a result: its tolerances are below a tenth, so two decimals stay
+    # a check of the paper against itself, not a result: its tolerances are below a tenth, so two
+    # decimals stay
     texts.append(write_table(mism, out, "paper_consistency",
                              "Cells of the paper's Table 3 (5) that do not follow from its Table 2 (4)",
-                             "D4RL's formula with plas.data.scores' reference returns; tolerance: the rounding of "
-                             "both printed numbers", mism.astype(str)))
+                             "D4RL's formula with plas.data.scores' reference returns; tolerance: the "
+                             "rounding of both printed numbers", mism.astype(str)))
     return "\n".join(texts)
