@@ -1,4 +1,5 @@
-"""The training batch type and the dataset as one tensor on the training device (a batch is one index draw)."""
+"""The training batch type and the dataset as one tensor on the training device (a batch is one index
+draw)."""
 
 from __future__ import annotations
 
@@ -46,12 +47,15 @@ class TensorBuffer:
         return self.table.shape[0]
 
     def sample(self, batch_size: int) -> Batch:
-        idx = torch.randint(0, self.table.shape[0], (batch_size,), device=self.device, generator=self.generator)
+        idx = torch.randint(0, self.table.shape[0], (batch_size,), device=self.device,
+                            generator=self.generator)
         return Batch(*torch.split(self.table.index_select(0, idx), self._splits, dim=1))
 
     def sample_members(self, generators: list[torch.Generator], batch_size: int) -> Batch:
-        """(K, B, dim) batches: member k's is exactly what `sample` would draw with generator k; one gather."""
+        """(K, B, dim) batches: member k's is exactly what `sample` would draw with generator k; one
+        gather."""
         n = len(self)
-        idx = torch.cat([torch.randint(0, n, (batch_size,), device=self.device, generator=g) for g in generators])
+        idx = torch.cat([torch.randint(0, n, (batch_size,), device=self.device, generator=g)
+                         for g in generators])
         rows = self.table.index_select(0, idx).view(len(generators), batch_size, -1)
         return Batch(*torch.split(rows, self._splits, dim=2))

@@ -38,8 +38,8 @@ def locate(path: str | None, file_name: str | None, dataset_name: str) -> Path:
             return p
         if p.exists():  # (a link to one is followed: /dev/zero, a folder)
             kind = "a directory" if p.is_dir() else "not a regular file (a device, a named pipe or a socket)"
-            raise DatasetError(f"dataset '{dataset_name}': {p} is {kind}; set dataset.path to a D4RL-layout HDF5 "
-                               "file")
+            raise DatasetError(f"dataset '{dataset_name}': {p} is {kind}; set dataset.path to a D4RL-layout "
+                               "HDF5 file")
         raise DatasetError(f"dataset '{dataset_name}': file not found: {p} (set dataset.path to an existing "
                            "D4RL-layout HDF5 file)")
     file_name = file_name or d4rl_file_name(dataset_name)
@@ -48,8 +48,8 @@ def locate(path: str | None, file_name: str | None, dataset_name: str) -> Path:
         if p.is_file():
             return p
     raise DatasetError(
-        f"dataset '{dataset_name}': no file found (tried {', '.join(map(str, tried))}); download it with D4RL, "
-        "make one with plas-collect, or set dataset.path=/path/to/file.hdf5")
+        f"dataset '{dataset_name}': no file found (tried {', '.join(map(str, tried))}); download it with "
+        "D4RL, make one with plas-collect, or set dataset.path=/path/to/file.hdf5")
 
 
 def read_hdf5(path: Path) -> dict[str, np.ndarray]:
@@ -60,10 +60,12 @@ def read_hdf5(path: Path) -> dict[str, np.ndarray]:
         raise DatasetError(f"{path}: not a readable HDF5 file ({e})") from None
     with f:
         if "complete" in f.attrs and not _is_true(f.attrs["complete"]):
-            raise DatasetError(f"{path}: the file is marked incomplete (an interrupted collection); re-run it")
+            raise DatasetError(f"{path}: the file is marked incomplete (an interrupted collection); "
+                               "re-run it")
         for key in REQUIRED_KEYS:
             if key not in f:
-                raise DatasetError(f"{path}: missing key '{key}' (D4RL layout needs {', '.join(REQUIRED_KEYS)})")
+                raise DatasetError(f"{path}: missing key '{key}' (D4RL layout needs "
+                                   f"{', '.join(REQUIRED_KEYS)})")
         data = {k: _read_key(f, k, path) for k in REQUIRED_KEYS}
         for key in ("timeouts", "next_observations"):
             if key in f:
@@ -83,7 +85,8 @@ def _read_key(f: h5py.File, key: str, path: Path) -> np.ndarray:
     try:
         node = f[key]
     except (KeyError, OSError):  # h5py raises KeyError for a dangling soft or external link
-        to = f"{link.filename}:{link.path}" if isinstance(link, h5py.ExternalLink) else getattr(link, "path", "?")
+        to = (f"{link.filename}:{link.path}" if isinstance(link, h5py.ExternalLink)
+              else getattr(link, "path", "?"))
         raise DatasetError(f"{path}: key '{key}' is a link to {to}, which cannot be opened") from None
     if not isinstance(node, h5py.Dataset):
         what = "a group" if isinstance(node, h5py.Group) else f"a {type(node).__name__}"
@@ -134,14 +137,14 @@ NUMERIC_KINDS = "biuf"
 def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
     for key, arr in data.items():
         if arr.dtype.kind not in NUMERIC_KINDS:
-            raise DatasetError(f"{where}: key '{key}' holds {_dtype_words(arr.dtype)}; D4RL layout needs real "
-                               "numbers (floats, integers or booleans)")
+            raise DatasetError(f"{where}: key '{key}' holds {_dtype_words(arr.dtype)}; D4RL layout needs "
+                               "real numbers (floats, integers or booleans)")
     for key in ("observations", "actions") + (("next_observations",) if "next_observations" in data else ()):
         if data[key].ndim != 2:
             raise DatasetError(f"{where}: key '{key}' must be 2-D (N, dim), got shape {data[key].shape}")
         if data[key].shape[1] == 0:
-            raise DatasetError(f"{where}: key '{key}' has width 0 (shape {data[key].shape}); it needs at least "
-                               "one column")
+            raise DatasetError(f"{where}: key '{key}' has width 0 (shape {data[key].shape}); it needs at "
+                               "least one column")
     n = len(data["observations"])
     if n < 2:
         raise DatasetError(f"{where}: key 'observations' has {n} rows; a dataset needs at least 2")
@@ -151,14 +154,16 @@ def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.nda
             if arr.ndim == 2 and arr.shape[1] == 1:
                 arr = arr[:, 0]
             if arr.ndim != 1:
-                raise DatasetError(f"{where}: key '{key}' must have shape (N,) or (N, 1), got {data[key].shape}")
+                raise DatasetError(f"{where}: key '{key}' must have shape (N,) or (N, 1), got "
+                                   f"{data[key].shape}")
             data[key] = arr
     for key, arr in data.items():
         if len(arr) != n:
             raise DatasetError(f"{where}: key '{key}' has {len(arr)} rows but 'observations' has {n}")
     if "next_observations" in data and data["next_observations"].shape[1] != data["observations"].shape[1]:
-        raise DatasetError(f"{where}: key 'next_observations' has width {data['next_observations'].shape[1]}, "
-                           f"'observations' has {data['observations'].shape[1]}")
+        raise DatasetError(f"{where}: key 'next_observations' has width "
+                           f"{data['next_observations'].shape[1]}, 'observations' has "
+                           f"{data['observations'].shape[1]}")
     for key, arr in data.items():
         _check_finite(arr, key, where)
     for key in ("terminals", "timeouts"):
@@ -166,15 +171,15 @@ def validate_arrays(data: dict[str, np.ndarray], where: str) -> dict[str, np.nda
             flags = data[key]
             bad = ~((flags == 0) | (flags == 1))
             if bad.any():
-                raise DatasetError(f"{where}: key '{key}' must hold 0/1 (or false/true) values; {int(bad.sum())} "
-                                   f"rows hold others (e.g. {flags[bad][0].item()!r})")
+                raise DatasetError(f"{where}: key '{key}' must hold 0/1 (or false/true) values; "
+                                   f"{int(bad.sum())} rows hold others (e.g. {flags[bad][0].item()!r})")
     for key in ("observations", "next_observations"):
         if key in data:
             big = max(abs(float(data[key].max())), abs(float(data[key].min())))  # no copy of a large array
             if big > MAGNITUDE_LIMIT:
                 raise DatasetError(f"{where}: key '{key}' has values up to {big:.3g} in magnitude, beyond "
-                                   f"{MAGNITUDE_LIMIT:.0e}, where the networks' squared values overflow float32 and "
-                                   "training cannot stay finite (rescale the observations)")
+                                   f"{MAGNITUDE_LIMIT:.0e}, where the networks' squared values overflow "
+                                   "float32 and training cannot stay finite (rescale the observations)")
     return data
 
 
@@ -225,8 +230,9 @@ def qlearning_transitions(data: dict[str, np.ndarray], max_episode_steps: int | 
     keep = ~final[: n - 1]
     idx = np.nonzero(keep)[0]
     f32 = np.float32
-    return Transitions(obs[idx].astype(f32), data["actions"][idx].astype(f32), data["rewards"][idx].astype(f32),
-                       obs[idx + 1].astype(f32), data["terminals"][idx].astype(f32))
+    return Transitions(obs[idx].astype(f32), data["actions"][idx].astype(f32),
+                       data["rewards"][idx].astype(f32), obs[idx + 1].astype(f32),
+                       data["terminals"][idx].astype(f32))
 
 
 def stored_next_transitions(data: dict[str, np.ndarray], where: str) -> Transitions:
@@ -239,7 +245,8 @@ def stored_next_transitions(data: dict[str, np.ndarray], where: str) -> Transiti
                        data["terminals"].astype(f32))
 
 
-def to_transitions(data: dict[str, np.ndarray], mode: str, max_episode_steps: int | None, where: str) -> Transitions:
+def to_transitions(data: dict[str, np.ndarray], mode: str, max_episode_steps: int | None,
+                   where: str) -> Transitions:
     if mode == "qlearning":
         return qlearning_transitions(data, max_episode_steps)
     if mode == "next_observations":

@@ -15,7 +15,8 @@ from plas.utils import atomic_write_bytes
 
 
 def write_d4rl_hdf5(path: Path, arrays: dict[str, np.ndarray], metadata: dict | None = None) -> Path:
-    """Write D4RL's keys (nested ones as 'infos/qpos') and `metadata/*`; the file appears whole or not at all."""
+    """Write D4RL's keys (nested ones as 'infos/qpos') and `metadata/*`; the file appears whole or not at
+    all."""
     path = Path(path)
 
     def write(f):
@@ -32,7 +33,8 @@ def write_d4rl_hdf5(path: Path, arrays: dict[str, np.ndarray], metadata: dict | 
     return path
 
 
-def rollout_random(env_id: str, transitions: int, seed: int, max_episode_steps: int = 1000) -> dict[str, np.ndarray]:
+def rollout_random(env_id: str, transitions: int, seed: int,
+                   max_episode_steps: int = 1000) -> dict[str, np.ndarray]:
     """Uniform random actions, episodes of at most max_episode_steps; a step at the limit is a time-out."""
     env = gym.make(env_id, max_episode_steps=max_episode_steps)
     env.action_space.seed(seed)
@@ -67,7 +69,8 @@ def rollout_random(env_id: str, transitions: int, seed: int, max_episode_steps: 
     return out
 
 
-def make_random_dataset(path: Path, env_id: str, transitions: int, seed: int, max_episode_steps: int = 1000) -> Path:
+def make_random_dataset(path: Path, env_id: str, transitions: int, seed: int,
+                        max_episode_steps: int = 1000) -> Path:
     arrays = rollout_random(env_id, transitions, seed, max_episode_steps)
     episode_returns = _episode_returns(arrays)
     meta = {"env_id": env_id, "level": "random", "agent": "uniform-random", "seed": seed,

@@ -1,5 +1,5 @@
-"""Local Minari datasets (no download) as plas Transitions: episodes to transitions, dict observations flattened
-as the eval env's (plas.envs.spaces), and reference returns from the dataset's metadata."""
+"""Local Minari datasets (no download) as plas Transitions: episodes to transitions, dict observations
+flattened as the eval env's (plas.envs.spaces), and reference returns from the dataset's metadata."""
 
 from __future__ import annotations
 
@@ -24,12 +24,14 @@ def _minari():
 
 
 def dataset_dir(minari_id: str, name: str) -> Path:
-    """The local folder of a Minari dataset; a missing one is one line naming the id and where it was looked for."""
+    """The local folder of a Minari dataset; a missing one is one line naming the id and where it was looked
+    for."""
     path = minari_datasets_root() / minari_id
     if not (path / "data").is_dir():
         raise DatasetError(
             f"dataset '{name}': Minari dataset '{minari_id}' not found at {path} (plas never downloads: run "
-            f"`minari download {minari_id}` where there is a network and copy it there, or set MINARI_DATASETS_PATH)")
+            f"`minari download {minari_id}` where there is a network and copy it there, or set "
+            "MINARI_DATASETS_PATH)")
     return path
 
 
@@ -42,11 +44,11 @@ def open_dataset(minari_id: str, name: str):
 
 
 def episodes_to_transitions(episodes, observation_space, mode: str, where: str) -> Transitions:
-    """Minari episodes -> transitions. An episode of N steps has N+1 observations (the reset one first), N actions,
-    rewards, terminations, truncations. Step t is (o_t, a_t, r_t, o_{t+1}, done = terminations[t]).
+    """Minari episodes -> transitions. An episode of N steps has N+1 observations (the reset one first), N
+    actions, rewards, terminations, truncations. Step t is (o_t, a_t, r_t, o_{t+1}, done = terminations[t]).
     `qlearning` (D4RL's qlearning_dataset, the paper's setting) drops the last step of an episode that did not
-    terminate (a time-out or a cut), as D4RL drops its final steps; `next_observations` keeps it with done = 0, so
-    the critic bootstraps through the time-out."""
+    terminate (a time-out or a cut), as D4RL drops its final steps; `next_observations` keeps it with
+    done = 0, so the critic bootstraps through the time-out."""
     if mode not in ("qlearning", "next_observations"):
         raise DatasetError(f"dataset.transitions must be 'qlearning' or 'next_observations', got '{mode}'")
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "act", "rew", "next", "term")}
@@ -59,14 +61,14 @@ def episodes_to_transitions(episodes, observation_space, mode: str, where: str) 
         term = np.asarray(ep.terminations, dtype=bool).reshape(-1)
         trunc = np.asarray(ep.truncations, dtype=bool).reshape(-1)
         if len(obs) != n + 1 or not (len(rew) == len(term) == len(trunc) == n):
-            raise DatasetError(f"{where}: episode {eid} has {len(obs)} observations, {n} actions, {len(rew)} rewards, "
-                               f"{len(term)} terminations, {len(trunc)} truncations (Minari: N+1 observations, N of "
-                               "the rest)")
+            raise DatasetError(f"{where}: episode {eid} has {len(obs)} observations, {n} actions, {len(rew)} "
+                               f"rewards, {len(term)} terminations, {len(trunc)} truncations (Minari: N+1 "
+                               "observations, N of the rest)")
         if n == 0:
             continue
         if term[:-1].any():
-            raise DatasetError(f"{where}: episode {eid} terminates at step {int(np.argmax(term))} before its end "
-                               f"(step {n - 1})")
+            raise DatasetError(f"{where}: episode {eid} terminates at step {int(np.argmax(term))} before its "
+                               f"end (step {n - 1})")
         keep = n if (mode == "next_observations" or term[-1]) else n - 1
         parts["obs"].append(obs[:keep])
         parts["next"].append(obs[1:keep + 1])
@@ -78,30 +80,32 @@ def episodes_to_transitions(episodes, observation_space, mode: str, where: str) 
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     for key in ("obs", "act", "rew", "next"):
         if not np.isfinite(cat[key]).all():
-            raise DatasetError(f"{where}: NaN or inf values in the {key} of {int((~np.isfinite(cat[key])).sum())} "
-                               "entries")
+            raise DatasetError(f"{where}: NaN or inf values in the {key} of "
+                               f"{int((~np.isfinite(cat[key])).sum())} entries")
     return Transitions(cat["obs"], cat["act"], cat["rew"], cat["next"], cat["term"])
 
 
 def check_layout(name: str, minari_id: str, data_space, env_id: str | None) -> None:
-    """The data's observation leaves (keys, order, shapes) must be the eval env's, or the flattened vectors would
-    mean different things even where their sizes agree."""
+    """The data's observation leaves (keys, order, shapes) must be the eval env's, or the flattened vectors
+    would mean different things even where their sizes agree."""
     if not env_id:
         return
     try:
         env = make(str(env_id), flatten=False)
     except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
-        raise DatasetError(f"dataset '{name}': cannot make env '{env_id}' to check the data against ({e})") from None
+        raise DatasetError(f"dataset '{name}': cannot make env '{env_id}' to check the data against "
+                           f"({e})") from None
     env_layout = obs_layout(env.observation_space)
     env.close()
     data_layout = obs_layout(data_space)
     if data_layout != env_layout:
-        raise DatasetError(f"dataset '{name}': Minari dataset '{minari_id}' has observation layout {data_layout}, "
-                           f"env '{env_id}' has {env_layout}")
+        raise DatasetError(f"dataset '{name}': Minari dataset '{minari_id}' has observation layout "
+                           f"{data_layout}, env '{env_id}' has {env_layout}")
 
 
 def load(ds, src) -> Transitions:
-    """Transitions of the Minari dataset `src.minari_id` (`src` is the dataset config or one of its sources)."""
+    """Transitions of the Minari dataset `src.minari_id` (`src` is the dataset config or one of its
+    sources)."""
     name, minari_id = str(src.name), str(src.minari_id)
     dataset = open_dataset(minari_id, name)
     where = f"Minari dataset '{minari_id}' ({dataset_dir(minari_id, name)})"
@@ -133,8 +137,8 @@ def d4rl_name(minari_id: str) -> str | None:
 
 
 def references(ds) -> tuple[tuple[float, float], str] | None:
-    """Reference returns for a Minari-backed dataset: the dataset's metadata, else D4RL's for the dataset's name,
-    else D4RL's for the D4RL dataset the id re-creates. Returns ((min, max), where they came from)."""
+    """Reference returns for a Minari-backed dataset: the dataset's metadata, else D4RL's for the dataset's
+    name, else D4RL's for the D4RL dataset the id re-creates. Returns ((min, max), where they came from)."""
     minari_id = str(ds.minari_id)
     meta = metadata_references(minari_id)
     if meta is not None:
@@ -150,8 +154,9 @@ def references(ds) -> tuple[tuple[float, float], str] | None:
 
 def make_random_dataset(minari_id: str, env_id: str, episodes: int, max_episode_steps: int, seed: int = 0,
                         **create_kwargs):
-    """A small local Minari dataset of uniform-random episodes in `env_id` (any id plas.envs.registry.make knows), made
-    with Minari's own DataCollector: for smoke tests of a dataset config without its real data."""
+    """A small local Minari dataset of uniform-random episodes in `env_id` (any id plas.envs.registry.make
+    knows), made with Minari's own DataCollector: for smoke tests of a dataset config without its real
+    data."""
     collector = _minari().DataCollector(make(env_id, max_episode_steps, flatten=False))
     collector.action_space.seed(seed)
     for ep in range(episodes):
@@ -160,7 +165,8 @@ def make_random_dataset(minari_id: str, env_id: str, episodes: int, max_episode_
         while not done:
             _, _, terminated, truncated, _ = collector.step(collector.action_space.sample())
             done = terminated or truncated
-    for key, value in (("algorithm_name", "uniform random actions"), ("author", "plas"), ("author_email", "-"),
+    for key, value in (("algorithm_name", "uniform random actions"), ("author", "plas"),
+                       ("author_email", "-"),
                        ("description", f"{episodes} uniform-random episodes in {env_id}"),
                        ("eval_env", collector.env.spec)):
         create_kwargs.setdefault(key, value)

@@ -73,8 +73,9 @@ def reference_scores(dataset_name: str) -> tuple[float, float]:
     key = canonical_name(dataset_name)
     if key not in REF_SCORES:
         raise KeyError(
-            f"no D4RL reference returns for dataset '{dataset_name}' (known: {', '.join(sorted(REF_SCORES))}); "
-            "set dataset.ref_min_score and dataset.ref_max_score in its config"
+            f"no D4RL reference returns for dataset '{dataset_name}' (known: "
+            f"{', '.join(sorted(REF_SCORES))}); set dataset.ref_min_score and dataset.ref_max_score in its "
+            "config"
         )
     return REF_SCORES[key]
 

@@ -74,7 +74,8 @@ def _local_levels(ds: DictConfig) -> list[tuple[str, str]]:
     refuse = f"dataset '{what}' has no source={source}: "
     envs = list(load_config().envs)
     if env not in envs:
-        raise DatasetError(refuse + f"plas-collect makes the {', '.join(envs)} datasets only (docs/DATASETS.md)")
+        raise DatasetError(refuse + f"plas-collect makes the {', '.join(envs)} datasets only "
+                                    "(docs/DATASETS.md)")
     names = [str(s.name) for s in ds.sources] if ds.sources else [f"{env}-{level}"]
     out = []
     for name in names:
@@ -82,8 +83,8 @@ def _local_levels(ds: DictConfig) -> list[tuple[str, str]]:
         if lvl not in LEVELS:
             raise DatasetError(refuse + f"'{name}' is not a level plas-collect makes ({', '.join(LEVELS)})")
         if source == "local-small" and lvl == "medium-replay":
-            raise DatasetError(refuse + "plas-collect's medium-replay has one size (the SAC run's replay data "
-                               "up to its medium point): use source=local")
+            raise DatasetError(refuse + "plas-collect's medium-replay has one size (the SAC run's replay "
+                               "data up to its medium point): use source=local")
         out.append((name, lvl))
     return out
 
@@ -96,7 +97,8 @@ def _local_file(ds: DictConfig, name: str, level: str, pattern: str) -> Path:
         return path
     small = LOCAL_SOURCES[str(ds.source)][0]
     default = resolve_path(load_config().data_dir) / f"{name}{small}.hdf5"  # where plas-collect writes it
-    where = "" if path == default else f" data_dir={path.parent}" if path.name == default.name else f" out={path}"
+    where = ("" if path == default else f" data_dir={path.parent}" if path.name == default.name
+             else f" out={path}")
     raise DatasetError(f"dataset '{ds.name}': {path} is missing; make it with `plas-collect env={ds.env} "
                        f"level={level}{' size=small' if small else ''}{where}` (docs/DATASETS.md)")
 
@@ -121,8 +123,9 @@ def source_files(ds: DictConfig) -> list[tuple[str, Path]]:
 
 
 def _local_files(ds: DictConfig) -> list[tuple[str, Path]]:
-    """A local source's files: plas-collect's copy of the dataset, or of each of its sources (medium-expert-b),
-    at the path pattern; an explicit path of a source (dataset.sources.N.path) is read as it is."""
+    """A local source's files: plas-collect's copy of the dataset, or of each of its sources
+    (medium-expert-b), at the path pattern; an explicit path of a source (dataset.sources.N.path) is read as
+    it is."""
     levels = _local_levels(ds)
     pattern = _abs(ds.path)
     if not pattern:
@@ -130,11 +133,12 @@ def _local_files(ds: DictConfig) -> list[tuple[str, Path]]:
                            f"{ds.source}.yaml sets it)")
     if ds.sources:
         if "{name}" not in pattern:
-            raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both (or "
-                               "a dataset.path pattern with {name}, filled in with each source's name)")
+            raise DatasetError(f"dataset '{ds.name}': set either dataset.path or dataset.sources, not both "
+                               "(or a dataset.path pattern with {name}, filled in with each source's name)")
         suffix = LOCAL_SOURCES[str(ds.source)][1]
         return [(f"{name}{suffix}", locate(_abs(s.path), None, str(s.name)) if s.get("path")
-                 else _local_file(ds, name, lvl, pattern)) for (name, lvl), s in zip(levels, ds.sources, strict=True)]
+                 else _local_file(ds, name, lvl, pattern))
+                for (name, lvl), s in zip(levels, ds.sources, strict=True)]
     [(name, lvl)] = levels
     if "{name}" not in pattern:  # a file of the user's own (dataset.path=FILE)
         return [(str(ds.name), locate(pattern, None, str(ds.name)))]
@@ -157,12 +161,12 @@ def generate(ds: DictConfig, path: Path) -> None:
         collect_for_dataset(ds, path)
         return
     if gen.level != "random":
-        raise DatasetError(f"dataset '{ds.name}': dataset.generate.level '{gen.level}' is not one plas can make "
-                           "here (only 'random')")
+        raise DatasetError(f"dataset '{ds.name}': dataset.generate.level '{gen.level}' is not one plas can "
+                           "make here (only 'random')")
     if not ds.env_id:
         raise DatasetError(f"dataset '{ds.name}': dataset.generate needs dataset.env_id")
-    print(f"[plas] dataset {ds.name}: {path} is missing; making it ({gen.transitions} transitions, {gen.level} "
-          f"actions in {ds.env_id})", flush=True)
+    print(f"[plas] dataset {ds.name}: {path} is missing; making it ({gen.transitions} transitions, "
+          f"{gen.level} actions in {ds.env_id})", flush=True)
     make_random_dataset(path, str(ds.env_id), int(gen.transitions), int(gen.seed), int(ds.max_episode_steps))
 
 
@@ -203,9 +207,10 @@ def file_metadata(path: Path) -> dict:
             try:
                 node = group[key]
                 value = node[()] if isinstance(node, h5py.Dataset) and node.shape == () else None
-            except (KeyError, OSError, ValueError, TypeError):  # a dangling link, a damaged or unreadable entry
-                raise DatasetError(f"{path}: key 'metadata/{key}' cannot be read (a link that leads nowhere or "
-                                   "damaged data)") from None
+            # a dangling link, a damaged or unreadable entry
+            except (KeyError, OSError, ValueError, TypeError):
+                raise DatasetError(f"{path}: key 'metadata/{key}' cannot be read (a link that leads nowhere "
+                                   "or damaged data)") from None
             if value is not None:  # bytes that are not UTF-8 are kept readable, never a crash
                 out[key] = value.decode(errors="backslashreplace") if isinstance(value, bytes) else value
     return out
@@ -226,7 +231,8 @@ def behaviour_returns(ds: DictConfig, files: list[str]) -> dict | None:
         values = [file_metadata(Path(f)).get("behaviour_return_mean") for f in files]
     except (OSError, DatasetError):  # the files are read (and refused in one line) before training
         return None
-    values = [float(v) for v in values if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)]
+    values = [float(v) for v in values
+              if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)]
     if len(values) != len(files) or not values or not all(np.isfinite(values)):
         return None
     ref = reference_returns(ds)
@@ -235,7 +241,8 @@ def behaviour_returns(ds: DictConfig, files: list[str]) -> dict | None:
 
 
 def behaviour_line(ds: DictConfig, files: list[str]) -> str | None:
-    """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry none)."""
+    """'behaviour return R (normalised S)' of the data, from the files' metadata (None when they carry
+    none)."""
     found = behaviour_returns(ds, files)
     if found is None:
         return None

@@ -25,8 +25,8 @@ def check_out(out: Path, env_id: str, level: str, size: str) -> bool:
     if out.exists() or out.is_symlink():
         made = _made_for(out)
         if made is None:
-            raise CollectError(f"setting 'out': {out} exists and is not a complete plas-collect dataset; delete it "
-                               "or set out= to another file")
+            raise CollectError(f"setting 'out': {out} exists and is not a complete plas-collect dataset; "
+                               "delete it or set out= to another file")
         wanted = {"env_id": env_id, "level": level, "size": None if level == "medium-replay" else size}
         differs = [k for k, v in wanted.items() if v is not None and made.get(k) not in (None, v)]
         if differs:
@@ -100,8 +100,8 @@ def check_disk_space(needs: list[tuple[Path, int, str]]) -> None:
         free = shutil.disk_usage(where).free
         if size > free:
             raise CollectError(f"not enough disk space: the collection needs about {_gb(size)} on {where} "
-                               f"({', '.join(whats)}) and {_gb(free)} is free; free some, or set out= / work_dir= "
-                               "elsewhere")
+                               f"({', '.join(whats)}) and {_gb(free)} is free; free some, or set out= / "
+                               "work_dir= elsewhere")
 
 
 def _gb(n: int) -> str:

@@ -65,7 +65,8 @@ def _number(cfg: DictConfig, key: str, ok, says: str, optional: bool = False) ->
     value = OmegaConf.select(cfg, key)
     if value is None and optional:
         return
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not ok(value):
+    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            or not ok(value)):
         raise CollectError(f"setting '{key}' must be {'null or ' if optional else ''}a finite number"
                            f"{' ' + says if says else ''}, got {value!r}")
 
@@ -83,8 +84,8 @@ def check_settings(cfg: DictConfig) -> None:
                                f"integer, got {value!r}")
     steps = max(int(cfg.medium.max_steps), int(cfg.expert.max_steps))
     if int(cfg.seed) + steps > SEED_LIMIT:
-        raise CollectError(f"setting 'seed' must be at most {SEED_LIMIT - steps} (numpy's seed range, less the "
-                           f"{steps} SAC steps the run reseeds with), got {cfg.seed}")
+        raise CollectError(f"setting 'seed' must be at most {SEED_LIMIT - steps} (numpy's seed range, less "
+                           f"the {steps} SAC steps the run reseeds with), got {cfg.seed}")
     _number(cfg, "medium.fraction", lambda v: 0 < v <= 1, "in (0, 1]")
     _number(cfg, "agent.learning_rate", lambda v: v > 0, "> 0")
     _number(cfg, "agent.tau", lambda v: 0 < v <= 1, "in (0, 1]")
@@ -93,7 +94,8 @@ def check_settings(cfg: DictConfig) -> None:
         _number(cfg, key, lambda v: True, "", optional=True)
     arch = OmegaConf.select(cfg, "agent.net_arch")
     if not isinstance(arch, ListConfig) or not arch or not all(_positive_int(h) for h in arch):
-        raise CollectError(f"setting 'agent.net_arch' must be a non-empty list of positive integers, got {arch!r}")
+        raise CollectError("setting 'agent.net_arch' must be a non-empty list of positive integers, got "
+                           f"{arch!r}")
     if not isinstance(cfg.progress, bool):
         raise CollectError(f"setting 'progress' must be true or false, got {cfg.progress!r}")
     device = cfg.agent.device
@@ -111,14 +113,15 @@ class Plan:
     def __init__(self, cfg: DictConfig):
         env, level, size = str(cfg.env), str(cfg.level), str(cfg.size)
         if env not in cfg.envs:
-            raise CollectError(f"setting 'env': unknown env '{env}' (known: {', '.join(cfg.envs)}; add one under "
-                               "envs: in conf/collect.yaml)")
+            raise CollectError(f"setting 'env': unknown env '{env}' (known: {', '.join(cfg.envs)}; add one "
+                               "under envs: in conf/collect.yaml)")
         if level not in LEVELS:
             raise CollectError(f"setting 'level' must be one of {', '.join(LEVELS)}, got '{level}'")
         if size not in cfg.sizes:
             raise CollectError(f"setting 'size' must be one of {', '.join(cfg.sizes)}, got '{size}'")
         if str(cfg.medium.at_budget) not in ("error", "use"):
-            raise CollectError(f"setting 'medium.at_budget' must be error or use, got '{cfg.medium.at_budget}'")
+            raise CollectError("setting 'medium.at_budget' must be error or use, got "
+                               f"'{cfg.medium.at_budget}'")
         check_settings(cfg)
         for lvl in ("random", "medium", "expert"):
             n = cfg.sizes[size].get(lvl)
@@ -143,8 +146,9 @@ class Plan:
         self.out = resolve_path(cfg.out) if cfg.out else resolve_path(cfg.data_dir) / f"{self.name}.hdf5"
         self.work_dir = resolve_path(cfg.work_dir)
         agent = OmegaConf.to_container(cfg.agent, resolve=True)
-        spec = {"env_id": self.env_id, "seed": self.seed, "agent": agent, "eval": OmegaConf.to_container(cfg.eval),
-                "max_episode_steps": self.max_episode_steps, "medium_target": self.medium_target}
+        spec = {"env_id": self.env_id, "seed": self.seed, "agent": agent,
+                "eval": OmegaConf.to_container(cfg.eval), "max_episode_steps": self.max_episode_steps,
+                "medium_target": self.medium_target}
         self.agent = agent
         self.run_key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
         self.run_folder = self.work_dir / f"{self.env_id}-sac-seed{self.seed}-{self.run_key}"
@@ -194,7 +198,8 @@ def space_needed(plan: Plan) -> list[tuple[Path, int, str]]:
     try:
         env = make_env(plan.env_id, plan.max_episode_steps)
     except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
-        raise CollectError(f"setting 'envs.{plan.env}.env_id': cannot make env '{plan.env_id}' ({e})") from None
+        raise CollectError(f"setting 'envs.{plan.env}.env_id': cannot make env '{plan.env_id}' "
+                           f"({e})") from None
     row = row_bytes(env)
     env.close()
     n = {lvl: int(c.sizes[plan.size].get(lvl)) for lvl in ("random", "medium", "expert")}
@@ -222,8 +227,8 @@ def collect(cfg: DictConfig) -> Path:
     check_disk_space(space_needed(plan))
     start = time.time()
     # medium-expert's parts first: each takes the run's lock itself (flock does not nest)
-    parts = [collect(plan.with_level(lvl).cfg) for lvl in ("medium", "expert")] if plan.level == "medium-expert" \
-        else []
+    parts = [collect(plan.with_level(lvl).cfg) for lvl in ("medium", "expert")] \
+        if plan.level == "medium-expert" else []
     # SAC levels share their training run: one collection per run at a time; the others lock only their file
     lock = plan.run_folder.name if plan.level in ("medium", "medium-replay", "expert") else \
         f"{plan.out.name}-{hashlib.sha256(str(plan.out).encode()).hexdigest()[:8]}"
@@ -236,9 +241,9 @@ def collect(cfg: DictConfig) -> Path:
         write_d4rl_hdf5(plan.out, arrays, meta)
     shutil.rmtree(_rollout_dir(plan), ignore_errors=True)
     b, s = meta["behaviour_return_mean"], meta["behaviour_normalized_score"]
-    print(f"[plas-collect] {plan.out.stem}: {len(arrays['observations'])} transitions, {meta['episodes']} episodes, "
-          f"behaviour return {b if b is None else round(b, 1)} (normalised {s if s is None else round(s, 1)}); "
-          f"{plan.out}", flush=True)
+    print(f"[plas-collect] {plan.out.stem}: {len(arrays['observations'])} transitions, {meta['episodes']} "
+          f"episodes, behaviour return {b if b is None else round(b, 1)} (normalised "
+          f"{s if s is None else round(s, 1)}); {plan.out}", flush=True)
     return plan.out
 
 
@@ -275,8 +280,8 @@ def _make(plan: Plan, part_files: list[Path]) -> tuple[dict[str, np.ndarray], di
             "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     n_rollout = c.sizes[plan.size].get(plan.level)
     if plan.level == "random":
-        arrays, _ = rollout(plan.env_id, int(n_rollout), plan.seed, plan.max_episode_steps, _rollout_dir(plan),
-                            None, int(c.checkpoint.every), desc=f"random {plan.env_id}")
+        arrays, _ = rollout(plan.env_id, int(n_rollout), plan.seed, plan.max_episode_steps,
+                            _rollout_dir(plan), None, int(c.checkpoint.every), desc=f"random {plan.env_id}")
         meta.update(agent="uniform-random", agent_training_steps=0, behaviour_eval_return_mean=None,
                     policy_file=None)
     elif plan.level == "medium-expert":
@@ -311,15 +316,16 @@ def _make(plan: Plan, part_files: list[Path]) -> tuple[dict[str, np.ndarray], di
                 best = max((e[1] for e in state["evals"]), default=None)
                 raise CollectError(
                     f"{plan.env_id}: SAC did not reach the medium return {plan.medium_target:.0f} within "
-                    f"medium.max_steps={c.medium.max_steps} (best evaluation {best}); raise medium.max_steps, "
-                    "or set medium.at_budget=use to take the policy at the budget")
+                    f"medium.max_steps={c.medium.max_steps} (best evaluation {best}); raise "
+                    "medium.max_steps, or set medium.at_budget=use to take the policy at the budget")
         else:
             state = run.train("expert", int(c.expert.max_steps), expert_target=plan.expert_target,
                               progress=bool(c.progress))
             point, policy = state["expert"], run.expert_policy
-        meta.update(agent="stable-baselines3 SAC", agent_settings=plan.agent, agent_training_steps=point["step"],
-                    behaviour_eval_return_mean=point["eval_return_mean"], behaviour_point=point["why"],
-                    medium_target_return=plan.medium_target, training_run=str(run.folder),
+        meta.update(agent="stable-baselines3 SAC", agent_settings=plan.agent,
+                    agent_training_steps=point["step"], behaviour_eval_return_mean=point["eval_return_mean"],
+                    behaviour_point=point["why"], medium_target_return=plan.medium_target,
+                    training_run=str(run.folder),
                     training_seconds=point.get("seconds", state["seconds"]))
         if plan.level == "medium-replay":
             arrays = run.medium_replay()

@@ -97,7 +97,8 @@ def episode_returns(arrays: dict[str, np.ndarray]) -> list[float]:
 
 class ChunkStore:
     """Rows appended as chunk files chunk-<first row>.npz (each written atomically). The owner's state file
-    says how many rows count: chunks past that point were written after the last checkpoint and are dropped."""
+    says how many rows count: chunks past that point were written after the last checkpoint and are
+    dropped."""
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
@@ -127,8 +128,8 @@ class ChunkStore:
                 parts.append({k: z[k.replace("/", "__")] for k in COLUMNS})
             have += len(parts[-1]["observations"])
         if have < rows:
-            raise RuntimeError(f"{self.folder}: the checkpoint counts {rows} rows but its chunks hold {have}; "
-                               "delete the folder to start this collection again")
+            raise RuntimeError(f"{self.folder}: the checkpoint counts {rows} rows but its chunks hold "
+                               f"{have}; delete the folder to start this collection again")
         return {k: v[:rows] for k, v in concat(parts).items()} if parts else None
 
 

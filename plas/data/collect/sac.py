@@ -46,8 +46,8 @@ def evaluate(model, env_id: str, episodes: int, seed: int, max_episode_steps: in
 def load_sac(path: Path, env_id: str, max_episode_steps: int, agent: dict, env=None):
     """SAC.load without unpickling. SB3 keeps some attributes of a model cloudpickled in the zip's `data`, and
     unpickling runs whatever a (tampered) file names; its tensors it loads with weights_only. Every pickled
-    attribute is given here instead (custom_objects), rebuilt from what plas knows of the run: a zip holding any
-    other pickled attribute is refused in one line, unread."""
+    attribute is given here instead (custom_objects), rebuilt from what plas knows of the run: a zip holding
+    any other pickled attribute is refused in one line, unread."""
     from stable_baselines3 import SAC
     from stable_baselines3.common.buffers import ReplayBuffer
 
@@ -55,14 +55,16 @@ def load_sac(path: Path, env_id: str, max_episode_steps: int, agent: dict, env=N
         with zipfile.ZipFile(path) as z:
             data = json.loads(z.read("data"))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
-        raise CollectError(f"{path}: not a stable-baselines3 model file ({e}); delete it to train again") from None
+        raise CollectError(f"{path}: not a stable-baselines3 model file ({e}); delete it to train "
+                           "again") from None
     pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v} if isinstance(
         data, dict) else set()
     spaces = env if env is not None else make_env(env_id, max_episode_steps)
     rebuilt = {
         "policy_class": SAC.policy_aliases["MlpPolicy"], "replay_buffer_class": ReplayBuffer,
         "observation_space": spaces.observation_space, "action_space": spaces.action_space,
-        "train_freq": int(agent["train_freq"]),  # SB3 turns the int into its TrainFreq when it sets the model up
+        # SB3 turns the int into its TrainFreq when it sets the model up
+        "train_freq": int(agent["train_freq"]),
         # recomputed by SB3 from learning_rate, or reset before training (force_reset), or unused by predict
         "lr_schedule": None, "_last_obs": None, "_last_original_obs": None, "_last_episode_starts": None,
         "ep_info_buffer": None, "ep_success_buffer": None,
@@ -71,8 +73,8 @@ def load_sac(path: Path, env_id: str, max_episode_steps: int, agent: dict, env=N
         spaces.close()
     unknown = sorted(pickled - set(rebuilt))
     if unknown:
-        raise CollectError(f"{path}: holds pickled {', '.join(unknown)}, which plas does not rebuild; refused "
-                           "unread (loading it would run code it names); delete it to train again")
+        raise CollectError(f"{path}: holds pickled {', '.join(unknown)}, which plas does not rebuild; "
+                           "refused unread (loading it would run code it names); delete it to train again")
     return SAC.load(path, env=env, device=str(agent["device"]),
                     custom_objects={k: rebuilt[k] for k in pickled})
 
@@ -173,7 +175,8 @@ class TrainingRun:
             model = load_sac(model_path, self.env_id, self.max_episode_steps, self.agent, env=vec_env)
             model.set_random_seed(self.seed + state["steps"])  # fresh randomness after the checkpoint
             self._refill_buffer(model, self.records.load(state["steps"]))
-            print(f"[plas-collect] resuming the SAC run in {self.folder} at step {state['steps']}", flush=True)
+            print(f"[plas-collect] resuming the SAC run in {self.folder} at step {state['steps']}",
+                  flush=True)
         else:
             model = self._new_model(vec_env)
             self.records.load(0)  # drop chunks of a run that never reached its first checkpoint
@@ -192,12 +195,14 @@ class TrainingRun:
                 step = self.model.num_timesteps
                 bar.update(1)
                 if step % run.eval_every == 0:
-                    returns = evaluate(self.model, run.env_id, run.eval_episodes, run.seed, run.max_episode_steps)
+                    returns = evaluate(self.model, run.env_id, run.eval_episodes, run.seed,
+                                       run.max_episode_steps)
                     mean = float(np.mean(returns))
                     state["evals"].append([step, mean])
                     bar.set_postfix_str(f"eval={mean:.0f}", refresh=False)
                     if state["medium"] is None and mean >= run.medium_target:
-                        run._mark_medium(self.model, recorder, self.first_row, step, returns, state, start_wall)
+                        run._mark_medium(self.model, recorder, self.first_row, step, returns, state,
+                                         start_wall)
                     reached = (goal == "medium" and state["medium"] is not None) or (
                         goal == "expert" and expert_target is not None and mean >= expert_target)
                     if reached:
@@ -254,7 +259,8 @@ class TrainingRun:
         if goal == "medium":
             return state["medium"] is not None or state["steps"] >= max_steps
         expert = state["expert"]
-        return expert is not None and (expert["why"] == "target return reached" or expert["step"] >= max_steps)
+        return expert is not None and (expert["why"] == "target return reached"
+                                       or expert["step"] >= max_steps)
 
     def _mark_medium(self, model, recorder: Recorder, first_row: int, step: int, returns, state, start_wall):
         """Snapshot at the medium point: the policy and every step so far (the medium-replay data)."""
