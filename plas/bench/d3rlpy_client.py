@@ -1,5 +1,5 @@
-"""d3rlpy 2.8.1 in its own virtual environment: `d3rlpy_driver.py` run there by path, driven over a pipe so that
-its repeats interleave with this project's candidates."""
+"""d3rlpy 2.8.1 in its own virtual environment: `d3rlpy_driver.py` run there by path, driven over a pipe so
+that its repeats interleave with this project's candidates."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ PREFIX = "D3RLPY "
 
 
 def ensure_d3rlpy(python: str | None) -> str:
-    """The interpreter of d3rlpy's own venv; created (torch 2.13.0 CPU first, then d3rlpy 2.8.1) if missing."""
+    """The interpreter of d3rlpy's own venv; created (torch 2.13.0 CPU first, then d3rlpy 2.8.1) if
+    missing."""
     if python:
         return python
     exe = D3RLPY_VENV / "bin" / "python"
@@ -39,8 +40,9 @@ class D3rlpy:
 
     def __init__(self, python: str, threads: int, batch_size: int, clock_name: str = "wall",
                  flush_denormals: bool = False, n_batches: int = 64):
-        args = {"threads": threads, "clock": clock_name, "flush_denormals": flush_denormals, "n_batches": n_batches,
-                "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM, "batch_size": batch_size,
+        args = {"threads": threads, "clock": clock_name, "flush_denormals": flush_denormals,
+                "n_batches": n_batches, "n": N, "state_dim": STATE_DIM, "action_dim": ACTION_DIM,
+                "batch_size": batch_size,
                 "hidden": list(PolicyConfig().hidden), "cvae_hidden": list(CVAEConfig().hidden)}
         # -I: the driver's own folder (this package's modules) stays off its sys.path, so nothing here shadows
         # a module d3rlpy or torch imports

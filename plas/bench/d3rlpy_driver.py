@@ -2,10 +2,10 @@
 
     /work/d3rlpy-venv/bin/python plas/bench/d3rlpy_driver.py '{"threads": 1, "clock": "cpu", ...}'
 
-Builds d3rlpy's PLAS / PLASWithPerturbation at the sizes it is given on synthetic data of the benchmark's shape,
-then serves "run PHASE N" requests on stdin (one reply line each, prefixed "D3RLPY ") so that its repeats
-interleave with the benchmark's. It times `algo.update(batch)` on pre-sampled batches, cycled (d3rlpy's own
-per-transition sampling is left out, which favours d3rlpy).
+Builds d3rlpy's PLAS / PLASWithPerturbation at the sizes it is given on synthetic data of the benchmark's
+shape, then serves "run PHASE N" requests on stdin (one reply line each, prefixed "D3RLPY ") so that its
+repeats interleave with the benchmark's. It times `algo.update(batch)` on pre-sampled batches, cycled
+(d3rlpy's own per-transition sampling is left out, which favours d3rlpy).
 """
 
 import json
@@ -35,7 +35,8 @@ def build(a: dict) -> dict:
     timeouts[999::1000] = 1.0
     ds = MDPDataset(rng.standard_normal((n, sd)).astype(np.float32),
                     (rng.random((n, ad)) * 2 - 1).astype(np.float32),
-                    rng.standard_normal(n).astype(np.float32), np.zeros(n, dtype=np.float32), timeouts=timeouts)
+                    rng.standard_normal(n).astype(np.float32), np.zeros(n, dtype=np.float32),
+                    timeouts=timeouts)
     algos = {}
     for name, cls, warmup in (("cvae", PLASConfig, 10**9), ("policy", PLASConfig, 0),
                               ("policy_perturbation", PLASWithPerturbationConfig, 0)):

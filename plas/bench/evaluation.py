@@ -1,5 +1,5 @@
-"""The eval section: 10 full-length Hopper-v5 episodes with a paper-size policy, the batched `Evaluator` against
-one episode after another."""
+"""The eval section: 10 full-length Hopper-v5 episodes with a paper-size policy, the batched `Evaluator`
+against one episode after another."""
 
 from __future__ import annotations
 
@@ -35,7 +35,8 @@ def bench_eval(args, device) -> dict:
                 obs, _ = env.reset(seed=EVAL_SEED_OFFSET + i)
                 done = False
                 while not done:
-                    a = policy(torch.as_tensor(obs, dtype=torch.float32, device=device)[None]).cpu().numpy()[0]
+                    a = policy(torch.as_tensor(obs, dtype=torch.float32,
+                                               device=device)[None]).cpu().numpy()[0]
                     obs, _, term, trunc, _ = env.step(a)
                     done = term or trunc
         env.close()

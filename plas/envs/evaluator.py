@@ -47,12 +47,13 @@ def inference_threads(device: torch.device, threads: int = 1) -> Iterator[None]:
 
 class Evaluator:
     """Runs `episodes` episodes per call; episode i of every call starts from reset(seed=base + i).
-    `episode_env(i)`, if given, makes episode i's env instead of make_env (e.g. one that renders and records it);
-    `lengths` holds the last call's episode lengths."""
+    `episode_env(i)`, if given, makes episode i's env instead of make_env (e.g. one that renders and records
+    it); `lengths` holds the last call's episode lengths."""
 
     def __init__(self, env_id: str, episodes: int, seed: int, device: torch.device,
                  max_episode_steps: int | None = None, episode_env: Callable[[int], gym.Env] | None = None):
-        self.envs = [episode_env(i) if episode_env else make_env(env_id, max_episode_steps) for i in range(episodes)]
+        self.envs = [episode_env(i) if episode_env else make_env(env_id, max_episode_steps)
+                     for i in range(episodes)]
         self.seed_base = seed + EVAL_SEED_OFFSET
         self.device = device
         self.lengths = np.zeros(episodes, dtype=int)

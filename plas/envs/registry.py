@@ -1,5 +1,6 @@
-"""Evaluation envs by id: Gymnasium's, gymnasium-robotics' (with D4RL's tasks registered on top), and the env a
-local Minari dataset records for evaluation (`minari:<dataset id>`); dict observations flattened as the data's."""
+"""Evaluation envs by id: Gymnasium's, gymnasium-robotics' (with D4RL's tasks registered on top), and the env
+a local Minari dataset records for evaluation (`minari:<dataset id>`); dict observations flattened as the
+data's."""
 
 from __future__ import annotations
 
@@ -50,11 +51,14 @@ _KITCHEN_MIXED = ["microwave", "kettle", "bottom burner", "light switch"]  # D4R
 # plas id -> (gymnasium-robotics base id, kwargs over the base's, D4RL's episode limit)
 PLAS_ENVS: dict[str, tuple[str, dict, int]] = {
     "plas/PointMaze_UMaze_D4RL-v3": ("PointMaze_UMaze-v3", {"maze_map": _with(_UMAZE, {(1, 1): G}),
-                                                            "continuing_task": True, "reset_target": False}, 300),
+                                                            "continuing_task": True,
+                                                            "reset_target": False}, 300),
     "plas/PointMaze_Medium_D4RL-v3": ("PointMaze_Medium-v3", {"maze_map": _with(_MEDIUM, {(6, 6): G}),
-                                                              "continuing_task": True, "reset_target": False}, 600),
+                                                              "continuing_task": True,
+                                                              "reset_target": False}, 600),
     "plas/PointMaze_Large_D4RL-v3": ("PointMaze_Large-v3", {"maze_map": _with(_LARGE, {(7, 9): G}),
-                                                            "continuing_task": True, "reset_target": False}, 800),
+                                                            "continuing_task": True,
+                                                            "reset_target": False}, 800),
     "plas/AntMaze_UMaze_D4RL-v4": ("AntMaze_UMaze-v4", {"maze_map": _with(_UMAZE, {(1, 1): R, (3, 1): G}),
                                                         "continuing_task": False}, 700),
     "plas/AntMaze_Medium_D4RL-v4": ("AntMaze_Medium-v4", {"maze_map": _with(_MEDIUM, {(1, 1): R, (6, 6): G}),
@@ -85,9 +89,10 @@ def _ensure_registered(env_id: str) -> None:
 
 def _mujoco_enum_fix() -> None:
     """gymnasium-robotics 1.4.2's get_joint_qpos/qvel test `model.jnt_type[i] in (mjJNT_HINGE, mjJNT_SLIDE)`.
-    From mujoco 3.12 on (4.x included), `mjtJoint.__eq__(numpy.int32)` is False (only `numpy.int32 == enum`, the
-    other way round, is True), so `in` fails for every hinge and FrankaKitchen-v1 cannot be built. Where that is
-    the case, replace the four joint helpers with ones that compare plain ints (same addresses, same sizes)."""
+    From mujoco 3.12 on (4.x included), `mjtJoint.__eq__(numpy.int32)` is False (only `numpy.int32 == enum`,
+    the other way round, is True), so `in` fails for every hinge and FrankaKitchen-v1 cannot be built. Where
+    that is the case, replace the four joint helpers with ones that compare plain ints (same addresses, same
+    sizes)."""
     import mujoco
     from gymnasium_robotics.utils import mujoco_utils
 
@@ -166,9 +171,9 @@ def _minari_eval_spec(minari_id: str, root: str) -> gym.envs.registration.EnvSpe
 
 def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True,
          render_mode: str | None = None) -> gym.Env:
-    """The env for `env_id` (a Gymnasium id, a gymnasium-robotics id, one of PLAS_ENVS, or `minari:<dataset id>`
-    for the evaluation env that a local Minari dataset records) with D4RL's (or the given) episode limit; dict
-    observations flattened as the data's."""
+    """The env for `env_id` (a Gymnasium id, a gymnasium-robotics id, one of PLAS_ENVS, or
+    `minari:<dataset id>` for the evaluation env that a local Minari dataset records) with D4RL's (or the
+    given) episode limit; dict observations flattened as the data's."""
     kwargs: dict = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
     if render_mode:
         kwargs["render_mode"] = render_mode
@@ -186,12 +191,13 @@ def make(env_id: str, max_episode_steps: int | None = None, flatten: bool = True
 
 
 def _remove_maze_xml(env: gym.Env) -> None:
-    """gymnasium-robotics 1.4.2's maze envs write their MuJoCo model to `<system temp>/ant_maze<time>.xml` (beside,
-    not inside, the TemporaryDirectory they open) and never remove it: one file per env made, for every
-    evaluation. MuJoCo has read it once the env exists, so it goes here."""
+    """gymnasium-robotics 1.4.2's maze envs write their MuJoCo model to `<system temp>/ant_maze<time>.xml`
+    (beside, not inside, the TemporaryDirectory they open) and never remove it: one file per env made, for
+    every evaluation. MuJoCo has read it once the env exists, so it goes here."""
     inner = getattr(env.unwrapped, "ant_env", None) or getattr(env.unwrapped, "point_env", None)
     path = Path(str(getattr(inner, "fullpath", "")))
-    if path.name.startswith("ant_maze") and path.suffix == ".xml" and path.parent == Path(tempfile.gettempdir()):
+    if (path.name.startswith("ant_maze") and path.suffix == ".xml"
+            and path.parent == Path(tempfile.gettempdir())):
         path.unlink(missing_ok=True)
 
 
@@ -212,6 +218,7 @@ def steps_per_second(env_id: str, steps: int = 2000, seed: int = 0) -> float:
 
 
 if __name__ == "__main__":  # python -m plas.envs.registry [ENV_ID ...]: how fast each eval env steps here
-    for name in sys.argv[1:] or ["plas/PointMaze_UMaze_D4RL-v3", "plas/AntMaze_UMaze_D4RL-v4", "AdroitHandDoor-v1",
+    for name in sys.argv[1:] or ["plas/PointMaze_UMaze_D4RL-v3", "plas/AntMaze_UMaze_D4RL-v4",
+                                 "AdroitHandDoor-v1",
                                  "plas/FrankaKitchen_MicrowaveKettleBottomBurnerLight-v1"]:
         print(f"{name}: {steps_per_second(name):.0f} random steps/s", flush=True)

@@ -1,5 +1,5 @@
-"""The one flattening of dict observations, used for the data and the env alike (so a policy trained on a Minari
-dataset sees exactly the vector the env gives it)."""
+"""The one flattening of dict observations, used for the data and the env alike (so a policy trained on a
+Minari dataset sees exactly the vector the env gives it)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import gymnasium as gym
 import numpy as np
 
 
-# ---- one flattening for data and env -------------------------------------------------------------------------
+# ---- one flattening for data and env -----------------------------------------------------------------
 def obs_layout(space: gym.Space, prefix: str = "") -> list[tuple[str, tuple[int, ...]]]:
-    """(key path, shape) of every leaf, in the order they are flattened: a Dict space's own key order (Gymnasium
-    sorts the keys of a Dict built from a plain dict, e.g. achieved_goal, desired_goal, observation)."""
+    """(key path, shape) of every leaf, in the order they are flattened: a Dict space's own key order
+    (Gymnasium sorts the keys of a Dict built from a plain dict, e.g. achieved_goal, desired_goal,
+    observation)."""
     if isinstance(space, gym.spaces.Dict):
         return [leaf for key, sub in space.spaces.items() for leaf in obs_layout(sub, f"{prefix}{key}/")]
     if isinstance(space, gym.spaces.Box):
@@ -19,7 +20,8 @@ def obs_layout(space: gym.Space, prefix: str = "") -> list[tuple[str, tuple[int,
 
 
 def flatten_batch(space: gym.Space, obs) -> np.ndarray:
-    """(n, dim) float32 from n observations: an array (n, *shape) for a Box, a dict of such for a Dict space."""
+    """(n, dim) float32 from n observations: an array (n, *shape) for a Box, a dict of such for a Dict
+    space."""
     if isinstance(space, gym.spaces.Dict):
         missing = [k for k in space.spaces if k not in obs]
         if missing:
