@@ -61,9 +61,10 @@ for name, node in {
 WARMUP_EVALS = 5
 for name, node in {
     "median": {"name": "median", "n_startup_trials": 5, "n_warmup_steps": WARMUP_EVALS, "interval_steps": 1},
-    "percentile": {"name": "percentile", "percentile": 25.0, "n_startup_trials": 5, "n_warmup_steps": WARMUP_EVALS,
-                   "interval_steps": 1},
-    "hyperband": {"name": "hyperband", "min_resource": WARMUP_EVALS, "max_resource": "auto", "reduction_factor": 3},
+    "percentile": {"name": "percentile", "percentile": 25.0, "n_startup_trials": 5,
+                   "n_warmup_steps": WARMUP_EVALS, "interval_steps": 1},
+    "hyperband": {"name": "hyperband", "min_resource": WARMUP_EVALS, "max_resource": "auto",
+                  "reduction_factor": 3},
     "successive_halving": {"name": "successive_halving", "min_resource": WARMUP_EVALS, "reduction_factor": 3},
     "threshold": {"name": "threshold", "lower": None, "upper": None, "n_warmup_steps": WARMUP_EVALS},
     "none": {"name": "nop"},

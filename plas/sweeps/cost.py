@@ -1,5 +1,5 @@
-"""What CVAE sharing saves on a sweep (`plas-sweep cost`): the jobs' and distinct CVAEs' gradient steps, priced
-by steps/s of each network shape measured here."""
+"""What CVAE sharing saves on a sweep (`plas-sweep cost`): the jobs' and distinct CVAEs' gradient steps,
+priced by steps/s of each network shape measured here."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ from plas.train.speed import ACTION_DIM, STATE_DIM, round_robin, synthetic_buffe
 
 def compute_cost(name: str, overrides: list[str] = (), steps: int = 100, repeats: int = 3) -> dict:
     """What CVAE sharing saves on a sweep: the jobs' and distinct CVAEs' gradient steps (from the composed
-    configs), priced by steps/s of each network shape measured here at its batch size (plas.train.speed's synthetic
-    Hopper-sized data, round-robin so that all shapes see the same machine load). Evaluation is not priced."""
+    configs), priced by steps/s of each network shape measured here at its batch size (plas.train.speed's
+    synthetic Hopper-sized data, round-robin so that all shapes see the same machine load). Evaluation is not
+    priced."""
     jobs = resolve_jobs(name, expand_sweep(name, overrides))
     cvae_of = lambda j: (j["dataset"], j["seed"], tuple(j["cvae_hidden"]), j["cvae_steps"], j["cvae_batch"])  # noqa: E731
     distinct = {cvae_of(j): j for j in jobs}

@@ -30,12 +30,14 @@ def resolve_jobs(name: str, jobs: list[list[str]]) -> list[dict]:
                             "epsilon": float(c.perturbation.epsilon), "cvae_hidden": list(c.cvae.hidden),
                             "cvae_steps": int(c.cvae.steps), "cvae_batch": int(c.cvae.batch_size),
                             "policy_hidden": list(c.policy.hidden), "policy_steps": int(c.policy.steps),
-                            "policy_batch": int(c.policy.batch_size), "perturbation_hidden": list(c.perturbation.hidden)})
+                            "policy_batch": int(c.policy.batch_size),
+                            "perturbation_hidden": list(c.perturbation.hidden)})
     return out
 
 
 def sweep_tree(name: str, overrides: list[str] = ()) -> str:
-    """The directory `plas -m +sweep=NAME OVERRIDES` writes to (hydra.sweep.dir), its settings digest included:
-    the sweep composed with its fixed overrides (what Hydra composes before it launches the jobs)."""
+    """The directory `plas -m +sweep=NAME OVERRIDES` writes to (hydra.sweep.dir), its settings digest
+    included: the sweep composed with its fixed overrides (what Hydra composes before it launches the
+    jobs)."""
     _, fixed = sweep_axes({}, overrides)
     return str(compose([f"+sweep={name}", *fixed], return_hydra_config=True).hydra.sweep.dir)

@@ -60,7 +60,8 @@ class AskTellGridSampler(optuna.samplers.GridSampler):
 
 
 # Re-queues a failed trial (Optuna >= 4.9 names it RetryHeartbeatStaleTrialCallback, the old name warns).
-RETRY = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
+RETRY = (getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None)
+         or optuna.storages.RetryFailedTrialCallback)
 SAMPLERS = {"tpe": optuna.samplers.TPESampler, "random": optuna.samplers.RandomSampler,
             "grid": AskTellGridSampler}
 # A trial whose job really ran and failed carries this user attribute; a trial failed by the heartbeat check
@@ -79,11 +80,12 @@ CONFIGURATION_ATTR = "plas_configuration"  # each trial's run: '<settings digest
 RUN_ATTRS = (ERROR_ATTR, INTERRUPTED_ATTR, WORKER_ATTR, CONFIGURATION_ATTR)
 STUDY_FILE = "study.json"  # in the sweep directory: the study whose trial directories it holds
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # which sweeper process ran a trial
-# A password given in the storage URL reaches the trials through this environment variable, never through their
-# recorded settings (PostgreSQL's PGPASSWORD, ~/.pgpass and service files work as usual with a URL without one).
+# A password given in the storage URL reaches the trials through this environment variable, never through
+# their recorded settings (PostgreSQL's PGPASSWORD, ~/.pgpass and service files work as usual with a URL
+# without one).
 PASSWORD_ENV = "PLAS_OPTUNA_PASSWORD"
-# The pip package of each SQLAlchemy driver a storage URL may name; plain `postgresql://` is psycopg (version 3)
-# in SQLAlchemy 2.1, `postgresql+psycopg2://` the older driver.
+# The pip package of each SQLAlchemy driver a storage URL may name; plain `postgresql://` is psycopg
+# (version 3) in SQLAlchemy 2.1, `postgresql+psycopg2://` the older driver.
 DRIVER_PACKAGES = {"psycopg": "psycopg[binary]", "psycopg2": "psycopg2-binary", "pg8000": "pg8000",
                    "mysqldb": "mysqlclient", "pymysql": "PyMySQL", "mysqlconnector": "mysql-connector-python"}
 
@@ -97,8 +99,8 @@ class SearchError(ValueError):
 
 # ---- search space ------------------------------------------------------------------------------------
 def _distribution(key: str, override) -> BaseDistribution:
-    """The Optuna distribution of a sweep; one that holds no value (`choice()`, `range(3, 1)`, `interval(3, 1)`,
-    a log scale from 0) is a SearchError naming the parameter."""
+    """The Optuna distribution of a sweep; one that holds no value (`choice()`, `range(3, 1)`,
+    `interval(3, 1)`, a log scale from 0) is a SearchError naming the parameter."""
     try:
         return _sweep_distribution(key, override)
     except (ValueError, HydraException) as e:
@@ -114,13 +116,15 @@ def _sweep_distribution(key: str, override) -> BaseDistribution:
         return CategoricalDistribution(list(override.sweep_iterator()))
     if isinstance(value, IntervalSweep):
         log_scale = "log" in value.tags
-        if "int" in value.tags:  # Hydra parses interval bounds as floats; tag(int, interval(8, 64)) for integers
+        # Hydra parses interval bounds as floats; tag(int, interval(8, 64)) for integers
+        if "int" in value.tags:
             return IntDistribution(int(value.start), int(value.end), log=log_scale)
         return FloatDistribution(float(value.start), float(value.end), log=log_scale)
     raise SearchError(f"search parameter '{key}': unsupported sweep {override.input_line!r}")
 
 
-def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str, BaseDistribution], list[str]]:
+def search_space(params: dict[str, str],
+                 arguments: list[str]) -> tuple[dict[str, BaseDistribution], list[str]]:
     """`hydra.sweeper.params` plus the command line (which wins for the same key): a sweep value
     (`interval(0.25, 3)`, `choice(0.5, 1, 2, 3)`, `tag(log, interval(...))`, `tag(int, interval(...))`,
     `range(...)`, `a,b,c`) is searched,
@@ -131,8 +135,8 @@ def search_space(params: dict[str, str], arguments: list[str]) -> tuple[dict[str
         try:
             merged[parser.parse_override(line).get_key_element()] = line
         except HydraException as e:  # e.g. choice(): Hydra refuses an empty choice while parsing it
-            raise SearchError(f"search parameter '{line.partition('=')[0]}': {line!r} holds no value to search "
-                              f"({first_line(e)})") from None
+            raise SearchError(f"search parameter '{line.partition('=')[0]}': {line!r} holds no value to "
+                              f"search ({first_line(e)})") from None
     space, fixed = {}, []
     for key, line in merged.items():
         override = parser.parse_override(line)
@@ -163,7 +167,8 @@ def _kwargs(node: DictConfig | dict) -> tuple[str, dict]:
 def make_pruner(node) -> optuna.pruners.BasePruner:
     name, kw = _kwargs(node)
     if name not in PRUNERS:
-        raise SearchError(f"setting 'hydra.sweeper.pruner.name' must be one of {sorted(PRUNERS)}, got {name!r}")
+        raise SearchError(f"setting 'hydra.sweeper.pruner.name' must be one of {sorted(PRUNERS)}, got "
+                          f"{name!r}")
     return PRUNERS[name](**kw)
 
 
@@ -177,13 +182,15 @@ def make_sampler(node, space: dict[str, BaseDistribution], n_trials: int = 0) ->
     """The configured sampler; a seed is combined with the number of trials the study holds (batch_seed)."""
     name, kw = _kwargs(node)
     if name not in SAMPLERS:
-        raise SearchError(f"setting 'hydra.sweeper.sampler.name' must be one of {sorted(SAMPLERS)}, got {name!r}")
+        raise SearchError(f"setting 'hydra.sweeper.sampler.name' must be one of {sorted(SAMPLERS)}, got "
+                          f"{name!r}")
     if kw.get("seed") is not None:
         kw["seed"] = batch_seed(int(kw["seed"]), n_trials)
     if name == "grid":
         continuous = [k for k, d in space.items() if not isinstance(d, CategoricalDistribution)]
         if continuous:
-            raise SearchError(f"the grid sampler needs discrete values (choice(...)), but {continuous} are ranges")
+            raise SearchError(f"the grid sampler needs discrete values (choice(...)), but {continuous} are "
+                              "ranges")
         kw["search_space"] = {k: list(d.choices) for k, d in space.items()}
     return SAMPLERS[name](**kw)
 
@@ -200,7 +207,8 @@ def without_password(url: str) -> tuple[str, str | None]:
     try:
         parsed = make_url(url)
     except sqlalchemy.exc.ArgumentError:
-        raise SearchError(f"setting 'hydra.sweeper.storage': not an SQLAlchemy URL: {mask_secrets(url)!r}") from None
+        raise SearchError("setting 'hydra.sweeper.storage': not an SQLAlchemy URL: "
+                          f"{mask_secrets(url)!r}") from None
     if parsed.password is None:
         return url, None
     # (URL.set(password=None) keeps the password: None means "unchanged" there)
@@ -208,14 +216,15 @@ def without_password(url: str) -> tuple[str, str | None]:
 
 
 def connection_url(url: str) -> str:
-    """The URL a process connects with: a URL without a password gets $PLAS_OPTUNA_PASSWORD where it is set (as
-    the sweeper sets it for its trials); otherwise the driver's own means apply (libpq: PGPASSWORD, ~/.pgpass, a
-    service file)."""
+    """The URL a process connects with: a URL without a password gets $PLAS_OPTUNA_PASSWORD where it is set
+    (as the sweeper sets it for its trials); otherwise the driver's own means apply (libpq: PGPASSWORD,
+    ~/.pgpass, a service file)."""
     password = os.environ.get(PASSWORD_ENV)
     if not password or url.startswith("sqlite"):
         return url
     parsed = make_url(url)
-    return url if parsed.password is not None else parsed.set(password=password).render_as_string(hide_password=False)
+    return (url if parsed.password is not None
+            else parsed.set(password=password).render_as_string(hide_password=False))
 
 
 def missing_driver(url: str, e: ImportError) -> SearchError:
@@ -223,8 +232,8 @@ def missing_driver(url: str, e: ImportError) -> SearchError:
     driver = make_url(url).get_driver_name()
     module = getattr(e, "name", None) or getattr(e.__cause__, "name", None) or driver
     package = DRIVER_PACKAGES.get(driver, module)
-    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): its driver '{driver}' (module "
-                       f"'{module}') is not installed: pip install '{package}'")
+    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): its driver '{driver}' "
+                       f"(module '{module}') is not installed: pip install '{package}'")
 
 
 def check_driver(url: str) -> None:
@@ -232,8 +241,9 @@ def check_driver(url: str) -> None:
     try:
         make_url(url).get_dialect().import_dbapi()
     except sqlalchemy.exc.NoSuchModuleError:
-        raise SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): SQLAlchemy knows no database "
-                          f"'{make_url(url).drivername}' (e.g. postgresql://, mysql+pymysql://, sqlite:///)") from None
+        raise SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): SQLAlchemy knows no "
+                          f"database '{make_url(url).drivername}' (e.g. postgresql://, mysql+pymysql://, "
+                          "sqlite:///)") from None
     except ImportError as e:
         raise missing_driver(url, e) from None
 
@@ -243,28 +253,32 @@ def make_storage(url: str, heartbeat_interval: int | None = None, grace_period: 
     """The study's storage; a driver that is not installed is a SearchError naming the pip package."""
     shown, url = url, connection_url(url)
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
-    if url.startswith("postgresql"):  # a host that does not answer: refused after the retries below, not hours
+    # a host that does not answer: refused after the retries below, not hours
+    if url.startswith("postgresql"):
         engine_kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT}
     retry = None
     if heartbeat_interval and max_retries:
         retry = RETRY(max_retry=max_retries, inherit_intermediate_values=True)
     for attempt in range(6):
         try:
-            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
+            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs,
+                                              heartbeat_interval=heartbeat_interval,
                                               grace_period=grace_period, heartbeat_stale_trial_callback=retry)
         except ImportError as e:
             raise missing_driver(shown, e) from None
         except sqlalchemy.exc.DBAPIError as e:
             # Workers starting together on a fresh database race to create Optuna's tables (PostgreSQL:
-            # duplicate type "studydirection"; SQLite: UNIQUE constraint failed: alembic_version); the loser finds
-            # them made on its next try. An SQLite file that is not a database, or cannot be opened, stays so.
+            # duplicate type "studydirection"; SQLite: UNIQUE constraint failed: alembic_version); the loser
+            # finds them made on its next try. An SQLite file that is not a database, or cannot be
+            # opened, stays so.
             if attempt == 5 or (url.startswith("sqlite") and _lasting(e)):
                 raise storage_error(shown, e) from None
             time.sleep(0.5 + random.random())
     raise AssertionError("unreachable")
 
 
-# SQLite's errors for a file that no retry will mend (garbage, truncated, a directory, unreadable, out of space)
+# SQLite's errors for a file that no retry will mend (garbage, truncated, a directory, unreadable,
+# out of space)
 LASTING_SQLITE_ERRORS = ("not a database", "unable to open", "malformed", "disk i/o error", "readonly",
                          "database or disk is full")
 
@@ -277,8 +291,8 @@ def storage_error(url: str, e: sqlalchemy.exc.SQLAlchemyError) -> SearchError:
     """The one line for a study database that cannot be used: garbage or truncated, a directory, unreadable, a
     server that does not answer."""
     why = first_line(getattr(e, "orig", None) or e)
-    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): cannot use the study's database: "
-                       f"{mask_secrets(why)}")
+    return SearchError(f"setting 'hydra.sweeper.storage' ({mask_secrets(url)}): cannot use the study's "
+                       f"database: {mask_secrets(why)}")
 
 
 def counts_towards_budget(t: optuna.trial.FrozenTrial) -> bool:
@@ -312,9 +326,9 @@ def check_study_identity(study: optuna.Study, identity: dict[str, str], name: st
         return
     theirs = ", ".join(f"{k} {have[k]}" for k in IDENTITY_ATTRS)
     mine = ", ".join(f"{k} {identity[k]}" for k in IDENTITY_ATTRS)
-    raise SearchError(f"study '{name}' in {url} was searched with {theirs}; this command has {mine}: its trials are "
-                      "not added to that study (the default study_name carries the settings digest; or set a new "
-                      "hydra.sweeper.study_name)")
+    raise SearchError(f"study '{name}' in {url} was searched with {theirs}; this command has {mine}: its "
+                      "trials are not added to that study (the default study_name carries the settings "
+                      "digest; or set a new hydra.sweeper.study_name)")
 
 
 # ---- the sweeper's loop ------------------------------------------------------------------------------
@@ -340,25 +354,27 @@ class Search:
         self.in_flight: set[int] = set()  # trial ids asked by this sweeper and not told yet
         self.requeued: list[str] = []  # what an interruption re-queued, for the last line
         self._stop = threading.Event()
-        self.identity = {IDENTITY_ATTRS[0]: sweep_digest(sweeper.params, arguments, str(cfg.hydra.job.config_name)),
+        self.identity = {IDENTITY_ATTRS[0]: sweep_digest(sweeper.params, arguments,
+                                                         str(cfg.hydra.job.config_name)),
                          IDENTITY_ATTRS[1]: str(sweeper.objective)}
 
     def _claim_sweep_dir(self) -> None:
-        """The sweep directory holds one study's trial directories (trial-NNNN): a second study there would find
-        the first one's runs in its trials' directories."""
+        """The sweep directory holds one study's trial directories (trial-NNNN): a second study there would
+        find the first one's runs in its trials' directories."""
         try:
             theirs = json.loads((self.sweep_dir / STUDY_FILE).read_text())
         except (OSError, ValueError):
             return
         if isinstance(theirs, dict) and theirs.get("study_name") != str(self.s.study_name):
             digest = IDENTITY_ATTRS[0]
-            raise SearchError(f"hydra.sweep.dir {self.sweep_dir} holds the trials of study '{theirs.get('study_name')}' "
-                              f"({digest} {theirs.get(digest)}); this search is study '{self.s.study_name}' ({digest} "
-                              f"{self.identity[digest]}): give it its own hydra.sweep.dir")
+            raise SearchError(f"hydra.sweep.dir {self.sweep_dir} holds the trials of study "
+                              f"'{theirs.get('study_name')}' ({digest} {theirs.get(digest)}); this search is "
+                              f"study '{self.s.study_name}' ({digest} {self.identity[digest]}): give it its "
+                              "own hydra.sweep.dir")
 
     def _record_sweep_dir(self) -> None:
-        (self.sweep_dir / STUDY_FILE).write_text(json.dumps({"study_name": str(self.s.study_name), **self.identity},
-                                                            indent=1))
+        (self.sweep_dir / STUDY_FILE).write_text(json.dumps({"study_name": str(self.s.study_name),
+                                                             **self.identity}, indent=1))
 
     def _record_without_password(self, cfg: DictConfig) -> None:
         """The sweep's config (saved as multirun.yaml, and what every job is composed from, its hydra.yaml
@@ -384,9 +400,9 @@ class Search:
                     optuna.distributions.check_distribution_compatibility(dist, self.space[key])
                 except ValueError:
                     raise SearchError(
-                        f"study '{self.s.study_name}' in {self.shown} searched '{key}' over {dist}, this command over "
-                        f"{self.space[key]}: keep the search space to continue the study, or set a new "
-                        "hydra.sweeper.study_name") from None
+                        f"study '{self.s.study_name}' in {self.shown} searched '{key}' over {dist}, this "
+                        f"command over {self.space[key]}: keep the search space to continue the study, or "
+                        "set a new hydra.sweeper.study_name") from None
 
     def _heartbeats(self) -> None:
         """Jobs do not heartbeat themselves (they may run on other machines): the sweeper, alive while its
@@ -404,8 +420,8 @@ class Search:
             print(f"[plas-optuna] would run study '{s.study_name}' ({IDENTITY_ATTRS[0]} "
                   f"{self.identity[IDENTITY_ATTRS[0]]}) in {self.shown} up to {s.n_trials} trials, "
                   f"{s.n_jobs} at a time, searching {', '.join(f'{k}={d}' for k, d in self.space.items())}"
-                  f"{' with ' + ' '.join(self.fixed) if self.fixed else ''}; sampler {s.sampler.name}, pruner "
-                  f"{s.pruner.name}; nothing was run", flush=True)
+                  f"{' with ' + ' '.join(self.fixed) if self.fixed else ''}; sampler {s.sampler.name}, "
+                  f"pruner {s.pruner.name}; nothing was run", flush=True)
             return []
         self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
         self._claim_sweep_dir()
@@ -414,15 +430,17 @@ class Search:
         self.storage = make_storage(self.url, s.heartbeat_interval, s.grace_period, s.max_retries)
         OmegaConf.save(s.config, self.sweep_dir / "multirun.yaml")
         try:
-            study = optuna.create_study(study_name=str(s.study_name), storage=self.storage, sampler=self.sampler,
-                                        pruner=self.pruner, direction=str(s.direction), load_if_exists=True)
+            study = optuna.create_study(study_name=str(s.study_name), storage=self.storage,
+                                        sampler=self.sampler, pruner=self.pruner, direction=str(s.direction),
+                                        load_if_exists=True)
         except sqlalchemy.exc.SQLAlchemyError as e:  # (a truncated SQLite file opens, then fails here)
             raise storage_error(self.shown, e) from None
         check_study_identity(study, self.identity, str(s.study_name), self.shown)
         self._check_same_space(study)
         self._record_sweep_dir()
-        print(f"[plas-optuna] study '{s.study_name}' in {self.shown}: {len(study.trials)} trials so far, target "
-              f"{s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}", flush=True)
+        print(f"[plas-optuna] study '{s.study_name}' in {self.shown}: {len(study.trials)} trials so far, "
+              f"target {s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}",
+              flush=True)
         hb = None
         if s.heartbeat_interval:
             hb = threading.Thread(target=self._heartbeats, daemon=True)
@@ -434,10 +452,12 @@ class Search:
                     optuna.storages.fail_stale_trials(study)
                 trials = study.get_trials(deepcopy=False)
                 done = sum(counts_towards_budget(t) for t in trials)
-                others = [t for t in trials if t.state == TrialState.RUNNING and t._trial_id not in self.in_flight]
+                others = [t for t in trials
+                          if t.state == TrialState.RUNNING and t._trial_id not in self.in_flight]
                 want = int(s.n_trials) - done - len(others)
                 if want <= 0:
-                    if others and s.heartbeat_interval:  # wait: another worker's trials may yet fail and need a re-run
+                    # wait: another worker's trials may yet fail and need a re-run
+                    if others and s.heartbeat_interval:
                         time.sleep(poll)
                         continue
                     break
@@ -478,7 +498,8 @@ class Search:
         self.in_flight.discard(trial._trial_id)
         again = requeue(study, self.storage.get_trial(trial._trial_id))
         where = trial.user_attrs.get(DIR_ATTR, f"trial-{trial.number:04d}")
-        print(f"[plas-optuna] trial {trial.number} {trial.params}: {why}; re-queued as trial {again}", flush=True)
+        print(f"[plas-optuna] trial {trial.number} {trial.params}: {why}; re-queued as trial {again}",
+              flush=True)
         return f"trial {trial.number} re-queued as trial {again} (it resumes in {self._shown_dir(where)})"
 
     def _shown_dir(self, path: str) -> str:
@@ -492,7 +513,8 @@ class Search:
     def _batch(self, study: optuna.Study, n: int) -> list:
         trials = []
         for _ in range(n):
-            if trials and isinstance(self.sampler, optuna.samplers.GridSampler) and self.sampler.is_exhausted(study):
+            if (trials and isinstance(self.sampler, optuna.samplers.GridSampler)
+                    and self.sampler.is_exhausted(study)):
                 break  # the grid has fewer points left than the batch has places
             trials.append(study.ask(self.space))
             self.in_flight.add(trials[-1]._trial_id)  # no public accessor; Trial(study, trial_id) needs it
@@ -500,8 +522,8 @@ class Search:
         for trial in trials:
             trial.set_user_attr(WORKER_ATTR, WORKER)
             retried = RETRY.retried_trial_number(self.storage.get_trial(trial._trial_id))
-            # a retried trial (its worker died, or it was interrupted) runs in the original trial's directory and
-            # resumes its checkpoint
+            # a retried trial (its worker died, or it was interrupted) runs in the original trial's directory
+            # and resumes its checkpoint
             dir_number = trial.number if retried is None else retried
             trial.set_user_attr(DIR_ATTR, str(self.sweep_dir.resolve() / f"trial-{dir_number:04d}"))
             overrides = [f"{k}={_override_value(v)}" for k, v in trial.params.items()] + self.fixed + [
@@ -517,13 +539,15 @@ class Search:
 
     def _tell(self, study: optuna.Study, trial: optuna.trial.Trial, ret) -> None:
         objective = str(self.s.objective)
-        summary = ret.return_value if ret.status == JobStatus.COMPLETED and isinstance(ret.return_value, dict) else {}
+        summary = (ret.return_value
+                   if ret.status == JobStatus.COMPLETED and isinstance(ret.return_value, dict) else {})
         if isinstance(ret._return_value, KeyboardInterrupt) or summary.get("status") == "interrupted":
-            # The job alone was stopped (in its own process), the sweeper goes on: the trial runs again, as a dead
-            # worker's does, up to max_retries times; then it counts as failed.
+            # The job alone was stopped (in its own process), the sweeper goes on: the trial runs again, as a
+            # dead worker's does, up to max_retries times; then it counts as failed.
             frozen = self.storage.get_trial(trial._trial_id)
             if len(frozen.system_attrs.get("retry_history", [])) < int(self.s.max_retries):
-                self._fail_interrupted(study, frozen, summary.get("error") or f"interrupted ({ret._return_value})")
+                self._fail_interrupted(study, frozen,
+                                       summary.get("error") or f"interrupted ({ret._return_value})")
                 return
         if ret.status != JobStatus.COMPLETED:
             error = f"{type(ret._return_value).__name__}: {ret._return_value}"  # the job's exception
@@ -538,7 +562,8 @@ class Search:
             value = summary.get(objective)
             if status == "completed" and value is not None:
                 study.tell(trial, float(value), skip_if_finished=True)
-                print(f"[plas-optuna] trial {trial.number} {trial.params}: {objective} = {value:.3f}", flush=True)
+                print(f"[plas-optuna] trial {trial.number} {trial.params}: {objective} = {value:.3f}",
+                      flush=True)
                 return
             error = (summary.get("error") or f"status {status!r}") if status != "completed" else (
                 f"the run has no '{objective}' (no evaluation, or no reference returns for normalising)")
@@ -559,9 +584,9 @@ class Search:
         if best is None:
             print(f"[plas-optuna] no completed trial yet; {where}", flush=True)
             return
-        print(f"[plas-optuna] best of {best['configurations']} configurations ({best['trials']} completed trials): "
-              f"{best['params']} -> {best['value']:.3f} (mean of its {best['n']} trial(s), {best['numbers']}; "
-              f"configuration {best['configuration']}); {where}", flush=True)
+        print(f"[plas-optuna] best of {best['configurations']} configurations ({best['trials']} completed "
+              f"trials): {best['params']} -> {best['value']:.3f} (mean of its {best['n']} trial(s), "
+              f"{best['numbers']}; configuration {best['configuration']}); {where}", flush=True)
 
 
 def best_configuration(study: optuna.Study) -> dict | None:
@@ -575,8 +600,9 @@ def best_configuration(study: optuna.Study) -> dict | None:
         return None
     sign = 1 if study.direction == optuna.study.StudyDirection.MAXIMIZE else -1
     key, trials = max(groups.items(), key=lambda kv: sign * sum(t.value for t in kv[1]) / len(kv[1]))
-    return {"configuration": key, "params": trials[0].params, "value": sum(t.value for t in trials) / len(trials),
-            "n": len(trials), "numbers": ", ".join(f"#{t.number}" for t in trials), "trials": len(done),
+    return {"configuration": key, "params": trials[0].params,
+            "value": sum(t.value for t in trials) / len(trials), "n": len(trials),
+            "numbers": ", ".join(f"#{t.number}" for t in trials), "trials": len(done),
             "configurations": len(groups)}
 
 
@@ -587,7 +613,8 @@ def trial_hook(hc: DictConfig) -> Callable[[int, dict, int], None] | None:
     sw = hc.sweeper
     if sw.get("_target_") != SWEEPER_TARGET or sw.get("trial_id") is None:
         return None
-    # The same pruner as the sweeper's: a study loaded without one silently gets Optuna's default MedianPruner.
+    # The same pruner as the sweeper's: a study loaded without one silently gets Optuna's default
+    # MedianPruner.
     study = optuna.load_study(study_name=str(sw.study_name), storage=make_storage(str(sw.storage)),
                               pruner=make_pruner(sw.pruner))
     trial = optuna.trial.Trial(study, int(sw.trial_id))

@@ -22,9 +22,10 @@ from plas.train.run_dir import (
 )
 from plas.utils import atomic_write_bytes, file_lock
 
-TABLE_COLUMNS = ("job", "overrides", "dataset", "seed", "max_latent_action", "epsilon", "policy_steps", "status",
-                 "final_normalized_score", "last_k_normalized_score", "final_return", "settings_digest",
-                 "data_fingerprint", "duplicate_of", "cvae_reused", "policy_steps_done", "wall_seconds", "error")
+TABLE_COLUMNS = ("job", "overrides", "dataset", "seed", "max_latent_action", "epsilon", "policy_steps",
+                 "status", "final_normalized_score", "last_k_normalized_score", "final_return",
+                 "settings_digest", "data_fingerprint", "duplicate_of", "cvae_reused", "policy_steps_done",
+                 "wall_seconds", "error")
 IDENTITY = ["settings_digest", "data_fingerprint"]  # a configuration (plas.train.run_dir.configuration)
 # `--best KEY`: the summary column and the setting it is, left out of the digest of the other settings
 BEST_KEYS = {"max_latent_action": "policy.max_latent_action", "epsilon": "perturbation.epsilon"}
@@ -52,8 +53,8 @@ def sweep_rows(sweep_dir: Path) -> list[dict]:
     """One row per job under the directory (a sweep, or a folder of several): its summary.json (any status,
     including a killed job's `running`) and its command-line overrides, plus the jobs refused before writing
     one; `duplicate_of` names the job counted in a completed row's place (the same configuration and seed). A
-    summary.json or failure record that cannot be used is a row of status `unreadable`, and a link or folder the
-    search did not enter one of status `not searched`, their `error` saying why: listed, never counted."""
+    summary.json or failure record that cannot be used is a row of status `unreadable`, and a link or folder
+    the search did not enter one of status `not searched`, their `error` saying why: listed, never counted."""
     sweep_dir = Path(sweep_dir)
     rows, records, skipped = [], [], []
     for here, names in walk_runs(sweep_dir, skipped):
@@ -63,7 +64,8 @@ def sweep_rows(sweep_dir: Path) -> list[dict]:
             continue
         summary, problem = load_summary(here)
         if summary is None:
-            rows.append({"job": job_name(here, sweep_dir), "status": UNREADABLE, "error": f"{SUMMARY}: {problem}"})
+            rows.append({"job": job_name(here, sweep_dir), "status": UNREADABLE,
+                         "error": f"{SUMMARY}: {problem}"})
             continue
         overrides, problem = hydra_overrides(here)
         rows.append({**summary, "job": job_name(here, sweep_dir),
@@ -77,7 +79,8 @@ def sweep_rows(sweep_dir: Path) -> list[dict]:
                 row["duplicate_of"] = None
     for path in records:
         rows.append(_failure_row(path, job_name(path.parent.parent, sweep_dir)))
-    rows += [{"job": job_name(path, sweep_dir), "status": NOT_SEARCHED, "error": why} for path, why in skipped]
+    rows += [{"job": job_name(path, sweep_dir), "status": NOT_SEARCHED, "error": why}
+             for path, why in skipped]
     return rows
 
 
@@ -91,7 +94,8 @@ def _failure_row(path: Path, tree: str) -> dict:
         return {"job": where, "status": UNREADABLE, "error": getattr(e, "reason", None) or e.strerror}
     if not all(isinstance(record.get(k), str) for k in ("job", "status")) or \
             not all(isinstance(record.get(k), (str, type(None))) for k in ("overrides", "error")):
-        return {"job": where, "status": UNREADABLE, "error": "not a record of a failed job (job, status, overrides, error)"}
+        return {"job": where, "status": UNREADABLE,
+                "error": "not a record of a failed job (job, status, overrides, error)"}
     return {k: record.get(k) for k in ("status", "overrides", "error")} | \
         {"job": record["job"] if tree == "." else f"{tree}/{record['job']}"}
 
@@ -102,9 +106,11 @@ def write_table(sweep_dir: Path) -> Path:
     sweep_dir = Path(sweep_dir)
     with file_lock(sweep_dir / ".summary.lock"):
         df = pd.DataFrame(sweep_rows(sweep_dir), columns=list(TABLE_COLUMNS))
-        # (atomic: a failed write, say a folder where summary.csv goes or a full disk, leaves no temporary file)
+        # (atomic: a failed write, say a folder where summary.csv goes or a full disk, leaves no
+        # temporary file)
         atomic_write_bytes(sweep_dir / "summary.csv", lambda f: f.write(df.to_csv(index=False).encode()))
-        text = f"# {sweep_dir}\n\n" + "\n\n".join(overview(df)) + "\n\n" + _markdown(df.drop(columns=["error"])) + "\n"
+        text = (f"# {sweep_dir}\n\n" + "\n\n".join(overview(df)) + "\n\n"
+                + _markdown(df.drop(columns=["error"])) + "\n")
         atomic_write_bytes(sweep_dir / "summary.md", lambda f: f.write(text.encode()))
     return sweep_dir / "summary.csv"
 
@@ -116,15 +122,17 @@ def overview(df) -> list[str]:
     done = df[df["status"] == "completed"]
     known = done[has_identity(done)]
     configurations = len(known.drop_duplicates(IDENTITY))
-    lines.append(f"{configurations} configurations (settings digest / data fingerprint) among {len(known)} completed "
-                 f"runs; runs are pooled only within one, each (configuration, seed) counted once")
-    lines += [f"duplicate: {r.job} is the same configuration ({r.settings_digest}/{r.data_fingerprint}) and seed "
-              f"{r.seed} as {r.duplicate_of}: counted once, as {r.duplicate_of}"
+    lines.append(f"{configurations} configurations (settings digest / data fingerprint) among {len(known)} "
+                 "completed runs; runs are pooled only within one, each (configuration, seed) counted once")
+    lines += [f"duplicate: {r.job} is the same configuration ({r.settings_digest}/{r.data_fingerprint}) and "
+              f"seed {r.seed} as {r.duplicate_of}: counted once, as {r.duplicate_of}"
               for r in known[known["duplicate_of"].notna()].itertuples()]
     if len(unknown := done[~has_identity(done)]):
-        lines.append(f"not pooled: {len(unknown)} completed runs without a settings digest and data fingerprint in "
-                     f"their summary.json (made before runs recorded them): {', '.join(unknown['job'])}")
-    lines += [f"left out: {r.job}: {r.error}" for r in df[df["status"].isin([UNREADABLE, NOT_SEARCHED])].itertuples()]
+        lines.append(f"not pooled: {len(unknown)} completed runs without a settings digest and data "
+                     "fingerprint in their summary.json (made before runs recorded them): "
+                     f"{', '.join(unknown['job'])}")
+    lines += [f"left out: {r.job}: {r.error}"
+              for r in df[df["status"].isin([UNREADABLE, NOT_SEARCHED])].itertuples()]
     return lines
 
 
@@ -152,18 +160,21 @@ def counted(df):
 
 
 def grouped(df, by: list[str], score: str = "final_normalized_score"):
-    """Mean, std and number of seeds of `score` for each configuration (the `by` columns beside it); runs without
-    an identity are never in it (`overview` lists them)."""
+    """Mean, std and number of seeds of `score` for each configuration (the `by` columns beside it); runs
+    without an identity are never in it (`overview` lists them)."""
     keys = list(dict.fromkeys([*by, *IDENTITY]))
-    return counted(df).groupby(keys, dropna=False)[score].agg(mean="mean", std="std", seeds="count").reset_index()
+    return (counted(df).groupby(keys, dropna=False)[score].agg(mean="mean", std="std", seeds="count")
+            .reset_index())
 
 
 def best_per_dataset(df, key: str, sweep_dir: Path, score: str = "final_normalized_score"):
-    """Tables 4-5: among configurations that differ only in `key` (a BEST_KEYS column; same data), the value of
-    `key` with the best mean score, chosen only among those with the most seeds; one row per dataset and
-    such family, saying which configuration and why. Runs whose family is unknown are left out (`left_out`)."""
+    """Tables 4-5: among configurations that differ only in `key` (a BEST_KEYS column; same data), the value
+    of `key` with the best mean score, chosen only among those with the most seeds; one row per dataset and
+    such family, saying which configuration and why. Runs whose family is unknown are left out
+    (`left_out`)."""
     runs = counted(df).copy()
-    runs["others"] = [shared_settings_digest(Path(sweep_dir) / job, {"settings_digest": digest}, (BEST_KEYS[key],))
+    runs["others"] = [shared_settings_digest(Path(sweep_dir) / job, {"settings_digest": digest},
+                                             (BEST_KEYS[key],))
                       for job, digest in zip(runs["job"], runs["settings_digest"], strict=True)]
     g = grouped(runs[runs["others"].notna()], ["dataset", "others", key], score)
     rows = []
@@ -172,7 +183,8 @@ def best_per_dataset(df, key: str, sweep_dir: Path, score: str = "final_normaliz
         eligible = family[family["seeds"] == seeds]
         best = eligible.loc[eligible["mean"].idxmax()]
         fewer = len(family) - len(eligible)
-        rows.append({**best.to_dict(), "chosen": f"best mean of {len(eligible)} configurations with {seeds} seeds"
+        rows.append({**best.to_dict(),
+                     "chosen": f"best mean of {len(eligible)} configurations with {seeds} seeds"
                      + (f" ({fewer} with fewer seeds not considered)" if fewer else "")})
     columns = ["dataset", key, "mean", "std", "seeds", *IDENTITY, "others", "chosen"]
     return pd.DataFrame(rows, columns=columns), runs[runs["others"].isna()]
