@@ -1,15 +1,17 @@
-"""A/B of the benchmark's train section between two commits in one run: each commit's own `python -m plas.bench`
+"""A/B of the benchmark's train section between two commits in one run: each commit's own \
+`python -m plas.bench`
 (from its own tree: the old one in a git worktree) run in alternation, so that machine load hits both alike.
 
     git worktree add --detach /work/bench-old c34cb38      # made by the script when missing (--old-commit)
     python docs/benchmarks/ab_commits.py [--old-tree /work/bench-old] [--old-commit c34cb38] [--new-tree .]
                                          [--pairs 5] [--steps 200] [--repeats 1] [--json ab.json]
 
-Each run is `python -m plas.bench --sections train --no-d3rlpy --threads 1 --clock cpu --batch-size 100` (fp32 and
-the other candidates at the paper's sizes, one thread, the process's CPU time: robust to other jobs on a shared
-machine) with PYTHONPATH and the working directory set to its tree. Pairs alternate their order (old, new, then
-new, old, ...). Per candidate both trees report: the median over runs of each run's median rate, and the median
-(and range) over pairs of the per-pair ratio new / old. Candidates only one tree has are listed without a ratio.
+Each run is `python -m plas.bench --sections train --no-d3rlpy --threads 1 --clock cpu --batch-size 100`
+(fp32 and the other candidates at the paper's sizes, one thread, the process's CPU time: robust to other jobs
+on a shared machine) with PYTHONPATH and the working directory set to its tree. Pairs alternate their order
+(old, new, then new, old, ...). Per candidate both trees report: the median over runs of each run's median
+rate, and the median (and range) over pairs of the per-pair ratio new / old. Candidates only one tree has are
+listed without a ratio.
 """
 
 from __future__ import annotations
@@ -63,12 +65,14 @@ def main(argv: list[str] | None = None) -> None:
     here = Path(__file__).resolve().parents[2]
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--old-tree", type=Path, default=Path("/work/bench-old"))
-    p.add_argument("--old-commit", default="c34cb38", help="the commit --old-tree must be at (made when missing)")
+    p.add_argument("--old-commit", default="c34cb38",
+                   help="the commit --old-tree must be at (made when missing)")
     p.add_argument("--new-tree", type=Path, default=here)
     p.add_argument("--pairs", type=int, default=5)
     p.add_argument("--steps", type=int, default=200, help="steps per repeat and candidate, in each run")
     p.add_argument("--repeats", type=int, default=1, help="repeats per run (a run reports their median)")
-    p.add_argument("--json", type=Path, default=None, help="also write every run's rates and the summary here")
+    p.add_argument("--json", type=Path, default=None,
+                   help="also write every run's rates and the summary here")
     args = p.parse_args(argv)
     ensure_tree(args.old_tree, args.old_commit, here)
     trees = {"old": args.old_tree.resolve(), "new": args.new_tree.resolve()}
@@ -86,8 +90,8 @@ def main(argv: list[str] | None = None) -> None:
     summary = []
     names = {v: f"{describe(t)} ({t})" for v, t in trees.items()}
     print(f"\n== train section, old {names['old']} vs new {names['new']}: steps/s, median of "
-          f"{args.pairs} runs each ({args.repeats} x {args.steps} steps per run; 1 thread, CPU clock, fp32 unless "
-          "named, batch 100)")
+          f"{args.pairs} runs each ({args.repeats} x {args.steps} steps per run; 1 thread, CPU clock, fp32 "
+          "unless named, batch 100)")
     print(f"{'phase':<22}{'candidate':<28}{'old':>8}{'new':>8}{'new/old':>9}  range over pairs")
     for key in keys:
         old = [r[key] for r in runs["old"] if key in r]
@@ -103,8 +107,9 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{key[0]:<22}{key[1]:<28}{fmt(row['old'])}{fmt(row['new'])}{ratio}")
         summary.append(row)
     if args.json:
-        args.json.write_text(json.dumps({"old": names["old"], "new": names["new"], "bench_args": BENCH + extra,
-                                         "pairs": args.pairs, "rows": summary}, indent=1))
+        args.json.write_text(json.dumps({"old": names["old"], "new": names["new"],
+                                         "bench_args": BENCH + extra, "pairs": args.pairs, "rows": summary},
+                                        indent=1))
 
 
 if __name__ == "__main__":
