@@ -62,7 +62,7 @@ def _weights(module: nn.Module | None, prefix: str = "") -> dict[str, torch.Tens
 def save_policy(path: Path, policy: LatentPolicy, **run: object) -> None:
     """Write `policy` (actor, the CVAE's decoder, perturbation layer) with its sizes and bounds, plus `run`:
     plain values describing the run (env id, dataset, settings digest, provenance, ...)."""
-    cvae, actor, pert = policy._cvae, policy.actor, policy.perturbation
+    cvae, actor, pert = policy.cvae, policy.actor, policy.perturbation
     obs_dim = actor.net[0].in_features
     record = {
         "format": FORMAT, "version": VERSION,
@@ -142,7 +142,7 @@ class Exported(nn.Module):
 
     def __init__(self, policy: LatentPolicy):
         super().__init__()
-        self.policy, self.decoder = policy, policy._cvae
+        self.policy, self.decoder = policy, policy.cvae
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.policy(obs)

@@ -25,11 +25,15 @@ def batch(n=16, seed=0):
                  (torch.rand(n, 1, generator=g) > 0.2).float())
 
 
-def trainer(epsilon=0.0, mla=2.0, lmbda=0.75, seed=0):
+def trainer(epsilon=0.0, mla=2.0, lmbda=0.75, seed=0, impl="fast"):
     torch.manual_seed(seed)
     cvae = CVAE(S, A, 2 * A, [16, 16], 1.0)
     return policy_trainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
-                         epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=lmbda)
+                          epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3, discount=0.99, tau=0.005,
+                          lmbda=lmbda, impl=impl)
+
+
+IMPLS = pytest.mark.parametrize("impl", ["fast", "reference"])
 
 
 def test_cvae_loss_value_by_hand():
@@ -108,22 +112,25 @@ def test_polyak_update():
         assert torch.allclose(t, 0.9 * b + 0.1 * s)
 
 
-def test_targets_are_exact_copies_at_start_and_share_frozen_decoder():
-    t = trainer(epsilon=0.1)
+@IMPLS
+def test_targets_are_exact_copies_at_start_and_share_frozen_decoder(impl):
+    t = trainer(epsilon=0.1, impl=impl)
     for a, b in zip(t.policy.parameters(), t.policy_target.parameters(), strict=True):
         assert torch.equal(a, b) and a is not b
     for a, b in zip(t.critic.parameters(), t.critic_target.parameters(), strict=True):
         assert torch.equal(a, b)
-    assert t.policy_target._cvae is t.policy._cvae is t.cvae
+    assert t.policy_target.cvae is t.policy.cvae is t.cvae
     assert not any(p.requires_grad for p in t.cvae.parameters())
     assert not any(p.requires_grad for p in t.policy_target.parameters())
     # the decoder is not part of the policy's parameters (nor of its checkpoint)
-    assert not any(k.startswith("_cvae") for k in t.policy.state_dict())
+    assert set(t.policy.state_dict()) == {k for k, _ in t.policy.named_parameters()}
+    assert not any(k.startswith(("cvae", "decode")) for k in t.policy.state_dict())
 
 
+@IMPLS
 @pytest.mark.parametrize("epsilon", [0.0, 0.1])
-def test_actor_gradient_flows_through_frozen_decoder(epsilon):
-    t = trainer(epsilon=epsilon)
+def test_actor_gradient_flows_through_frozen_decoder(epsilon, impl):
+    t = trainer(epsilon=epsilon, impl=impl)
     decoder_before = copy.deepcopy(t.cvae.state_dict())
     b = batch()
     loss = t.actor_loss(b)
@@ -138,16 +145,18 @@ def test_actor_gradient_flows_through_frozen_decoder(epsilon):
         assert torch.equal(v, decoder_before[k]), k
 
 
-def test_actor_loss_is_minus_q1_of_policy_action():
-    t = trainer()
+@IMPLS
+def test_actor_loss_is_minus_q1_of_policy_action(impl):
+    t = trainer(impl=impl)
     b = batch()
     with torch.no_grad():
-        expected = -t.critic.q1(torch.cat([b.state, t.policy(b.state)], 1)).mean()
+        expected = -t.critic.q1(b.state, t.policy(b.state)).mean()
     assert t.actor_loss(b).item() == pytest.approx(expected.item())
 
 
-def test_critic_loss_matches_formula():
-    t = trainer(lmbda=0.75)
+@IMPLS
+def test_critic_loss_matches_formula(impl):
+    t = trainer(lmbda=0.75, impl=impl)
     b = batch()
     with torch.no_grad():
         na = t.policy_target(b.next_state)
@@ -159,14 +168,16 @@ def test_critic_loss_matches_formula():
     assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
 
 
-def test_update_changes_actor_critic_and_moves_targets_by_tau():
-    t = trainer(epsilon=0.05)
+@IMPLS
+def test_update_changes_actor_critic_and_moves_targets_by_tau(impl):
+    t = trainer(epsilon=0.05, impl=impl)
     actor0 = [p.clone() for p in t.policy.parameters()]
     target0 = [p.clone() for p in t.policy_target.parameters()]
     out = t.update(batch())
     assert set(out) == {"train/critic_loss", "train/actor_loss", "train/q1_mean"}
     assert all(torch.is_tensor(v) and v.ndim == 0 for v in out.values())
-    for p0, p, tp0, tp in zip(actor0, t.policy.parameters(), target0, t.policy_target.parameters(), strict=True):
+    for p0, p, tp0, tp in zip(actor0, t.policy.parameters(), target0, t.policy_target.parameters(),
+                              strict=True):
         assert not torch.equal(p0, p)
         assert torch.allclose(tp, 0.995 * tp0 + 0.005 * p, atol=1e-7)
 
@@ -182,8 +193,9 @@ def test_cvae_trainer_reduces_loss_on_fixed_data():
     assert last < 0.6 * first
 
 
-def test_state_dict_round_trip():
-    t1, t2 = trainer(epsilon=0.1, seed=0), trainer(epsilon=0.1, seed=1)
+@IMPLS
+def test_state_dict_round_trip(impl):
+    t1, t2 = trainer(epsilon=0.1, seed=0, impl=impl), trainer(epsilon=0.1, seed=1, impl=impl)
     t2.cvae.load_state_dict(t1.cvae.state_dict())
     t1.update(batch())
     t2.load_state_dict(t1.state_dict())
@@ -198,5 +210,6 @@ def test_impl_setting_selects_the_implementation():
     assert type(make_cvae_trainer(cvae, CVAEConfig(impl="reference"))) is CVAETrainer
     assert type(make_cvae_trainer(cvae, CVAEConfig(impl="fast"))) is FastCVAETrainer
     for impl, cls in (("reference", PolicyTrainer), ("fast", FastPolicyTrainer)):
-        t = make_policy_trainer(cvae, S, A, PolicyConfig(hidden=[8], impl=impl), PerturbationConfig(hidden=[8]))
+        t = make_policy_trainer(cvae, S, A, PolicyConfig(hidden=[8], impl=impl),
+                                PerturbationConfig(hidden=[8]))
         assert type(t) is cls

@@ -56,7 +56,7 @@ def test_latent_policy_stays_in_support_near_its_best_edge():
     optim = make_adam(actor.parameters(), 1e-3)
     for _ in range(300):
         b = buf.sample(256)
-        loss = -t.critic.q1_value(b.state, torch.tanh(actor(b.state))).mean()
+        loss = -t.critic.q1(b.state, torch.tanh(actor(b.state))).mean()
         optim.zero_grad()
         loss.backward(inputs=list(actor.parameters()))
         optim.step()

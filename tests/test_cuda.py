@@ -1,10 +1,10 @@
-"""The GPU path, on a GPU: marked `cuda` and skipped where torch sees no CUDA device (`python -m pytest -m cuda`;
-`python -m plas.bench --suite gpu` runs them first).
+"""The GPU path, on a GPU: marked `cuda` and skipped where torch sees no CUDA device (`python -m pytest -m
+cuda`; `python -m plas.bench --suite gpu` runs them first).
 
-On CUDA, as the CPU tests prove on the CPU: the fast updates equal the readable reference, batched members equal
-separate runs, bf16 and tf32 steps stay close to fp32, and the `plas` command trains, resumes and evaluates;
-and, CUDA only, a step captured in a CUDA graph (plas.algo.fast.graphs) equals the uncaptured step, alone, with
-a perturbation layer, with bf16, and batched, and a whole run with graphs equals one without.
+On CUDA, as the CPU tests prove on the CPU: the fast updates equal the readable reference, batched members
+equal separate runs, bf16 and tf32 steps stay close to fp32, and the `plas` command trains, resumes and
+evaluates; and, CUDA only, a step captured in a CUDA graph (plas.algo.fast.graphs) equals the uncaptured step,
+alone, with a perturbation layer, with bf16, and batched, and a whole run with graphs equals one without.
 """
 
 import copy
@@ -42,8 +42,9 @@ def new_cvae(hidden=(64, 64), seed=0):
 
 def new_policy(cvae, epsilon=0.0, mla=2.0, seed=1, precision="fp32", impl="fast", hidden=(64, 64)):
     torch.manual_seed(seed)
-    return policy_trainer(cvae, S, A, hidden=list(hidden), perturbation_hidden=list(hidden), max_latent_action=mla,
-                          epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=0.75,
+    return policy_trainer(cvae, S, A, hidden=list(hidden), perturbation_hidden=list(hidden),
+                          max_latent_action=mla, epsilon=epsilon, actor_lr=1e-3, critic_lr=1e-3,
+                          discount=0.99, tau=0.005, lmbda=0.75,
                           precision=precision, impl=impl)
 
 
@@ -62,9 +63,9 @@ def assert_same_params(m1, m2, atol=1e-6):
         assert a.device.type == "cuda" and torch.allclose(a, b, atol=atol, rtol=1e-5), n
 
 
-# ---- the fast updates equal the reference on CUDA ------------------------------------------------------------
-# (comparisons across implementations or member counts run other matmul shapes, so other cuBLAS kernels: their
-# tolerances allow rounding; a captured step runs the uncaptured step's own kernels, so its tolerances are tight)
+# ---- the fast updates equal the reference on CUDA ----------------------------------------------------------
+# (comparisons across implementations or member counts run other matmul shapes, so other cuBLAS kernels:
+# their tolerances allow rounding; a captured step runs the uncaptured step's own kernels: tight tolerances)
 def test_fast_cvae_step_equals_reference_on_cuda():
     c1 = new_cvae()
     c2 = copy.deepcopy(c1)
@@ -88,11 +89,15 @@ def test_fast_policy_step_equals_reference_on_cuda(epsilon):
     for i in range(5):
         b = buf.sample(64)
         assert_close(floats(fast.update(b)), floats(ref.update(b)), rel=1e-4, abs_=1e-5, where=i)
-    for a, b in ((fast.policy, ref.policy), (fast.critic, ref.critic), (fast.critic_target, ref.critic_target)):
-        assert_same_params(a, b, atol=1e-4)
+    s1, s2 = fast.state_dict(), ref.state_dict()  # the critics compared in the reference's layout
+    for net in ("policy", "critic", "critic_target"):
+        assert list(s1[net]) == list(s2[net]), net
+        for name, a in s1[net].items():
+            assert a.device.type == "cuda", (net, name)
+            assert torch.allclose(a, s2[net][name], atol=1e-4, rtol=1e-5), (net, name)
 
 
-# ---- batched members equal separate runs on CUDA ---------------------------------------------------------------
+# ---- batched members equal separate runs on CUDA -----------------------------------------------------------
 @pytest.mark.parametrize("epsilon,shared", [(0.0, True), (0.1, False)])
 def test_batched_members_equal_separate_runs_on_cuda(epsilon, shared):
     cvaes = [new_cvae(seed=0), new_cvae(seed=1)]
@@ -116,7 +121,7 @@ def test_batched_members_equal_separate_runs_on_cuda(epsilon, shared):
         assert_same_params(t.critic, m.critic, atol=1e-4)
 
 
-# ---- bf16 and tf32 ------------------------------------------------------------------------------------------------
+# ---- bf16 and tf32 -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("precision", ["bf16", "tf32"])
 @pytest.mark.parametrize("phase", ["cvae", "policy"])
 def test_reduced_precision_step_is_close_to_fp32_on_cuda(phase, precision):
@@ -136,7 +141,7 @@ def test_reduced_precision_step_is_close_to_fp32_on_cuda(phase, precision):
     assert getattr(torch.backends.cuda.matmul, "fp32_precision", None) == before  # tf32: for the step only
 
 
-# ---- CUDA graphs: the captured step equals the uncaptured step -----------------------------------------------
+# ---- CUDA graphs: the captured step equals the uncaptured step ---------------------------------------------
 def _trainer_and_step(kind: str, buf: TensorBuffer, precision="fp32"):
     """(trainer, step function, generators) of one freshly built trainer; the same draws every time."""
     if kind == "cvae":
@@ -144,7 +149,8 @@ def _trainer_and_step(kind: str, buf: TensorBuffer, precision="fp32"):
         return t, (lambda: t.update(buf.sample(64))), [buf.generator], (t.cvae,)
     if kind == "batched":
         cvae = new_cvae()
-        members = [new_policy(cvae, 0.0, mla, seed, precision=precision) for mla, seed in ((0.5, 1), (1.0, 2), (3.0, 3))]
+        members = [new_policy(cvae, 0.0, mla, seed, precision=precision)
+                   for mla, seed in ((0.5, 1), (1.0, 2), (3.0, 3))]
         t = BatchedPolicyTrainer(members)
         gens = [torch.Generator(device=DEV).manual_seed(s) for s in (1, 2, 3)]
         return t, (lambda: t.update(buf.sample_members(gens, 64))), gens, tuple(m.policy for m in members)
@@ -152,8 +158,9 @@ def _trainer_and_step(kind: str, buf: TensorBuffer, precision="fp32"):
     return t, (lambda: t.update(buf.sample(64))), [buf.generator], (t.policy, t.critic, t.critic_target)
 
 
-@pytest.mark.parametrize("kind,precision", [("cvae", "fp32"), ("policy", "fp32"), ("policy+perturbation", "fp32"),
-                                            ("batched", "fp32"), ("cvae", "bf16"), ("policy", "tf32")])
+@pytest.mark.parametrize("kind,precision", [("cvae", "fp32"), ("policy", "fp32"),
+                                            ("policy+perturbation", "fp32"), ("batched", "fp32"),
+                                            ("cvae", "bf16"), ("policy", "tf32")])
 def test_graphed_step_equals_uncaptured_step(kind, precision):
     runs = []
     for graphed in (False, True):
@@ -186,10 +193,11 @@ def test_graph_replays_change_the_batch_each_step():
     assert len(set(sums)) == 5  # each replay draws new indices (the generator is registered with the graph)
 
 
-# ---- the `plas` command with device=cuda ----------------------------------------------------------------------
+# ---- the `plas` command with device=cuda -------------------------------------------------------------------
 def run_plas(args, env):
     proc = subprocess.run(PLAS + list(args), env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert proc.returncode == 0, \
+        f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc
 
 
@@ -199,7 +207,8 @@ def _summary(run_dir):
 
 def test_plas_run_trains_resumes_and_evaluates_on_cuda(tmp_path, plas_env):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
-    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2", "device=cuda"]
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2",
+              "device=cuda"]
     full = tmp_path / "full"
     out = run_plas(common + [f"hydra.run.dir={full}"], plas_env)
     assert "on cuda" in out.stdout and "CVAE phase: trained and cached" in out.stdout
@@ -221,7 +230,8 @@ def test_plas_run_trains_resumes_and_evaluates_on_cuda(tmp_path, plas_env):
     eager = tmp_path / "eager"
     run_plas(common + ["cvae.cuda_graph=false", "policy.cuda_graph=false", f"hydra.run.dir={eager}"], env)
     s_eager = _summary(eager)
-    assert s_eager["settings_digest"] == s_full["settings_digest"] and s_eager["cvae_key"] == s_full["cvae_key"]
+    assert s_eager["settings_digest"] == s_full["settings_digest"]
+    assert s_eager["cvae_key"] == s_full["cvae_key"]
     log_g = [json.loads(x) for x in (full / "train_log.jsonl").read_text().splitlines()]
     log_e = [json.loads(x) for x in (eager / "train_log.jsonl").read_text().splitlines()]
     assert [(r["phase"], r["step"]) for r in log_g] == [(r["phase"], r["step"]) for r in log_e]
@@ -239,7 +249,8 @@ def test_run_batched_on_cuda_equals_a_separate_run(tmp_path, monkeypatch):
     monkeypatch.setenv("PLAS_CVAE_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("PLAS_DATA_DIR", str(tmp_path / "datasets"))
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
-    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1", "device=cuda"]
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",
+              "device=cuda"]
     cfgs, members = compose_members(common, ["policy.max_latent_action=1,2"])
     dirs = [tmp_path / "batched" / str(k) for k in range(2)]
     summaries = run_batched(cfgs, dirs, [common + m for m in members])

@@ -73,18 +73,29 @@ def _poison(tensor: torch.Tensor, value: float = float("nan")) -> None:
         tensor.view(-1)[0] = value
 
 
-@pytest.mark.parametrize("impl", ["fast", "reference"])
-@pytest.mark.parametrize("where,name", [
-    (lambda c, p: p.policy.actor.net[0].weight, "policy.actor.net.0.weight"),
-    (lambda c, p: p.policy.perturbation.net[2].bias, "policy.perturbation.net.2.bias"),
+# the fast trainer holds the twin critics as one stacked ensemble (critic.weights.N), the reference as two
+# networks (critic.q1_net, critic.q2_net)
+CRITIC_CASES = {"fast": [
     (lambda c, p: p.critic.weights[1], "critic.weights.1"),
-    (lambda c, p: p.policy_target.actor.net[4].weight, "policy_target.actor.net.4.weight"),
     (lambda c, p: p.critic_target.biases[0], "critic_target.biases.0"),
     (lambda c, p: p.critic_optim.state[p.critic.weights[0]]["exp_avg_sq"],
      "critic optimiser exp_avg_sq of critic.weights.0"),
+], "reference": [
+    (lambda c, p: p.critic.q1_net[2].weight, "critic.q1_net.2.weight"),
+    (lambda c, p: p.critic_target.q2_net[0].bias, "critic_target.q2_net.0.bias"),
+    (lambda c, p: p.critic_optim.state[p.critic.q1_net[0].weight]["exp_avg_sq"],
+     "critic optimiser exp_avg_sq of critic.q1_net.0.weight"),
+]}
+
+
+@pytest.mark.parametrize("impl,where,name", [(impl, where, name) for impl in ("fast", "reference")
+                                             for where, name in [
+    (lambda c, p: p.policy.actor.net[0].weight, "policy.actor.net.0.weight"),
+    (lambda c, p: p.policy.perturbation.net[2].bias, "policy.perturbation.net.2.bias"),
+    (lambda c, p: p.policy_target.actor.net[4].weight, "policy_target.actor.net.4.weight"),
     (lambda c, p: p.actor_optim.state[p.policy.actor.net[0].weight]["exp_avg"],
      "actor optimiser exp_avg of policy.actor.net.0.weight"),
-])
+] + CRITIC_CASES[impl]])
 def test_nan_in_the_policy_phase_state_is_named_at_the_next_check(impl, where, name):
     """Put in right after update 20, found by the check of step 20 (log.every 10) before it spreads: the tensor
     named is the one poisoned."""

@@ -28,7 +28,8 @@ def buffer(seed=0):
 def member(cvae, mla, seed, epsilon, actor_lr=1e-3):
     torch.manual_seed(seed)
     return policy_trainer(cvae, S, A, hidden=[16, 16], perturbation_hidden=[16, 16], max_latent_action=mla,
-                         epsilon=epsilon, actor_lr=actor_lr, critic_lr=1e-3, discount=0.99, tau=0.005, lmbda=0.75)
+                          epsilon=epsilon, actor_lr=actor_lr, critic_lr=1e-3, discount=0.99, tau=0.005,
+                          lmbda=0.75)
 
 
 @pytest.mark.parametrize("epsilon,shared", [(0.0, True), (0.1, False), (0.1, True)])
@@ -88,8 +89,8 @@ def test_member_overrides_zip_and_refuse_other_keys():
 
 
 def test_two_members_of_one_seed_and_settings_are_refused_as_the_same_run():
-    with pytest.raises(SystemExit, match=r"^plas-batched: error: members 0 and 2 are the same run \(seed 0, max "
-                                         r"latent action 1.0, epsilon 0.0\)$"):
+    with pytest.raises(SystemExit, match=r"^plas-batched: error: members 0 and 2 are the same run "
+                                         r"\(seed 0, max latent action 1.0, epsilon 0.0\)$"):
         compose_members(["experiment=debug"], ["seed=0,1,0", "policy.max_latent_action=1,1,1"])
 
 
@@ -112,7 +113,8 @@ def test_run_batched_writes_ordinary_run_dirs_equal_to_separate_runs(tmp_path, m
     assert "batched policy phase: 2 members" in (dirs[0] / "console.log").read_text()
     s_b = json.loads((dirs[1] / "summary.json").read_text())
     member = load_policy(dirs[1])  # the member's own weights, evaluated as its run's last evaluation was
-    assert member.info["max_latent_action"] == 2.0 and member.info["settings_digest"] == s_b["settings_digest"]
+    assert member.info["max_latent_action"] == 2.0
+    assert member.info["settings_digest"] == s_b["settings_digest"]
     info = member.info
     evaluator = Evaluator(info["env_id"], info["eval_episodes"], info["seed"], torch.device("cpu"),
                           info["max_episode_steps"])

@@ -28,7 +28,7 @@ def test_bench_sections_run_and_report(tmp_path, capsys):
     assert all(r["median"] > 0 for r in res["train"])
     rows = {(r["phase"], r["precision"]): r for r in res["bounds"]}
     assert set(rows) == {(p, q) for p in ("cvae", "policy") for q in ("fp32", "bf16")}
-    # one CVAE step: forward, input and weight gradients of both 750x750 layers at least, plus the small layers
+    # one CVAE step: forward, input and weight gradients of both 750x750 layers at least, plus small layers
     assert rows[("cvae", "fp32")]["n_products"] >= 12 and rows[("policy", "fp32")]["n_products"] >= 20
     for r in rows.values():
         assert r["products_ms"] > 0 and r["optimiser_ms"] > 0 and r["other_ms"] > 0
@@ -48,15 +48,17 @@ def test_bench_batched_eval_load_sections_run_and_report(tmp_path, capsys):
     out = tmp_path / "bench.json"
     threads = torch.get_num_threads()
     try:
-        main(["--sections", "batched,eval,load", "--steps", "2", "--repeats", "1", "--no-d3rlpy", "--threads", "1",
-              "--load-transitions", "3000", "--json", str(out)])
+        main(["--sections", "batched,eval,load", "--steps", "2", "--repeats", "1", "--no-d3rlpy",
+              "--threads", "1", "--load-transitions", "3000", "--json", str(out)])
     finally:
         torch.set_num_threads(threads)
     res = json.loads(out.read_text())
     assert set(res["batched"]) == {"sequential", "batched", "ratio"}
     assert all(res["batched"][k]["median"] > 0 for k in ("sequential", "batched"))
     assert res["eval"]["speedup"] > 0 and len(res["eval"]["one after another"]["times"]) == 1
-    # the child process (python -m plas.bench.load_child) loaded the file through RunInputs: 3 episodes of 1000
-    assert res["load"]["transitions"] == 3000 - 3 and res["load"]["peak_rss_mb"] >= res["load"]["rss_after_load_mb"]
+    # the child process (python -m plas.bench.load_child) loaded the file through RunInputs: 3 x 1000 steps
+    assert res["load"]["transitions"] == 3000 - 3
+    assert res["load"]["peak_rss_mb"] >= res["load"]["rss_after_load_mb"]
     printed = capsys.readouterr().out
-    assert "batched policies" in printed and "evaluation" in printed and "== data: 2997 transitions" in printed
+    assert "batched policies" in printed and "evaluation" in printed
+    assert "== data: 2997 transitions" in printed

@@ -6,7 +6,8 @@ import pytest
 import torch
 from conftest import cvae_trainer, policy_trainer
 
-from plas.algo.networks import CVAE, TwinCritic, mlp
+from plas.algo.fast.policy import StackedCritic
+from plas.algo.networks import CVAE, Critic, mlp
 from plas.data.batch import Batch
 
 S, A = 5, 2
@@ -19,7 +20,8 @@ def batch(n=16, seed=0, scale=1.0):
                  (torch.rand(n, 1, generator=g) > 0.2).float())
 
 
-def policy_pair(epsilon, lmbda=0.75, max_action=1.0, precision="fp32", hidden=(16, 16), impls=("fast", "fast")):
+def policy_pair(epsilon, lmbda=0.75, max_action=1.0, precision="fp32", hidden=(16, 16),
+                impls=("fast", "fast")):
     """Two trainers built from the same draws: by default both fast; impls=("fast", "reference") for a pair to
     compare."""
     torch.manual_seed(0)
@@ -45,17 +47,44 @@ def optim_moments(opt):
     return [opt.state[p]["exp_avg"] for g in opt.param_groups for p in g["params"]]
 
 
-def test_twin_critic_is_two_separately_initialised_heads():
+def assert_same_trainer_state(fast, ref, atol=1e-6):
+    """Networks, targets and both optimisers' moments, compared in the checkpoint's layout (the critics as the
+    reference's two networks; the fast trainer's stacked ones translated)."""
+    s1, s2 = fast.state_dict(), ref.state_dict()
+    for net in ("policy", "policy_target", "critic", "critic_target"):
+        assert list(s1[net]) == list(s2[net]), net
+        for name in s1[net]:
+            assert torch.allclose(s1[net][name], s2[net][name], atol=atol, rtol=1e-5), (net, name)
+    for opt in ("actor_optim", "critic_optim"):
+        st1, st2 = s1[opt]["state"], s2[opt]["state"]
+        assert list(st1) == list(st2) and st1, opt
+        for i in st1:
+            assert torch.allclose(st1[i]["exp_avg"], st2[i]["exp_avg"], atol=1e-7), (opt, i)
+
+
+def test_critic_is_two_separately_initialised_heads_and_the_stacked_one_computes_the_same():
     torch.manual_seed(3)
-    critic = TwinCritic(S, A, [8, 8])
+    critic = Critic(S, A, [8, 8])
+    stacked = StackedCritic(critic)
     torch.manual_seed(3)
     q1, q2 = mlp(S + A, [8, 8], 1), mlp(S + A, [8, 8], 1)
     s, a = torch.randn(7, S), torch.randn(7, A)
     sa = torch.cat([s, a], 1)
-    c1, c2 = critic(s, a)
-    assert torch.allclose(c1, q1(sa), atol=1e-6) and torch.allclose(c2, q2(sa), atol=1e-6)
-    assert torch.allclose(critic.q1(sa), q1(sa), atol=1e-6) and torch.allclose(critic.q2(sa), q2(sa), atol=1e-6)
-    assert not torch.allclose(c1, c2)
+    for c in (critic, stacked):
+        c1, c2 = c(s, a)
+        assert torch.allclose(c1, q1(sa), atol=1e-6) and torch.allclose(c2, q2(sa), atol=1e-6)
+        assert torch.allclose(c.q1(s, a), q1(sa), atol=1e-6)
+        assert not torch.allclose(c1, c2)
+    assert all(torch.equal(t, critic.state_dict()[k]) for k, t in stacked.heads_state_dict().items())
+    assert set(stacked.heads_state_dict()) == set(critic.state_dict())
+
+
+def test_fast_and_reference_trainers_start_from_the_same_weights():
+    """From one seed, the fast trainer (critics stacked) holds exactly the reference's initial weights."""
+    fast, ref = policy_pair(0.1, impls=("fast", "reference"))
+    s1, s2 = fast.state_dict(), ref.state_dict()
+    for net in ("policy", "policy_target", "critic", "critic_target"):
+        assert list(s1[net]) == list(s2[net]) and all(torch.equal(t, s2[net][k]) for k, t in s1[net].items())
 
 
 @pytest.mark.parametrize("clamped", [False, True])
@@ -96,12 +125,7 @@ def test_policy_fast_step_equals_autograd(epsilon, lmbda, max_action):
         o1, o2 = fast.update(b), ref.update(b)
         for k in o2:
             assert o1[k].shape == () and o1[k].item() == pytest.approx(o2[k].item(), rel=1e-5, abs=1e-6), k
-    for a, b in ((fast.policy, ref.policy), (fast.policy_target, ref.policy_target), (fast.critic, ref.critic),
-                 (fast.critic_target, ref.critic_target)):
-        assert_same_modules(a, b)
-    for opt1, opt2 in ((fast.actor_optim, ref.actor_optim), (fast.critic_optim, ref.critic_optim)):
-        for m1, m2 in zip(optim_moments(opt1), optim_moments(opt2), strict=True):
-            assert torch.allclose(m1, m2, atol=1e-7)
+    assert_same_trainer_state(fast, ref)
     assert all(not torch.equal(p0, p) for p0, p in zip(before, fast.policy.parameters(), strict=True))
     assert all(p.grad is None for p in fast.cvae.parameters())
 
@@ -157,7 +181,7 @@ def test_unknown_precision_is_refused():
         cvae_trainer(CVAE(S, A, 4, [8], 1.0), 1e-3, 0.5, precision="fp8")
 
 
-# ---- bf16 on a fixed small task: final results within seed-to-seed noise of fp32 --------------------------------
+# ---- bf16 on a fixed small task: final results within seed-to-seed noise of fp32 ---------------------------
 def _bandit(seed: int, n: int = 2048):
     """States s; the behaviour policy plays a = tanh(s W) + noise; reward -|a - a*(s)|^2 peaks at the
     behaviour's mean action, so a good PLAS policy decodes close to it."""
@@ -180,7 +204,8 @@ def _final_results(precision: str, seed: int, steps: int = 300):
         idx = torch.randint(0, len(s), (64,), generator=g)
         ct.update(Batch(s[idx], a[idx], r[idx], s[idx], torch.zeros(64, 1)))
     torch.manual_seed(seed)
-    recon = (cvae.decode(s[:512], torch.zeros(512, 2 * A)) - torch.tanh(s[:512] @ w) * 0.8).pow(2).mean().item()
+    decoded = cvae.decode(s[:512], torch.zeros(512, 2 * A))
+    recon = (decoded - torch.tanh(s[:512] @ w) * 0.8).pow(2).mean().item()
     pt = policy_trainer(cvae, S, A, hidden=[64, 64], perturbation_hidden=[64, 64], max_latent_action=2.0,
                        epsilon=0.0, actor_lr=3e-3, critic_lr=3e-3, discount=0.0, tau=0.05, lmbda=1.0,
                        precision=precision)
@@ -201,7 +226,8 @@ def test_bf16_final_results_within_noise_of_fp32():
     noise = fp32.std(0)
     assert (fp32[:, 1] > -0.2).all()  # the task is learnt (a random policy scores about -1)
     # the two precisions' means differ by less than 3 standard errors of the seed-to-seed spread, or 0.01
-    assert ((bf16.mean(0) - fp32.mean(0)).abs() <= torch.clamp(3 * noise / len(seeds) ** 0.5, min=0.01)).all(), \
+    bound = torch.clamp(3 * noise / len(seeds) ** 0.5, min=0.01)
+    assert ((bf16.mean(0) - fp32.mean(0)).abs() <= bound).all(), \
         (fp32, bf16)
 
 
@@ -260,3 +286,32 @@ def test_flush_denormals_reaches_every_thread_of_an_existing_pool():
     finally:
         flush_denormals(True)  # what every run does
         torch.set_num_threads(threads)
+
+
+def test_a_checkpoint_resumes_under_either_implementation():
+    """Both trainers' state_dicts have the reference's layout (the fast one translates its stacked critics):
+    a fast checkpoint resumes bit for bit in a fast trainer, and either resumes in the other
+    implementation."""
+    fast, ref = policy_pair(0.1, impls=("fast", "reference"))
+    for i in range(3):
+        fast.update(batch(seed=i))
+        ref.update(batch(seed=i))
+    fast_again, ref_from_fast = policy_pair(0.1, impls=("fast", "reference"))
+    fast_from_ref, _ = policy_pair(0.1, impls=("fast", "reference"))
+    fast_again.load_state_dict(copy.deepcopy(fast.state_dict()))
+    ref_from_fast.load_state_dict(copy.deepcopy(fast.state_dict()))
+    fast_from_ref.load_state_dict(copy.deepcopy(ref.state_dict()))
+    for i in range(3, 5):
+        b = batch(seed=i)
+        o = fast.update(b)
+        assert all(torch.equal(o[k], v) for k, v in fast_again.update(b).items())
+        ref.update(b)
+        ref_from_fast.update(b)
+        fast_from_ref.update(b)
+    for a, b in ((fast_again, fast), (ref_from_fast, fast), (fast_from_ref, ref)):
+        assert_same_trainer_state(a, b)
+    s1, s2 = fast.state_dict(), fast_again.state_dict()
+    for net in ("policy", "critic", "critic_target"):
+        assert all(torch.equal(t, s2[net][k]) for k, t in s1[net].items())
+    for t in (fast_again, fast_from_ref):  # every parameter's own step counter (none shared by two)
+        assert all(st["step"].item() == 5 for st in t.state_dict()["critic_optim"]["state"].values())

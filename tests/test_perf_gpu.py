@@ -1,6 +1,6 @@
-"""The GPU path's CPU-side logic (tests/test_cuda.py runs it on a GPU): the device-dependent settings and their
-refusals, the CUDA graph wrapper's bookkeeping on fake CUDA objects, tf32's plumbing, the gpu benchmark suite's
-refusal without CUDA, its JSON layout and its Figure 6 projection, and `plas-sweep batched`."""
+"""The GPU path's CPU-side logic (tests/test_cuda.py runs it on a GPU): the device-dependent settings and
+their refusals, the CUDA graph wrapper's bookkeeping on fake CUDA objects, tf32's plumbing, the gpu benchmark
+suite's refusal without CUDA, its JSON layout and its Figure 6 projection, and `plas-sweep batched`."""
 
 import contextlib
 import copy
@@ -22,7 +22,7 @@ from plas.train.modes import check_device_settings, cuda_graph_on
 CPU, CUDA = torch.device("cpu"), torch.device("cuda")  # CUDA only as a device to resolve against: never used
 
 
-# ---- settings ------------------------------------------------------------------------------------------------
+# ---- settings ----------------------------------------------------------------------------------------------
 def test_cuda_graph_auto_means_off_on_cpu_and_true_is_refused_in_one_line():
     cfg = compose(["experiment=debug"])
     assert cfg.cvae.cuda_graph == cfg.policy.cuda_graph == "auto"
@@ -75,7 +75,7 @@ def test_tf32_step_is_the_fp32_step_on_cpu_and_leaves_the_mode_alone():
     assert getattr(torch.backends.cuda.matmul, "fp32_precision", None) == before
 
 
-# ---- the graph wrapper, on fake CUDA objects --------------------------------------------------------------------
+# ---- the graph wrapper, on fake CUDA objects ---------------------------------------------------------------
 class _FakeStream:
     waits = 0
 
@@ -138,7 +138,7 @@ def test_graphed_step_names_the_setting_when_the_capture_fails(fake_cuda):
         g()
 
 
-# ---- the gpu benchmark suite ----------------------------------------------------------------------------------
+# ---- the gpu benchmark suite -------------------------------------------------------------------------------
 @pytest.mark.skipif(torch.cuda.is_available(), reason="the refusal is for machines without CUDA")
 def test_gpu_suite_refuses_without_cuda_in_one_line(tmp_path, capsys):
     out = tmp_path / "gpu.json"
@@ -192,7 +192,8 @@ def test_figure6_projection_arithmetic():
                {"members": 12, "precision": "tf32", "cuda_graph": True, "member_steps_per_s": 30_000.0},
                {"members": 64, "precision": "fp32", "cuda_graph": True, "member_steps_per_s": 80_000.0}]
     proj = gpu.projections(phases, members, {"seconds": 2.0})
-    assert proj["defaults"]["cvae_steps_per_s"] == 3000.0 and proj["defaults"]["member_steps_per_s"] == 20_000.0
+    assert proj["defaults"]["cvae_steps_per_s"] == 3000.0
+    assert proj["defaults"]["member_steps_per_s"] == 20_000.0
     assert proj["fastest"]["cvae_steps_per_s"] == 4000.0 and proj["fastest"]["member_steps_per_s"] == 30_000.0
     assert proj["policy_hours_if_grouped_by"]["64"] == pytest.approx(144 * 5e5 / 80_000 / 3600)
 
@@ -204,14 +205,15 @@ def test_parse_counts_reads_pytests_closing_line():
     assert gpu.parse_counts("2 errors in 1.0s") == {"error": 2}
 
 
-# ---- plas-sweep batched -----------------------------------------------------------------------------------------
+# ---- plas-sweep batched ------------------------------------------------------------------------------------
 def test_sweep_batched_groups_a_datasets_runs_into_one_process(capsys):
     from plas.cli.sweep import main
 
     assert main(["batched", "figure6", "dataset=hopper-medium", "seed=0,1", "--out", "OUT"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0] == ("plas-batched --members seed=0,1,0,1,0,1,0,1 --members policy.max_latent_action="
-                        "0.5,0.5,1.0,1.0,2.0,2.0,3.0,3.0 --out OUT/hopper-medium dataset=hopper-medium +sweep=figure6")
+                        "0.5,0.5,1.0,1.0,2.0,2.0,3.0,3.0 --out OUT/hopper-medium dataset=hopper-medium "
+                        "+sweep=figure6")
     assert lines[1].startswith("# 1 processes, 8 runs")
 
 

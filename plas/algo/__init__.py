@@ -15,9 +15,8 @@ IMPLEMENTATIONS = ("fast", "reference")
 
 
 def make_cvae(obs_dim: int, action_dim: int, max_action: float, settings) -> CVAE:
-    """The CVAE that `settings` (`cfg.cvae`) describe; latent_dim null = 2 x action_dim (the BCQ/PLAS choice)."""
-    latent_dim = int(settings.latent_dim or 2 * action_dim)
-    return CVAE(obs_dim, action_dim, latent_dim, list(settings.hidden), max_action)
+    """The CVAE that `settings` (`cfg.cvae`) describe; latent_dim null = 2 x action_dim (BCQ's and PLAS's)."""
+    return CVAE(obs_dim, action_dim, settings.latent_dim or 2 * action_dim, settings.hidden, max_action)
 
 
 def make_cvae_trainer(cvae: CVAE, settings) -> CVAETrainer:

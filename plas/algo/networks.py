@@ -1,6 +1,8 @@
-"""PLAS's networks: the CVAE of the behaviour policy, the latent actor, the perturbation layer, the twin critics.
+"""PLAS's networks: the behaviour policy's CVAE, the latent actor, the perturbation layer, the twin critics.
 
-Plain `torch.nn` modules; the updates that train them are in `plas.algo.plas`.
+Plain `torch.nn` modules of `nn.Linear` layers, as in the BCQ and PLAS code; the updates that train them are
+in `plas.algo.plas`; the fast implementation's layouts (the critics as one stacked ensemble) are in
+`plas.algo.fast`.
 """
 
 from __future__ import annotations
@@ -11,33 +13,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-Layer = tuple[torch.Tensor, torch.Tensor]  # (weight, bias) of one linear layer
-
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
+    """Linear, ReLU, ..., Linear: `hidden` gives the hidden widths (any sequence of ints)."""
     layers: list[nn.Module] = []
     for h in hidden:
         layers += [nn.Linear(in_dim, h), nn.ReLU()]
         in_dim = h
     layers.append(nn.Linear(in_dim, out_dim))
     return nn.Sequential(*layers)
-
-
-def linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    if w.dim() == 3:
-        return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-    if x.dim() == 3:
-        return torch.addmm(b, x.reshape(-1, x.shape[-1]), w.t()).view(*x.shape[:-1], w.shape[0])
-    return torch.addmm(b, x, w.t())
-
-
-def mlp_apply(x: torch.Tensor, layers: Sequence[Layer]) -> torch.Tensor:
-    """Output (before any squashing) of a ReLU MLP; differentiable (used by the autograd paths)."""
-    for i, (w, b) in enumerate(layers):
-        x = linear(x, w, b)
-        if i < len(layers) - 1:
-            x = F.relu(x)
-    return x
 
 
 class CVAE(nn.Module):
@@ -48,8 +32,9 @@ class CVAE(nn.Module):
     def __init__(self, state_dim: int, action_dim: int, latent_dim: int, hidden: Sequence[int],
                  max_action: float):
         super().__init__()
+        hidden = list(hidden)
         self.latent_dim = latent_dim
-        self.max_action = float(max_action)
+        self.max_action = float(max_action)  # the data's action bound may come as a numpy scalar
         self.encoder = mlp(state_dim + action_dim, hidden[:-1], hidden[-1])
         self.mean = nn.Linear(hidden[-1], latent_dim)
         self.log_std = nn.Linear(hidden[-1], latent_dim)
@@ -79,7 +64,7 @@ class LatentActor(nn.Module):
     def __init__(self, state_dim: int, latent_dim: int, hidden: Sequence[int], max_latent_action: float):
         super().__init__()
         self.net = mlp(state_dim, hidden, latent_dim)
-        self.max_latent_action = float(max_latent_action)
+        self.max_latent_action = max_latent_action
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return self.max_latent_action * torch.tanh(self.net(state))
@@ -92,7 +77,7 @@ class Perturbation(nn.Module):
                  max_action: float):
         super().__init__()
         self.net = mlp(state_dim + action_dim, hidden, action_dim)
-        self.epsilon = float(epsilon)
+        self.epsilon = epsilon
         self.max_action = float(max_action)
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -103,14 +88,21 @@ class Perturbation(nn.Module):
 class LatentPolicy(nn.Module):
     """Latent actor + frozen decoder (+ perturbation layer when epsilon > 0): s -> action in the box.
 
-    The decoder is held by reference, not copied: it is frozen, so the policy and its target share it.
+    The policy acts through the CVAE's `decode` without owning the CVAE: `decode` is a bound method, not a
+    submodule, so the decoder is in neither the policy's parameters nor its state_dict, and a policy and its
+    target built on the same CVAE share the one frozen decoder.
     """
 
-    def __init__(self, actor: LatentActor, decoder: CVAE, perturbation: Perturbation | None):
+    def __init__(self, actor: LatentActor, cvae: CVAE, perturbation: Perturbation | None):
         super().__init__()
         self.actor = actor
         self.perturbation = perturbation
-        object.__setattr__(self, "_cvae", decoder)  # not a submodule: excluded from state_dict/params
+        self.decode = cvae.decode
+
+    @property
+    def cvae(self) -> CVAE:
+        """The CVAE whose decoder the policy acts through."""
+        return self.decode.__self__
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return self.act(state)[0]
@@ -118,14 +110,14 @@ class LatentPolicy(nn.Module):
     def act(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(final action, decoded action, latent z)."""
         z = self.actor(state)
-        decoded = self._cvae.decode(state, z)
+        decoded = self.decode(state, z)
         final = decoded if self.perturbation is None else self.perturbation(state, decoded)
         return final, decoded, z
 
 
 class DecoderPolicy(nn.Module):
-    """The decoder alone at the prior's mean, s -> decode(s, z = 0): the policy PLAS starts from (a latent actor
-    whose output is 0), and a behaviour-cloning baseline of the CVAE."""
+    """The decoder alone at the prior's mean, s -> decode(s, z = 0): the policy PLAS starts from (a latent
+    actor whose output is 0), and a behaviour-cloning baseline of the CVAE."""
 
     def __init__(self, decoder: CVAE):
         super().__init__()
@@ -136,42 +128,20 @@ class DecoderPolicy(nn.Module):
         return self.decoder.decode(state, z)
 
 
-class TwinCritic(nn.Module):
-    """Two Q-networks Q1, Q2(s, a) held as one ensemble: every layer's weights are stacked (2, out, in), so
-    both heads run as one batched matmul (torch.baddbmm) instead of two chains of small kernels.
-
-    Initialised exactly as two separate `mlp`s would be (same draws, same order); `q1(sa)` / `q2(sa)` are
-    the single heads.
-    """
+class Critic(nn.Module):
+    """Twin Q-networks Q1(s, a), Q2(s, a): two separate networks, as in TD3 and BCQ."""
 
     def __init__(self, state_dim: int, action_dim: int, hidden: Sequence[int]):
         super().__init__()
-        heads = [mlp(state_dim + action_dim, hidden, 1) for _ in range(2)]
-        linears = [[m for m in h if isinstance(m, nn.Linear)] for h in heads]
-        self.weights = nn.ParameterList(
-            [nn.Parameter(torch.stack([a.weight.data, b.weight.data])) for a, b in zip(*linears, strict=True)])
-        self.biases = nn.ParameterList(
-            [nn.Parameter(torch.stack([a.bias.data, b.bias.data])) for a, b in zip(*linears, strict=True)])
-
-    def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        return list(zip(self.weights, self.biases, strict=True))
+        self.q1_net = mlp(state_dim + action_dim, hidden, 1)
+        self.q2_net = mlp(state_dim + action_dim, hidden, 1)
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sa = torch.cat([state, action], dim=1)
-        q = mlp_apply(sa.expand(2, *sa.shape), self.layers())
-        return q[0], q[1]
+        return self.q1_net(sa), self.q2_net(sa)
 
-    def _head(self, sa: torch.Tensor, i: int) -> torch.Tensor:
-        return mlp_apply(sa, [(w[i], b[i]) for w, b in self.layers()])
-
-    def q1(self, sa: torch.Tensor) -> torch.Tensor:
-        return self._head(sa, 0)
-
-    def q2(self, sa: torch.Tensor) -> torch.Tensor:
-        return self._head(sa, 1)
-
-    def q1_value(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.q1(torch.cat([state, action], dim=1))
+    def q1(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.q1_net(torch.cat([state, action], dim=1))
 
 
 def freeze(module: nn.Module) -> nn.Module:
@@ -179,7 +149,3 @@ def freeze(module: nn.Module) -> nn.Module:
         p.requires_grad_(False)
     module.eval()
     return module
-
-
-def linear_layers(module: nn.Module) -> list[Layer]:
-    return [(m.weight, m.bias) for m in module.modules() if isinstance(m, nn.Linear)]

@@ -1,27 +1,27 @@
-"""PLAS, the maths: the CVAE loss, the critic target, the actor loss, Polyak averaging, and one update per phase.
+"""PLAS, the maths: the CVAE loss, the critic target, the actor loss, Polyak averaging, one update per phase.
 
 This is the readable reference (`cvae.impl=reference`, `policy.impl=reference`). The default fast trainers in
 `plas.algo.fast` compute the same losses and updates by hand and are tested against these.
 
-Phase 1 fits a conditional VAE to the dataset's (s, a) pairs and is then frozen. Phase 2 learns a deterministic
-policy in its latent space: z = max_latent_action * tanh(MLP(s)), decoded into an action by the frozen decoder,
-optionally nudged by a perturbation layer (epsilon > 0, "Latent+P"), and trained against twin critics as in
-TD3/BCQ. Names follow the paper and the BCQ/PLAS code (`lmbda`, `not_done`, `max_latent_action`, `phi` ->
-epsilon). Updates take a batch and return a dict of detached scalar tensors: no I/O and no host sync here, so
-the training loop decides when to turn them into floats.
+Phase 1 fits a conditional VAE to the dataset's (s, a) pairs and is then frozen. Phase 2 learns a
+deterministic policy in its latent space: z = max_latent_action * tanh(MLP(s)), decoded into an action by the
+frozen decoder, optionally nudged by a perturbation layer (epsilon > 0, "Latent+P"), and trained against twin
+critics as in TD3/BCQ. Names follow the paper and the BCQ/PLAS code (`lmbda`, `not_done`, `max_latent_action`,
+`phi` -> epsilon). Updates take a batch and return a dict of detached scalar tensors: no I/O and no host sync
+here, so the training loop decides when to turn them into floats.
 """
 
 from __future__ import annotations
 
 import copy
-from contextlib import contextmanager, nullcontext
 from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from plas.algo.networks import CVAE, LatentActor, LatentPolicy, Perturbation, TwinCritic, freeze
+from plas.algo.networks import CVAE, Critic, LatentActor, LatentPolicy, Perturbation, freeze
+from plas.algo.precision import precision_mode
 from plas.data.batch import Batch
 
 if TYPE_CHECKING:  # the settings' types, for readers: plain attribute access is all that is used
@@ -58,7 +58,8 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
-def state_tensors(modules: dict[str, nn.Module], optimisers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
+def state_tensors(modules: dict[str, nn.Module],
+                  optimisers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
     """Every parameter of the modules and every floating-point state of the optimisers, by name
     ('critic.weights.0', 'critic optimiser exp_avg_sq of critic.weights.0'): what the training loop's
     divergence check looks at."""
@@ -71,41 +72,15 @@ def state_tensors(modules: dict[str, nn.Module], optimisers: dict[str, torch.opt
     for label, optim in optimisers.items():
         for param, state in optim.state.items():
             for key, value in state.items():
-                if torch.is_tensor(value) and value.is_floating_point() and value.dim() > 0:  # not Adam's step
+                # every floating-point tensor but Adam's step (a scalar)
+                if torch.is_tensor(value) and value.is_floating_point() and value.dim() > 0:
                     out[f"{label} {key} of {names.get(id(param), tuple(param.shape))}"] = value
     return out
 
 
-def _autocast(batch: Batch, precision: str):
-    """bf16 matmuls with float32 weights, losses and optimiser states (the opt-in `precision: bf16`)."""
-    return torch.autocast(batch.state.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
-
-
-@contextmanager
-def _tf32_matmuls():
-    # torch keeps this mode process-wide; set for the step only, so trainers of other precisions in the same
-    # process (the benchmark, plas-batched's tests) keep theirs. torch >= 2.9 refuses a mix of its old and new
-    # switches, so the new one is used where it exists.
-    m = torch.backends.cuda.matmul
-    new = hasattr(m, "fp32_precision")
-    before = m.fp32_precision if new else m.allow_tf32
-    if new:
-        m.fp32_precision = "tf32"
-    else:
-        m.allow_tf32 = True
-    try:
-        yield
-    finally:
-        if new:
-            m.fp32_precision = before
-        else:
-            m.allow_tf32 = before
-
-
-def matmul_mode(precision: str):
-    """The block's float32 matmuls on CUDA in TensorFloat-32 (10-bit mantissa inputs, float32 accumulation) for
-    `precision: tf32`; nothing for the others (CPU matmuls never use TF32)."""
-    return _tf32_matmuls() if precision == "tf32" else nullcontext()
+def metrics(**values: torch.Tensor) -> dict[str, torch.Tensor]:
+    """`train/<name>` -> the value, detached and in float32 whatever the step's precision."""
+    return {f"train/{name}": value.detach().float() for name, value in values.items()}
 
 
 class CVAETrainer:
@@ -114,24 +89,21 @@ class CVAETrainer:
 
     def __init__(self, cvae: CVAE, settings: CVAEConfig):
         self.cvae = cvae
-        self.kl_weight = float(settings.kl_weight)
-        self.precision = str(settings.precision)
+        self.kl_weight = settings.kl_weight
+        self.precision = settings.precision
         self.params = list(cvae.parameters())
-        self.optim = make_adam(self.params, float(settings.lr))
+        self.optim = make_adam(self.params, settings.lr)
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        with matmul_mode(self.precision):
-            return self._update(batch)
-
-    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        # Reconstruct a from (s, z), z ~ q(z | s, a) by the reparameterisation trick; MSE + weighted KL.
-        with _autocast(batch, self.precision):
+        with precision_mode(self.precision, batch.state.device):
+            # Variational auto-encoder training: reconstruct a from (s, z), z ~ q(z | s, a) drawn by the
+            # reparameterisation trick; MSE + weighted KL
             recon, mean, std = self.cvae(batch.state, batch.action)
-        loss, recon_loss, kl = cvae_loss(recon.float(), batch.action, mean.float(), std.float(), self.kl_weight)
-        self.optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optim.step()
-        return {"train/cvae_loss": loss.detach(), "train/recon_loss": recon_loss.detach(), "train/kl": kl.detach()}
+            loss, recon_loss, kl = cvae_loss(recon, batch.action, mean, std, self.kl_weight)
+            self.optim.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optim.step()
+        return metrics(cvae_loss=loss, recon_loss=recon_loss, kl=kl)
 
     def named_tensors(self) -> dict[str, torch.Tensor]:
         return state_tensors({"cvae": self.cvae}, {"cvae optimiser": self.optim})
@@ -152,67 +124,64 @@ class PolicyTrainer:
                  perturbation: PerturbationConfig):
         self.cvae = freeze(cvae)
         device = next(cvae.parameters()).device
-        epsilon = float(perturbation.epsilon)
-        actor = LatentActor(state_dim, cvae.latent_dim, list(policy.hidden), float(policy.max_latent_action))
-        perturb = (Perturbation(state_dim, action_dim, list(perturbation.hidden), epsilon, cvae.max_action)
-                   if epsilon > 0 else None)
-        self.policy = LatentPolicy(actor, cvae, perturb).to(device)
-        self.policy_target = copy.deepcopy(self.policy)  # an exact copy at the start
-        object.__setattr__(self.policy_target, "_cvae", cvae)  # both use the one frozen decoder
-        self.critic = TwinCritic(state_dim, action_dim, list(policy.hidden)).to(device)
+        actor = LatentActor(state_dim, cvae.latent_dim, policy.hidden, policy.max_latent_action).to(device)
+        perturb = None
+        if perturbation.epsilon > 0:
+            perturb = Perturbation(state_dim, action_dim, perturbation.hidden, perturbation.epsilon,
+                                   cvae.max_action).to(device)
+        self.policy = LatentPolicy(actor, cvae, perturb)
+        # exact copies at the start, acting through the same frozen decoder
+        self.policy_target = LatentPolicy(copy.deepcopy(actor), cvae, copy.deepcopy(perturb))
+        self.critic = Critic(state_dim, action_dim, policy.hidden).to(device)
         self.critic_target = copy.deepcopy(self.critic)
         for target in (self.policy_target, self.critic_target):
             for p in target.parameters():
                 p.requires_grad_(False)
         self.actor_params = list(self.policy.parameters())  # actor + perturbation, never the decoder
-        self.actor_optim = make_adam(self.actor_params, float(policy.actor_lr))
-        self.critic_optim = make_adam(self.critic.parameters(), float(policy.critic_lr))
-        self.discount, self.tau, self.lmbda = float(policy.discount), float(policy.tau), float(policy.lmbda)
-        self.precision = str(policy.precision)
+        self.actor_optim = make_adam(self.actor_params, policy.actor_lr)
+        self.critic_optim = make_adam(self.critic.parameters(), policy.critic_lr)
+        self.discount, self.tau, self.lmbda = policy.discount, policy.tau, policy.lmbda
+        self.precision = policy.precision
 
     def critic_loss(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """MSE of both heads against y = r + not_done * discount * soft-clipped min of the target critics at
-        the target policy's action."""
+        """(MSE(Q1, y) + MSE(Q2, y), Q1) with y = r + not_done * discount * the soft-clipped double Q of the
+        target critics at the target policy's action."""
         with torch.no_grad():
             next_action = self.policy_target(batch.next_state)
             target_q1, target_q2 = self.critic_target(batch.next_state, next_action)
-            y = critic_target(batch.reward, batch.not_done, target_q1, target_q2, self.discount, self.lmbda)
-        q1, q2 = self.critic(batch.state, batch.action)
-        return F.mse_loss(q1, y) + F.mse_loss(q2, y), q1
+            target_q = critic_target(batch.reward, batch.not_done, target_q1, target_q2, self.discount,
+                                     self.lmbda)
+        current_q1, current_q2 = self.critic(batch.state, batch.action)
+        return F.mse_loss(current_q1, target_q) + F.mse_loss(current_q2, target_q), current_q1
 
     def actor_loss(self, batch: Batch) -> torch.Tensor:
-        """-Q1(s, pi(s)): the gradient flows through the critic and the frozen decoder into the latent actor."""
-        return -self.critic.q1_value(batch.state, self.policy(batch.state)).mean()
+        """-Q1(s, pi(s)): the gradient flows through the critic and the frozen decoder into the latent
+        actor."""
+        return -self.critic.q1(batch.state, self.policy(batch.state)).mean()
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        with matmul_mode(self.precision):
-            return self._update(batch)
+        with precision_mode(self.precision, batch.state.device):
+            # Critic training
+            critic_loss, current_q1 = self.critic_loss(batch)
+            self.critic_optim.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            self.critic_optim.step()
 
-    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        # Critic training
-        with _autocast(batch, self.precision):
-            critic_loss, q1 = self.critic_loss(batch)
-        self.critic_optim.zero_grad(set_to_none=True)
-        critic_loss.float().backward()
-        self.critic_optim.step()
-
-        # Latent actor (and perturbation layer) training, against the critic just updated
-        with _autocast(batch, self.precision):
+            # Latent actor (and perturbation layer) training, against the critic just updated
             actor_loss = self.actor_loss(batch)
-        self.actor_optim.zero_grad(set_to_none=True)
-        actor_loss.float().backward(inputs=self.actor_params)  # only the actor's leaves get gradients
-        self.actor_optim.step()
+            self.actor_optim.zero_grad(set_to_none=True)
+            actor_loss.backward(inputs=self.actor_params)  # only the actor's leaves get gradients
+            self.actor_optim.step()
 
-        # Update the target networks
-        polyak_update(self.critic_target, self.critic, self.tau)
-        polyak_update(self.policy_target, self.policy, self.tau)
-        return {"train/critic_loss": critic_loss.detach().float(), "train/actor_loss": actor_loss.detach().float(),
-                "train/q1_mean": q1.detach().float().mean()}
+            # Update the target networks
+            polyak_update(self.critic_target, self.critic, self.tau)
+            polyak_update(self.policy_target, self.policy, self.tau)
+        return metrics(critic_loss=critic_loss, actor_loss=actor_loss, q1_mean=current_q1.mean())
 
     def named_tensors(self) -> dict[str, torch.Tensor]:
         """The networks, their targets, the optimisers' states and the frozen decoder they act through."""
-        return state_tensors({"policy": self.policy, "policy_target": self.policy_target, "critic": self.critic,
-                              "critic_target": self.critic_target, "cvae": self.cvae},
+        return state_tensors({"policy": self.policy, "policy_target": self.policy_target,
+                              "critic": self.critic, "critic_target": self.critic_target, "cvae": self.cvae},
                              {"actor optimiser": self.actor_optim, "critic optimiser": self.critic_optim})
 
     def state_dict(self) -> dict:

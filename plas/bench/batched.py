@@ -22,7 +22,8 @@ def bench_batched(args, device, buffer) -> dict:
     torch.manual_seed(0)
     cvae = new_cvae(device, CVAEConfig())
     seq = [policy_trainer(device, cvae, max_latent_action=m) for m in MAX_LATENT_ACTIONS]
-    batched = BatchedPolicyTrainer([policy_trainer(device, cvae, max_latent_action=m) for m in MAX_LATENT_ACTIONS])
+    batched = BatchedPolicyTrainer([policy_trainer(device, cvae, max_latent_action=m)
+                                    for m in MAX_LATENT_ACTIONS])
     gens = [torch.Generator(device=device).manual_seed(i) for i in range(k)]
 
     def sync():
@@ -52,7 +53,8 @@ def bench_batched(args, device, buffer) -> dict:
 def print_batched(b: dict) -> float:
     """Prints the section; returns the median of the per-repeat batched / sequential ratios."""
     ratio = statistics.median(x / y for x, y in zip(b["batched"][1], b["sequential"][1], strict=True))
-    print("\n== batched policies: 4 members (max latent action 0.5, 1, 2, 3) on one CVAE, summed policy steps/s")
+    print("\n== batched policies: 4 members (max latent action 0.5, 1, 2, 3) on one CVAE, "
+          "summed policy steps/s")
     for name, (rate, _) in b.items():
         print(f"{name:<22}{rate:>9.1f}")
     print(f"batched / sequential (median of per-repeat ratios): {ratio:.2f}")

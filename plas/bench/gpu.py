@@ -167,7 +167,8 @@ def bench_members(device, buffer, sizes: dict, timing: dict, clock: Clock) -> li
                 torch.manual_seed(0)
                 cvaes = [new_cvae(device, CVAEConfig(hidden=sizes["cvae"])) for _ in range(n_cvaes)]
                 per_cvae = -(-k // n_cvaes)
-                members = [policy_trainer(device, cvaes[i // per_cvae], precision=precision, hidden=sizes["policy"],
+                members = [policy_trainer(device, cvaes[i // per_cvae], precision=precision,
+                                          hidden=sizes["policy"],
                                           max_latent_action=MAX_LATENT_ACTIONS[i % len(MAX_LATENT_ACTIONS)])
                            for i in range(k)]
                 batched = BatchedPolicyTrainer(members)
@@ -189,7 +190,8 @@ def bench_evaluation(device, sizes: dict, episodes: int, length: int, repeats: i
     """Seconds of one evaluation (the lockstep Evaluator: one batched policy call per env step), and the part of
     it that is the policy's calls (the same number of calls on the same batch size, without the envs)."""
     torch.manual_seed(0)
-    policy = policy_trainer(device, new_cvae(device, CVAEConfig(hidden=sizes["cvae"])), hidden=sizes["policy"]).policy
+    cvae = new_cvae(device, CVAEConfig(hidden=sizes["cvae"]))
+    policy = policy_trainer(device, cvae, hidden=sizes["policy"]).policy
     evaluator = Evaluator(ENV_ID, episodes, 0, device, length)
     evaluator.close()
     evaluator.envs = [_env(length) for _ in range(episodes)]

@@ -1,5 +1,6 @@
-"""The training sections: `train` (steps/s of every candidate, round-robin), `bounds` (where a step's time goes),
-`denormals` (subnormals flushed or not, along a run) and `long` (this project against d3rlpy along a run)."""
+"""The training sections: `train` (steps/s of every candidate, round-robin), `bounds` (where a step's time
+goes), `denormals` (subnormals flushed or not, along a run), `long` (this project against d3rlpy, along a
+run)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import statistics
 import torch
 import torch.nn.functional as F
 
-from plas.bench.trainers import PlainCVAE, PlainPolicy, cvae_trainer, policy_trainer, tiny_trainers
+from plas.bench.trainers import cvae_trainer, plain_loop, policy_trainer, tiny_trainers
 from plas.data.batch import TensorBuffer
 from plas.train.speed import CLOCK, round_robin, timed
 from plas.utils import flush_denormals
@@ -22,16 +23,16 @@ def _steps(update, buffer: TensorBuffer, args):
     return lambda n: timed(update, buffer, args.batch_size, n, clock)
 
 
-# ---- train ---------------------------------------------------------------------------------------------------
+# ---- train -------------------------------------------------------------------------------------------------
 def bench_train(args, device, buffer, d3) -> list[tuple[str, str, float, list[float]]]:
-    """(phase, candidate, median steps/s, per-repeat rates) of this project's trainers (fast fp32 and bf16, the
-    readable reference), the plain loop and d3rlpy (when `d3` is a driver)."""
+    """(phase, candidate, median steps/s, per-repeat rates) of this project's trainers (fast fp32 and bf16,
+    the readable reference), the plain loop and d3rlpy (when `d3` is a driver)."""
     cvae_fast, pol_fast = cvae_trainer(device), policy_trainer(device)
     cvae_bf16, pol_bf16 = cvae_trainer(device, precision="bf16"), policy_trainer(device, precision="bf16")
     cvae_ref, pol_ref = cvae_trainer(device, impl="reference"), policy_trainer(device, impl="reference")
     pert_fast = policy_trainer(device, epsilon=PERTURBATION_EPSILON)
-    plain_cvae = PlainCVAE(cvae_trainer(device, impl="reference").cvae)
-    plain_policy = PlainPolicy(policy_trainer(device, impl="reference"))
+    plain_cvae = plain_loop(cvae_trainer(device, impl="reference"))
+    plain_policy = plain_loop(policy_trainer(device, impl="reference"))
 
     cands = {
         ("cvae", "plas fp32"): _steps(cvae_fast.update, buffer, args),
@@ -54,7 +55,8 @@ def bench_train(args, device, buffer, d3) -> list[tuple[str, str, float, list[fl
 
 def print_train(args, rows) -> None:
     print(f"\n== training: gradient steps/s, median of {args.repeats} x {args.steps} steps (round-robin)")
-    print("ratios: median over repeats of the per-repeat ratio (a repeat measures all candidates back to back)")
+    print("ratios: median over repeats of the per-repeat ratio "
+          "(a repeat measures all candidates back to back)")
     print(f"{'phase':<22}{'candidate':<36}{'steps/s':>9}{'vs plain':>10}{'vs d3rlpy':>11}")
     ref = {(ph, nm): rs for ph, nm, _, rs in rows}
 
@@ -67,7 +69,7 @@ def print_train(args, rows) -> None:
         print(f"{phase:<22}{name:<36}{rate:>9.1f}{ratio(rs, plain):>10.2f}{ratio(rs, d3r):>11.2f}")
 
 
-# ---- bounds --------------------------------------------------------------------------------------------------
+# ---- bounds ------------------------------------------------------------------------------------------------
 _PRODUCTS = {torch.mm, torch.addmm, torch.bmm, torch.baddbmm, torch.matmul, F.linear}
 _OPTIMISER = {torch._fused_adam_, torch._foreach_add_, torch._foreach_lerp_, torch._foreach_copy_}
 _METADATA = {"__get__", "dim", "numel", "size", "_set_grad_enabled"}  # attribute reads, not kernels
@@ -110,7 +112,8 @@ def bench_bounds(args, device, buffer) -> list[dict]:
     is the rate of these same kernels with no Python at all."""
     bs, rows, clock = args.batch_size, [], CLOCK[args.clock]
     for precision in ("fp32", "bf16"):
-        full = {"cvae": cvae_trainer(device, precision=precision), "policy": policy_trainer(device, precision=precision)}
+        full = {"cvae": cvae_trainer(device, precision=precision),
+                "policy": policy_trainer(device, precision=precision)}
         tiny = dict(zip(("cvae", "policy"), tiny_trainers(device, precision), strict=True))
         for phase, trainer in full.items():
             for _ in range(20):
@@ -144,18 +147,20 @@ def print_bounds(args, rows) -> None:
           f"{'python':>8}{'8-unit':>8}{'steps/s':>9}{'kernels':>9}{'bound':>8}")
     for r in rows:
         print(f"{r['phase']:<8}{r['precision']:<11}{r['step_ms']:>7.2f}{r['products_ms']:>10.2f}"
-              f"{r['optimiser_ms']:>11.2f}{r['other_ms']:>7.2f}{r['python_ms']:>8.2f}{r['tiny_step_ms']:>8.2f}"
-              f"{r['steps_per_s']:>9.1f}{r['kernels_steps_per_s']:>9.1f}{r['bound_steps_per_s']:>8.1f}")
-    print("other: every other torch call of the step (elementwise, reductions, cat, views, sampling), replayed; "
-          "python = step - the three; 8-unit: the same step with 8-unit networks (Python and dispatch)")
+              f"{r['optimiser_ms']:>11.2f}{r['other_ms']:>7.2f}{r['python_ms']:>8.2f}"
+              f"{r['tiny_step_ms']:>8.2f}{r['steps_per_s']:>9.1f}{r['kernels_steps_per_s']:>9.1f}"
+              f"{r['bound_steps_per_s']:>8.1f}")
+    print("other: every other torch call of the step (elementwise, reductions, cat, views, sampling), "
+          "replayed; python = step - the three; 8-unit: the same step with 8-unit networks "
+          "(Python and dispatch)")
     print("kernels = 1000 / (products + optimiser + other): these kernels with no Python; "
           "bound = 1000 / (products + optimiser)")
 
 
-# ---- along a run: denormals, long ----------------------------------------------------------------------------
+# ---- along a run: denormals, long --------------------------------------------------------------------------
 def alternating(runs: dict, total: int, chunk: int, stretch: int = 1000) -> dict[str, list[float]]:
-    """runs: name -> run(n_steps) returning steps/s. Chunks of `chunk` steps of each candidate in turn (so all see
-    the same machine), `total` steps each, from their first step; steps/s per stretch of `stretch` steps."""
+    """runs: name -> run(n_steps) returning steps/s. Chunks of `chunk` steps of each candidate in turn (so all
+    see the same machine), `total` steps each, from their first step; steps/s per `stretch` steps."""
     chunk = min(chunk, total)
     per = max(1, min(stretch, total) // chunk)  # chunks per reported stretch
     elapsed: dict[str, list[float]] = {name: [] for name in runs}
@@ -185,17 +190,18 @@ def bench_denormals(args, device, buffer) -> dict:
 
     out = {}
     for phase in ("cvae", "policy"):
-        runs = {mode: run_with(_phase_trainer(device, phase), mode == "flushed") for mode in ("flushed", "not flushed")}
+        runs = {mode: run_with(_phase_trainer(device, phase), mode == "flushed")
+                for mode in ("flushed", "not flushed")}
         out[phase] = alternating(runs, args.denormal_steps, 250)
     flush_denormals(not args.no_flush_denormals)
     return out
 
 
 def bench_long(args, device, buffer, d3) -> dict:
-    """Along the first --long-steps steps of each phase: this project (as configured: subnormals flushed unless
-    --no-flush-denormals) against d3rlpy as shipped, in alternating chunks of 500 steps, each trainer from its
-    first step; steps/s per stretch of 1,000 steps. The train section's ~1,000 steps per candidate end before
-    subnormal floats build up; a real run is 500,000 steps per phase."""
+    """Along the first --long-steps steps of each phase: this project (as configured: subnormals flushed
+    unless --no-flush-denormals) against d3rlpy as shipped, in alternating chunks of 500 steps, each trainer
+    from its first step; steps/s per stretch of 1,000 steps. The train section's ~1,000 steps per candidate
+    end before subnormal floats build up; a real run is 500,000 steps per phase."""
     out = {}
     for phase in ("cvae", "policy"):
         runs = {"plas fp32": _steps(_phase_trainer(device, phase).update, buffer, args)}

@@ -1,24 +1,24 @@
 """Several policy-phase runs trained as one stacked model (Figure 6's max latent actions on one CVAE, seeds).
 
-Every member runs exactly the computation of a separate run (same initialisation, same batches, same updates up
-to floating-point order): the members' parameters are stacked along a leading dimension and the step runs as
-batched matmuls (`PolicyStepKernel`), with one (K*B)-row pass through a decoder the members share.
+Every member runs exactly the computation of a separate run (same initialisation, same batches, same updates
+up to floating-point order): the members' parameters are stacked along a leading dimension and the step runs
+as batched matmuls (`PolicyStepKernel`), with one (K*B)-row pass through a decoder the members share.
 """
 
 from __future__ import annotations
 
 import torch
 
-from plas.algo.fast.kernels import flatten_layers, grad_buffers, pairs
-from plas.algo.fast.policy import FastPolicyTrainer, PolicyStepKernel
-from plas.algo.networks import linear_layers
-from plas.algo.plas import make_adam, matmul_mode
+from plas.algo.fast.kernels import flatten_layers, linear_layers, pairs
+from plas.algo.fast.policy import FastPolicyTrainer, PolicyStepKernel, PolicyStepSettings, PolicyStepTensors
+from plas.algo.plas import make_adam
+from plas.algo.precision import matmul_mode
 from plas.data.batch import Batch
 
 
 class BatchedPolicyTrainer:
-    """K FastPolicyTrainers trained as one: their parameters become views into stacked (K, ...) tensors (so each
-    member's modules, evaluation and state_dict keep working), one optimiser per role updates the stack.
+    """K FastPolicyTrainers trained as one: their parameters become views into stacked (K, ...) tensors (so
+    each member's modules, evaluation and state_dict keep working), one optimiser per role updates the stack.
 
     Members must be freshly built (no optimiser steps yet) and agree on sizes, learning rates, discount,
     tau, lmbda, max_action, precision and whether a perturbation layer exists.
@@ -34,12 +34,16 @@ class BatchedPolicyTrainer:
                 raise ValueError(f"member {i} has already been trained; batch members must be fresh")
             for attr in ("discount", "tau", "lmbda", "precision"):
                 if getattr(m, attr) != getattr(m0, attr):
-                    raise ValueError(f"member {i} has {attr}={getattr(m, attr)}, member 0 has {getattr(m0, attr)}")
+                    raise ValueError(f"member {i} has {attr}={getattr(m, attr)}, "
+                                     f"member 0 has {getattr(m0, attr)}")
             if (m.policy.perturbation is None) != (m0.policy.perturbation is None):
-                raise ValueError(f"member {i}: either all members have a perturbation layer (epsilon > 0) or none")
+                raise ValueError(f"member {i}: either all members have a perturbation layer (epsilon > 0) "
+                                 "or none")
             if m.cvae.max_action != m0.cvae.max_action:
-                raise ValueError(f"member {i} has max_action {m.cvae.max_action}, member 0 {m0.cvae.max_action}")
-            for name, a, b in (("actor", m.actor_optim, m0.actor_optim), ("critic", m.critic_optim, m0.critic_optim)):
+                raise ValueError(f"member {i} has max_action {m.cvae.max_action}, "
+                                 f"member 0 {m0.cvae.max_action}")
+            for name, a, b in (("actor", m.actor_optim, m0.actor_optim),
+                               ("critic", m.critic_optim, m0.critic_optim)):
                 if a.param_groups[0]["lr"] != b.param_groups[0]["lr"]:
                     raise ValueError(f"member {i} has another {name} learning rate than member 0")
         self.k = len(members)
@@ -63,9 +67,11 @@ class BatchedPolicyTrainer:
 
         actor = stack([flatten_layers(linear_layers(m.policy.actor)) for m in members])
         t_actor = stack([flatten_layers(linear_layers(m.policy_target.actor)) for m in members], param=False)
-        pert = stack([flatten_layers(linear_layers(m.policy.perturbation)) for m in members]) if has_pert else []
-        t_pert = (stack([flatten_layers(linear_layers(m.policy_target.perturbation)) for m in members], param=False)
-                  if has_pert else [])
+        pert, t_pert = [], []
+        if has_pert:
+            pert = stack([flatten_layers(linear_layers(m.policy.perturbation)) for m in members])
+            t_pert = stack([flatten_layers(linear_layers(m.policy_target.perturbation)) for m in members],
+                           param=False)
         critic = stack([flatten_layers(m.critic.layers()) for m in members], twin=True)
         t_critic = stack([flatten_layers(m.critic_target.layers()) for m in members], twin=True, param=False)
         # One CVAE object shared by all members (the usual case: same data, CVAE settings and seed): one
@@ -75,28 +81,24 @@ class BatchedPolicyTrainer:
             decoder = linear_layers(m0.cvae.decoder)
         else:
             decoder = pairs([torch.stack(ts).contiguous() for ts in
-                              zip(*[flatten_layers(linear_layers(m.cvae.decoder)) for m in members], strict=True)])
-        self.actor_params, self.critic_params = actor + pert, critic
-        a_grads, c_grads = grad_buffers(self.actor_params), grad_buffers(critic)
-        self.actor_optim = make_adam(self.actor_params, m0.actor_optim.param_groups[0]["lr"])
+                              zip(*[flatten_layers(linear_layers(m.cvae.decoder)) for m in members],
+                                  strict=True)])
+        self.actor_optim = make_adam(actor + pert, m0.actor_optim.param_groups[0]["lr"])
         self.critic_optim = make_adam(critic, m0.critic_optim.param_groups[0]["lr"])
-        n_actor = len(actor) // 2
 
         def per_member(values):
             return torch.tensor(values, dtype=torch.float32, device=device).view(-1, 1, 1)
 
-        self.kernel = PolicyStepKernel(
-            actor=pairs(actor), actor_grads=pairs(a_grads)[:n_actor],
-            perturbation=pairs(pert) if has_pert else None,
-            perturbation_grads=pairs(a_grads)[n_actor:] if has_pert else None,
-            critic=pairs(critic), critic_grads=pairs(c_grads),
-            actor_target=pairs(t_actor), perturbation_target=pairs(t_pert) if has_pert else None,
-            critic_target_=pairs(t_critic), decoder=decoder, max_action=m0.cvae.max_action,
+        tensors = PolicyStepTensors.build(actor=pairs(actor), perturbation=pairs(pert), critic=pairs(critic),
+                                          actor_target=pairs(t_actor), perturbation_target=pairs(t_pert),
+                                          critic_target=pairs(t_critic), decoder=decoder)
+        self.actor_params, self.critic_params = tensors.actor_params, tensors.critic_params
+        settings = PolicyStepSettings(
+            max_action=m0.cvae.max_action,
             max_latent_action=per_member([m.policy.actor.max_latent_action for m in members]),
             epsilon=per_member([m.policy.perturbation.epsilon for m in members]) if has_pert else 0.0,
-            discount=m0.discount, lmbda=m0.lmbda, tau=m0.tau, actor_optim=self.actor_optim,
-            critic_optim=self.critic_optim, actor_params=self.actor_params, actor_param_grads=a_grads,
-            critic_params=critic, critic_param_grads=c_grads, precision=m0.precision)
+            discount=m0.discount, lmbda=m0.lmbda, tau=m0.tau, precision=m0.precision)
+        self.kernel = PolicyStepKernel(tensors, settings, self.actor_optim, self.critic_optim)
         for m in members:  # their single-member kernels point at the old storage: rebuild them on the views
             m.kernel = m._make_kernel()
 
@@ -114,14 +116,17 @@ class BatchedPolicyTrainer:
         return {"train/critic_loss": c, "train/actor_loss": a, "train/q1_mean": q}
 
     def _member_states(self, k: int):
-        """(role, member k's parameter, its slice of the stacked Adam state) for each parameter with a state."""
+        """(role, member k's parameter, its slice of the stacked Adam state) for each parameter with one."""
         m = self.members[k]
         for stacked_optim, role in ((self.actor_optim, "actor"), (self.critic_optim, "critic")):
             twin = role == "critic"
             stacked = self.actor_params if role == "actor" else self.critic_params
-            params = (flatten_layers(linear_layers(m.policy.actor)) +
-                      (flatten_layers(linear_layers(m.policy.perturbation)) if m.policy.perturbation is not None else [])
-                      if role == "actor" else flatten_layers(m.critic.layers()))
+            if role == "actor":
+                params = flatten_layers(linear_layers(m.policy.actor))
+                if m.policy.perturbation is not None:
+                    params += flatten_layers(linear_layers(m.policy.perturbation))
+            else:
+                params = flatten_layers(m.critic.layers())
             for sp, p in zip(stacked, params, strict=True):
                 st = stacked_optim.state.get(sp)
                 if st:

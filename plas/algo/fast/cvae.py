@@ -1,8 +1,8 @@
 """The CVAE phase's update, forward and backward written by hand (`cvae.impl=fast`, the default).
 
 Computes exactly the loss and gradients of `plas.algo.plas.CVAETrainer.update` (tests compare them on fixed
-inputs), then the same fused Adam step; `precision: bf16` runs the matmuls in bfloat16 on working copies of the
-float32 weights, `precision: tf32` the float32 matmuls in TensorFloat-32 on CUDA.
+inputs), then the same fused Adam step; `precision: bf16` runs the matmuls in bfloat16 on working copies of
+the float32 weights, `precision: tf32` the float32 matmuls in TensorFloat-32 on CUDA.
 """
 
 from __future__ import annotations
@@ -18,24 +18,27 @@ from plas.algo.fast.kernels import (
     flatten_layers,
     grad_buffers,
     input_grad,
+    linear,
+    linear_layers,
     mlp_backward,
     mlp_forward,
     pairs,
     weight_grad,
 )
-from plas.algo.networks import CVAE, linear, linear_layers
-from plas.algo.plas import CVAETrainer, matmul_mode
+from plas.algo.networks import CVAE
+from plas.algo.plas import CVAETrainer
+from plas.algo.precision import matmul_mode
 from plas.data.batch import Batch
 
 
 class FastCVAETrainer(CVAETrainer):
-    """`CVAETrainer` with the hand-written step; `reference_update` runs the readable one on the same state."""
+    """`CVAETrainer` with the hand-written step; `reference_update` runs the readable one on this state."""
 
     def __init__(self, cvae: CVAE, settings):
         super().__init__(cvae, settings)
         self._adam_step = AdamStep(self.optim)
-        layers = linear_layers(cvae.encoder) + [(cvae.mean.weight, cvae.mean.bias),
-                                                (cvae.log_std.weight, cvae.log_std.bias)] + linear_layers(cvae.decoder)
+        heads = [(cvae.mean.weight, cvae.mean.bias), (cvae.log_std.weight, cvae.log_std.bias)]
+        layers = linear_layers(cvae.encoder) + heads + linear_layers(cvae.decoder)
         flat = flatten_layers(layers)
         if [id(t) for t in flat] != [id(p) for p in self.params]:
             raise TypeError("FastCVAETrainer needs the CVAE built by plas.algo.networks.CVAE")

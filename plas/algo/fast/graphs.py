@@ -1,4 +1,4 @@
-"""Whole training steps as CUDA graphs (`cvae.cuda_graph`, `policy.cuda_graph`): captured once, replayed each step.
+"""Whole training steps as CUDA graphs (`cvae.cuda_graph`, `policy.cuda_graph`): captured once, replayed.
 
 Why: on a GPU a paper-size step is bound by kernel launches, not arithmetic (a policy step is a few hundred
 small kernels, each costing microseconds of Python, dispatch and driver time); a replayed graph launches them
@@ -16,8 +16,8 @@ counters on the device and both kernels read only device tensors, so the kernels
 
 Following PyTorch's CUDA graphs notes: the first `warmup` steps run eagerly on a side stream (they create the
 optimiser states, cuBLAS workspaces and allocator pools the capture needs; they are real training steps), the
-next call captures the step on that same stream, then replays it to perform it, and every later call replays. The default CUDA
-generator (the CVAE's reparameterisation noise) is registered by torch itself.
+next call captures the step on that same stream, then replays it to perform it, and every later call replays.
+The default CUDA generator (the CVAE's reparameterisation noise) is registered by torch itself.
 
 Caveats: the returned tensors are the graph's outputs, overwritten by the next step (read them before calling
 again, as the training loop does); the learning rate is a constant of the capture; parameters, gradient
@@ -42,12 +42,12 @@ def graphs_supported() -> bool:
 
 
 class GraphedStep(Generic[T]):
-    """`step()` captured in a CUDA graph of the current CUDA device after `warmup` eager calls; `generators` are
-    the device generators the step draws from besides the default one (the buffer's); `setting` is named when
-    the capture fails."""
+    """`step()` captured in a CUDA graph of the current CUDA device after `warmup` eager calls; `generators`
+    are the device generators the step draws from besides the default one (the buffer's); `setting` is named
+    when the capture fails."""
 
-    def __init__(self, step: Callable[[], T], generators: Sequence[torch.Generator] = (), warmup: int = WARMUP_STEPS,
-                 setting: str = "cuda_graph"):
+    def __init__(self, step: Callable[[], T], generators: Sequence[torch.Generator] = (),
+                 warmup: int = WARMUP_STEPS, setting: str = "cuda_graph"):
         if warmup < 1:
             raise ValueError("a CUDA graph needs at least one eager warm-up step before its capture")
         self.step, self.generators, self.warmup, self.setting = step, list(generators), warmup, setting

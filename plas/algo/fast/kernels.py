@@ -2,9 +2,9 @@
 fast trainers (`plas.algo.fast.cvae`, `plas.algo.fast.policy`) are built from.
 
 Why by hand: profiling the autograd update at the paper's sizes showed the weight gradients of the 750x750
-layers coming out transposed and costing up to 2x a plain matmul (plus a strided copy under bf16 autocast), and
-a long tail of small autograd kernels. Here the networks run as explicit matmuls and the gradients are written
-straight into preallocated `.grad` buffers, in the layouts the BLAS is fastest at.
+layers coming out transposed and costing up to 2x a plain matmul (plus a strided copy under bf16 autocast),
+and a long tail of small autograd kernels. Here the networks run as explicit matmuls and the gradients are
+written straight into preallocated `.grad` buffers, in the layouts the BLAS is fastest at.
 
 Each layer is a (weight, bias) pair: 2-D (out, in) / (out,) for one network, or 3-D (E, out, in) / (E, out)
 for an ensemble of E networks run as one batched matmul on inputs (E, B, in). A 2-D layer applied to a 3-D
@@ -16,11 +16,37 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
+from torch import nn
 
-from plas.algo.networks import Layer, linear
+from plas.algo.precision import PRECISIONS
 
 _aten = torch.ops.aten
-PRECISIONS = ("fp32", "bf16", "tf32")  # tf32: fp32 tensors, matmul_mode of plas.algo.plas
+Layer = tuple[torch.Tensor, torch.Tensor]  # (weight, bias) of one linear layer
+
+
+def linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """x w^T + b for one network (2-D w) or an ensemble (3-D w, one batched matmul); a 2-D w applied to a 3-D
+    x is one network shared by the ensemble (one matmul of all its rows)."""
+    if w.dim() == 3:
+        return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+    if x.dim() == 3:
+        return torch.addmm(b, x.reshape(-1, x.shape[-1]), w.t()).view(*x.shape[:-1], w.shape[0])
+    return torch.addmm(b, x, w.t())
+
+
+def mlp_apply(x: torch.Tensor, layers: Sequence[Layer]) -> torch.Tensor:
+    """Output (before any squashing) of a ReLU MLP; differentiable (used by the autograd paths)."""
+    for i, (w, b) in enumerate(layers):
+        x = linear(x, w, b)
+        if i < len(layers) - 1:
+            x = F.relu(x)
+    return x
+
+
+def linear_layers(module: nn.Module) -> list[Layer]:
+    """The (weight, bias) of every nn.Linear of a module, in order."""
+    return [(m.weight, m.bias) for m in module.modules() if isinstance(m, nn.Linear)]
 
 
 class AdamStep:
@@ -89,7 +115,8 @@ def mlp_forward(x: torch.Tensor, layers: Sequence[Layer], relu_last: bool = Fals
 def weight_grad(g: torch.Tensor, x: torch.Tensor, out: torch.Tensor) -> None:
     """out <- g^T x (summed over the batch), computed directly in out's (out, in) layout."""
     if g.dim() == 3 and out.dim() == 3:
-        res = torch.bmm(g.transpose(1, 2), x, out=out) if out.dtype == g.dtype else torch.bmm(g.transpose(1, 2), x)
+        gt = g.transpose(1, 2)
+        res = torch.bmm(gt, x, out=out) if out.dtype == g.dtype else torch.bmm(gt, x)
     else:  # a network shared by an ensemble: its gradient sums over all rows
         g2, x2 = g.reshape(-1, g.shape[-1]), x.reshape(-1, x.shape[-1])
         res = torch.mm(g2.t(), x2, out=out) if out.dtype == g.dtype else torch.mm(g2.t(), x2)
@@ -165,6 +192,7 @@ def flatten_layers(layers: Sequence[Layer]) -> list[torch.Tensor]:
     return [t for layer in layers for t in layer]
 
 
-def as_ensemble(layers: Sequence[Layer]) -> list[Layer]:
-    """(out, in) layers of one network as an ensemble of one: (1, out, in) views of the same storage."""
-    return [(w.unsqueeze(0), b.unsqueeze(0)) for w, b in layers]
+def with_member_dim(layers: Sequence[Layer]) -> list[Layer]:
+    """Layers with a leading member dimension: (E, out, in) / (E, out) as they are, the (out, in) / (out,)
+    layers of one network as an ensemble of one ((1, out, in) views of the same storage)."""
+    return [(w if w.dim() == 3 else w.unsqueeze(0), b if b.dim() == 2 else b.unsqueeze(0)) for w, b in layers]
