@@ -38,8 +38,9 @@ class StackedCritic(nn.Module):
     heads run as one batched matmul (torch.baddbmm) instead of two chains of small kernels. Built from a
     `Critic` (same values); `forward` and `q1` are the `Critic`'s, so the readable update runs on it too.
 
-    Checkpoints keep the `Critic`'s layout (`heads_state_dict` / `stacked_state_dict` and their optimiser
-    counterparts translate), so a run may resume under either implementation.
+    Checkpoints keep the `Critic`'s layout (`heads_state_dict` / `load_heads_state_dict`, and
+    `heads_optimiser_state` / `stacked_optimiser_state` for the optimiser's), so a run may resume under either
+    implementation.
     """
 
     def __init__(self, critic: Critic):
@@ -54,11 +55,12 @@ class StackedCritic(nn.Module):
         self.biases = nn.ParameterList(
             [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]))
              for a, b in zip(q1, q2, strict=True)])
-        # (head, layer, `Critic` parameter name, whether a bias), in the order of Critic.parameters()
-        self.head_params = [(h, i, f"{head}.{name}.{kind}", kind == "bias")
-                            for h, (head, layers) in enumerate(zip(("q1_net", "q2_net"), linears,
-                                                                   strict=True))
-                            for i, (name, _) in enumerate(layers) for kind in ("weight", "bias")]
+        # (head, layer, the `Critic`'s parameter name, whether a bias), in the order of Critic.parameters()
+        self.head_params: list[tuple[int, int, str, bool]] = []
+        for h, (head, layers) in enumerate(zip(("q1_net", "q2_net"), linears, strict=True)):
+            for i, (name, _) in enumerate(layers):
+                self.head_params += [(h, i, f"{head}.{name}.weight", False),
+                                     (h, i, f"{head}.{name}.bias", True)]
 
     def layers(self) -> list[Layer]:
         return list(zip(self.weights, self.biases, strict=True))
