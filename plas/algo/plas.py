@@ -55,7 +55,8 @@ def critic_target(reward: torch.Tensor, not_done: torch.Tensor, q1: torch.Tensor
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- (1 - tau) * target + tau * source, for every parameter."""
-    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+    for target_param, param in zip(target.parameters(), source.parameters(), strict=True):
+        target_param.lerp_(param, tau)
 
 
 def state_tensors(modules: dict[str, nn.Module],
