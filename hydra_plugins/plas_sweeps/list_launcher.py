@@ -35,7 +35,7 @@ def job_settings(cfg: DictConfig) -> dict:
     their own max latent action or network)."""
     # Lazy on purpose: Hydra imports every plugin under hydra_plugins/ when any app starts, and plas.train
     # pulls in torch (through plas.utils); plas is imported only when this launcher is used.
-    from plas.train.run_dir import already_completed
+    from plas.train.completion import completed
 
     run_dir = Path(str(cfg.hydra.sweep.dir)) / str(cfg.hydra.sweep.subdir)
     return {
@@ -43,7 +43,7 @@ def job_settings(cfg: DictConfig) -> dict:
         "max_latent_action": float(cfg.policy.max_latent_action), "epsilon": float(cfg.perturbation.epsilon),
         "cvae_hidden": list(cfg.cvae.hidden), "cvae_steps": int(cfg.cvae.steps),
         "policy_steps": int(cfg.policy.steps), "run_dir": str(run_dir),
-        "completed": already_completed(run_dir) is not None,
+        "completed": completed(run_dir) is not None,
     }
 
 

@@ -13,12 +13,13 @@ from pathlib import Path
 
 from plas.cli import DIVERGED_EXIT, fail
 from plas.config import SettingError, check_overrides
-from plas.data.transitions import DatasetError
 from plas.train import interrupt
 from plas.train.batched import VARYING, compose_members, run_batched
+from plas.train.completion import completed
 from plas.train.interrupt import Interrupted
-from plas.train.run_dir import already_completed
-from plas.utils import storage_problem, unwritable
+from plas.train.outcome import ending
+from plas.train.prepare import typed
+from plas.utils import unwritable
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,29 +42,31 @@ def main(argv: list[str] | None = None) -> None:
             print(e.code, file=sys.stderr)
             sys.exit(2)
         raise
+    except SettingError as e:
+        fail("plas-batched", str(e))
     out = Path(args.out)
     if problem := unwritable(out):  # before anything is trained (a file there, a read-only place)
         fail("plas-batched", f"--out {out}: cannot be written ({problem})")
     dirs = [out / str(k) for k in range(len(cfgs))]
-    done = {k: s for k, d in enumerate(dirs) if (s := already_completed(d)) is not None}
-    for k in done:  # like `plas` and the sweeps: rerunning the command trains only what is not done
-        print(f"[plas] {dirs[k]} already completed; skipping (delete its summary.json to run it again)", flush=True)
-    todo = [k for k in range(len(cfgs)) if k not in done]
     try:
         with interrupt.handling():
+            # like `plas` and the sweeps: rerunning the command trains only what is not done
+            done = {k: s for k, (c, d) in enumerate(zip(cfgs, dirs, strict=True))
+                    if (s := completed(d, typed(c), say=True)) is not None}
+            for k in done:
+                print(f"[plas] {dirs[k]} already completed; skipping (delete its summary.json to run it again)",
+                      flush=True)
+            todo = [k for k in range(len(cfgs)) if k not in done]
             trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
                                   [args.overrides + members[k] for k in todo]) if todo else []
-    except (SettingError, DatasetError, ValueError) as e:
-        if not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
-            raise
-        fail("plas-batched", str(e))
     except Interrupted as e:  # the members not completed are trained again by the same command
         command = ["plas-batched", *(sys.argv[1:] if argv is None else argv)]
         interrupt.say_and_exit(interrupt.resume_line("plas-batched", command, e), e)
-    except OSError as e:  # a full disk, a read-only directory, a CVAE lock held too long
-        if (line := storage_problem(e)) is None:
+    except Exception as e:
+        how = ending(e)  # bad input or a storage problem (a full disk, a CVAE lock held too long): one line
+        if how.refusal is None:
             raise
-        fail("plas-batched", line)
+        fail("plas-batched", how.refusal)
     summaries = [done[k] if k in done else trained[todo.index(k)] for k in range(len(cfgs))]
     for d, m, s in zip(dirs, members, summaries, strict=True):
         score = s.get("final_normalized_score")

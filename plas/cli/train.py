@@ -24,17 +24,17 @@ from omegaconf import DictConfig, OmegaConf
 
 from plas.cli import DIVERGED_EXIT, fail
 from plas.cli.composing import COMPOSING, remove_made_folders, run_app
-from plas.config import CONFIG_DIR, SettingError, check_overrides
+from plas.config import CONFIG_DIR, Config, SettingError, check_overrides
 from plas.data.sources import behaviour_line, old_dataset_spelling
-from plas.data.transitions import DatasetError
-from plas.files import UnsafeFile
 from plas.sweeps.job import multirun_job
 from plas.train import interrupt
 from plas.train.console import console_log
 from plas.train.interrupt import Interrupted
-from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
+from plas.train.outcome import ending
+from plas.train.prepare import dataset_node, typed
+from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, hydra_record_dir
 from plas.train.runner import run
-from plas.utils import is_locked, storage_problem
+from plas.utils import is_locked
 
 # conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
 OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
@@ -64,28 +64,23 @@ def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     hc = HydraConfig.get()
     group_dir = Path(str(hc.sweep.dir)) if hc.mode == RunMode.MULTIRUN else None  # a sweep: one tracker group
     try:
-        summary = run(cfg, run_dir, on_eval=on_eval, group_dir=group_dir)
-    except (SettingError, DatasetError, RunRefused, UnsafeFile, ValueError) as e:
-        if isinstance(e, ValueError) and not isinstance(e, (SettingError, DatasetError)) and "setting '" not in str(e):
-            raise
-        if not isinstance(e, RunBusy):  # (a busy directory is another process's: leave it as it is)
-            _discard_if_fresh(run_dir)
-        if hc.mode == RunMode.MULTIRUN:
-            raise UserError(str(e)) from None  # the launcher records the failed job; the sweep goes on
-        fail("plas", str(e))
+        settings = typed(cfg)  # the composed config as the schema's typed object, once (SettingError)
+        summary = run(settings, run_dir, on_eval=on_eval, group_dir=group_dir)
     except Interrupted as e:  # `main` says how to resume: the same command, in the same run / sweep directory
         e.run_dir = group_dir or run_dir
         e.dir_key = "hydra.run.dir" if group_dir is None else "hydra.sweep.dir"
         raise
-    except OSError as e:  # a full disk, a read-only directory, a CVAE lock held too long: one line
-        line = storage_problem(e)
-        if line is None:
+    except Exception as e:
+        how = ending(e)  # bad input or a storage problem: one line; anything else: a crash
+        if how.refusal is None:
             raise
+        if not how.busy:  # (a busy directory is another process's: leave it as it is)
+            _discard_if_fresh(run_dir)
         if hc.mode == RunMode.MULTIRUN:
-            raise UserError(line) from None
-        fail("plas", line)
+            raise UserError(how.refusal) from None  # the launcher records the failed job; the sweep goes on
+        fail("plas", how.refusal)
     print(f"[plas] {summary['status']}: dataset {summary['dataset']}; results in {run_dir}", flush=True)
-    for line in end_lines(summary, cfg):
+    for line in end_lines(summary, settings):
         print(f"[plas]   {line}", flush=True)
     if summary["status"] == "diverged" and hc.mode != RunMode.MULTIRUN:  # a sweep records it and goes on
         print(f"plas: {summary.get('error')}", file=sys.stderr)
@@ -93,7 +88,7 @@ def _task(cfg: DictConfig, run_dir: Path, on_eval) -> dict:
     return summary
 
 
-def end_lines(summary: dict, cfg: DictConfig) -> list[str]:
+def end_lines(summary: dict, cfg: Config) -> list[str]:
     """The policy, the decoder baseline and the data's behaviour side by side: return (normalised score)."""
     def cell(ret, score) -> str:
         return "-" if ret is None else f"{ret:.1f}" + ("" if score is None else f" ({score:.1f})")
@@ -107,7 +102,7 @@ def end_lines(summary: dict, cfg: DictConfig) -> list[str]:
     if base:
         lines.append(f"decoder baseline (z = 0):     {cell(base['return_mean'], base['normalized_score'])}")
     # the data's own level, from the files' metadata, to compare with
-    if line := behaviour_line(cfg.dataset, summary.get("dataset_files") or []):
+    if line := behaviour_line(dataset_node(cfg), summary.get("dataset_files") or []):
         lines.append(line)
     return lines
 

@@ -9,21 +9,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
 
 from plas.algo.networks import CVAE, DecoderPolicy
+from plas.config import Config
 from plas.envs.evaluator import Evaluator
 from plas.files import DamagedFile, read_json, write_json
-from plas.utils import file_lock, resolve_path
+from plas.utils import file_lock, remove_stale_tmp, resolve_path
 
 
-def _spec(cfg: DictConfig) -> str:
+def _spec(cfg: Config) -> str:
     """What the baseline's numbers depend on besides the CVAE: the env, the episodes and their seeds."""
-    return json.dumps({"env_id": str(cfg.dataset.env_id), "episodes": int(cfg.eval.episodes),
-                       "seed": int(cfg.seed), "max_episode_steps": cfg.dataset.max_episode_steps}, sort_keys=True)
+    return json.dumps({"env_id": cfg.dataset.env_id, "episodes": cfg.eval.episodes,
+                       "seed": cfg.seed, "max_episode_steps": cfg.dataset.max_episode_steps}, sort_keys=True)
 
 
-def baseline_path(cfg: DictConfig, key: str) -> Path:
+def baseline_path(cfg: Config, key: str) -> Path:
     return resolve_path(cfg.cvae_cache_dir) / f"cvae-{key}.baseline.json"
 
 
@@ -38,11 +38,13 @@ def _read(path: Path) -> dict:
         return {}
 
 
-def decoder_baseline(cfg: DictConfig, cvae: CVAE, key: str, evaluator: Evaluator, normalize) -> dict:
+def decoder_baseline(cfg: Config, cvae: CVAE, key: str, evaluator: Evaluator, normalize) -> dict:
     """{return_mean, return_std, normalized_score, episodes, returns, reused}: read from the cache when this CVAE
     was already evaluated with these episodes, else evaluated and added to it."""
     path, spec = baseline_path(cfg, key), _spec(cfg)
-    with file_lock(path.with_suffix(".lock")):
+    with file_lock(path.with_suffix(".lock")) as locked:
+        if locked:  # no other process writes this file now: a temporary file of it is a killed writer's
+            remove_stale_tmp(path.parent, [path.name])
         entries = _read(path)
         if spec in entries and isinstance(entries[spec], dict):
             return {**entries[spec], "reused": True}

@@ -17,39 +17,50 @@ from omegaconf import DictConfig, OmegaConf
 
 from plas.algo import make_cvae, make_cvae_trainer
 from plas.algo.networks import CVAE
+from plas.config import Config
 from plas.data.batch import TensorBuffer
 from plas.files import DamagedFile, load_torch, save_torch, set_aside
+from plas.train.baseline import baseline_path
 from plas.train.loop import train_loop
 from plas.train.modes import step_function
 from plas.train.prepare import RunInputs
+from plas.train.run_dir import RunRefused
 from plas.utils import LockTimeout, file_lock, remove_stale_tmp, resolve_path
 
 
-def cvae_key(fp: str, cfg: DictConfig, obs_dim: int, action_dim: int, max_action: float) -> str:
-    """What a trained CVAE depends on: the data, the CVAE settings, the seed (and the device type, since
-    CPU and CUDA runs draw different random numbers). `cvae.impl` counts only when it is `reference` (its
-    results equal the fast path's to float rounding, not bit for bit), so the keys of CVAEs trained before the
-    setting existed, all by the fast path, are unchanged and their cache entries are still reused. `cvae.cuda_graph`
-    never counts (a captured step gives the uncaptured one's results: plas.config.NOT_IN_DIGEST)."""
-    settings = OmegaConf.to_container(cfg.cvae, resolve=True)
-    if settings.get("impl") == "fast":
-        del settings["impl"]
+def cvae_key(fp: str, cfg: Config | DictConfig, obs_dim: int, action_dim: int, max_action: float) -> str:
+    """What a trained CVAE depends on: the data, the CVAE settings (`cvae.impl` too: the two implementations
+    agree to float rounding, not bit for bit), the seed (and the device type, since CPU and CUDA runs draw
+    different random numbers). `cvae.cuda_graph` never counts (a captured step gives the uncaptured one's
+    results: plas.config.NOT_IN_DIGEST)."""
+    settings = OmegaConf.to_container(OmegaConf.structured(cfg.cvae), resolve=True)
     settings.pop("cuda_graph", None)
-    spec = {"data": fp, "cvae": settings, "seed": int(cfg.seed),
+    spec = {"data": fp, "cvae": settings, "seed": cfg.seed,
             "obs_dim": obs_dim, "action_dim": action_dim, "max_action": max_action}
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]
 
 
-def cache_paths(cfg: DictConfig, key: str) -> tuple[Path, Path, Path]:
+def cache_paths(cfg: Config | DictConfig, key: str) -> tuple[Path, Path, Path]:
     """The cached CVAE, the checkpoint of its unfinished training, and the one before that."""
     cache_dir = resolve_path(cfg.cvae_cache_dir)
     return (cache_dir / f"cvae-{key}.pt", cache_dir / f"cvae-{key}.partial.pt",
             cache_dir / f"cvae-{key}.partial.previous.pt")
 
 
-def check_cache_entries(cfg: DictConfig, key: str) -> None:
+def lock_path(cvae_path: Path) -> Path:
+    """The lock of a cached CVAE's files (cvae-KEY.lock)."""
+    return cvae_path.with_suffix(".lock")
+
+
+def check_cache_entries(cfg: Config, key: str) -> None:
     """Before a run writes anything: refuse (plas.files.UnsafeFile) a cache entry for this key that holds more
-    than data. Damaged entries are left to the CVAE phase, which sets them aside."""
+    than data, and (RunRefused, one line) a lock of this key's files that is not a file. Damaged entries are
+    left to the CVAE phase, which sets them aside."""
+    path = cache_paths(cfg, key)[0]
+    for lock in (lock_path(path), lock_path(baseline_path(cfg, key))):
+        if lock.exists() and not lock.is_file():
+            raise RunRefused(f"{lock} is {'a directory' if lock.is_dir() else 'not a regular file'}, not the "
+                             "lock file plas keeps in the CVAE cache: remove it (or use another cvae_cache_dir)")
     for path in cache_paths(cfg, key):
         if path.is_file():
             try:
@@ -70,8 +81,7 @@ def _load_entry(path: Path, key: str, device: torch.device, keys: tuple[str, ...
     except DamagedFile as e:
         problem = str(e)
     else:
-        # (entries written before the key was stored in them are named by it)
-        if isinstance(state, dict) and state.get("key", key) == key and all(k in state for k in keys):
+        if isinstance(state, dict) and state.get("key") == key and all(k in state for k in keys):
             return state
         problem = f"{path}: not a cache entry of CVAE {key} (another key, or keys missing)"
     aside = set_aside(path)
@@ -79,15 +89,14 @@ def _load_entry(path: Path, key: str, device: torch.device, keys: tuple[str, ...
     return None
 
 
-def cvae_phase(cfg: DictConfig, inputs: RunInputs, buffer: TensorBuffer, device: torch.device,
-               on_log: Callable[[int, dict], str]) -> tuple[CVAE, bool, str]:
-    """The run's CVAE: loaded from the cache, or trained (resuming an interrupted training) and cached.
-    Returns (cvae, reused, key)."""
+def cvae_phase(cfg: Config, key: str, inputs: RunInputs, buffer: TensorBuffer, device: torch.device,
+               graphed: bool, on_log: Callable[[int, dict], str]) -> tuple[CVAE, bool]:
+    """The run's CVAE (of key `cvae_key`): loaded from the cache, or trained (resuming an interrupted training,
+    its steps in CUDA graphs where `graphed`) and cached. Returns (cvae, reused)."""
     d = inputs.data
-    key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
     path, partial, previous = cache_paths(cfg, key)
     cvae = make_cvae(d.obs_dim, d.action_dim, inputs.max_action, cfg.cvae).to(device)
-    with cvae_lock(path.with_name(f"cvae-{key}.lock"), cfg.get("cvae_lock_timeout")) as locked:
+    with cvae_lock(lock_path(path), cfg.cvae_lock_timeout) as locked:
         if locked:  # no other process writes this CVAE's files now: temporary files are a killed writer's
             remove_stale_tmp(path.parent, [path.name, partial.name, previous.name])
         if path.is_file():
@@ -95,15 +104,15 @@ def cvae_phase(cfg: DictConfig, inputs: RunInputs, buffer: TensorBuffer, device:
             if state is not None:
                 cvae.load_state_dict(state["cvae"])
                 print(f"[plas] CVAE phase: reusing cached CVAE {path}", flush=True)
-                return cvae, True, key
+                return cvae, True
             print(f"[plas] CVAE phase: training CVAE {key} again", flush=True)
-        _train(cfg, cvae, buffer, device, key, (partial, previous), on_log)
-        save_torch({"cvae": cvae.state_dict(), "key": key, "dataset": str(cfg.dataset.name),
-                    "settings": OmegaConf.to_container(cfg.cvae, resolve=True)}, path)
+        _train(cfg, cvae, buffer, device, graphed, key, (partial, previous), on_log)
+        save_torch({"cvae": cvae.state_dict(), "key": key, "dataset": cfg.dataset.name,
+                    "settings": OmegaConf.to_container(OmegaConf.structured(cfg.cvae))}, path)
         partial.unlink(missing_ok=True)
         previous.unlink(missing_ok=True)
         print(f"[plas] CVAE phase: trained and cached {path}", flush=True)
-    return cvae, False, key
+    return cvae, False
 
 
 @contextmanager
@@ -129,7 +138,7 @@ def cvae_lock(lock: Path, timeout: float | None) -> Iterator[bool]:
                           str(lock)) from None
 
 
-def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.device, key: str,
+def _train(cfg: Config, cvae: CVAE, buffer: TensorBuffer, device: torch.device, graphed: bool, key: str,
            partials: tuple[Path, Path], on_log: Callable[[int, dict], str]) -> None:
     trainer = make_cvae_trainer(cvae, cfg.cvae)
     step = 0
@@ -141,7 +150,7 @@ def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.devi
             torch.set_rng_state(state["torch_rng"])
             if state.get("cuda_rng") is not None and device.type == "cuda":
                 torch.cuda.set_rng_state(state["cuda_rng"], device)  # the reparameterisation noise's stream
-            step = int(state["step"])
+            step = state["step"]
             print(f"[plas] CVAE phase: resuming from step {step} ({path})", flush=True)
             break
 
@@ -151,9 +160,7 @@ def _train(cfg: DictConfig, cvae: CVAE, buffer: TensorBuffer, device: torch.devi
                     "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None, "key": key},
                    partials[0], previous=partials[1])
 
-    batch_size = int(cfg.cvae.batch_size)
-    update = step_function(lambda: trainer.update(buffer.sample(batch_size)), cfg, "cvae", device,
-                           [buffer.generator])
-    train_loop("cvae", update, steps=int(cfg.cvae.steps),
-               start_step=step, log_every=int(cfg.log.every), checkpoint_every=int(cfg.checkpoint.every),
-               on_log=on_log, save=save, tensors=trainer.named_tensors)
+    batch_size = cfg.cvae.batch_size
+    update = step_function(lambda: trainer.update(buffer.sample(batch_size)), graphed, "cvae", [buffer.generator])
+    train_loop("cvae", update, steps=cfg.cvae.steps, start_step=step, log_every=cfg.log.every,
+               checkpoint_every=cfg.checkpoint.every, on_log=on_log, save=save, tensors=trainer.named_tensors)

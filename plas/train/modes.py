@@ -7,19 +7,18 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import torch
-from omegaconf import DictConfig
 
 from plas.algo.fast.graphs import GraphedStep, graphs_supported
-from plas.config import SettingError
+from plas.config import Config, SettingError
 
 PHASES = ("cvae", "policy")
 
 
-def cuda_graph_on(cfg: DictConfig, phase: str, device: torch.device) -> bool:
+def cuda_graph_on(cfg: Config, phase: str, device: torch.device) -> bool:
     """Whether `phase`'s steps are captured: `auto` means on with CUDA, the fast implementation and a torch that
     can capture them; `true` where one of those is missing is a SettingError."""
-    section = cfg[phase]
-    value = str(section.cuda_graph).lower()
+    section = getattr(cfg, phase)
+    value = section.cuda_graph.lower()  # (a YAML `true` arrives as the string "True")
     key = f"{phase}.cuda_graph"
     if device.type != "cuda":
         why = f"the run is on {device} (CUDA graphs need device=cuda)"
@@ -34,13 +33,16 @@ def cuda_graph_on(cfg: DictConfig, phase: str, device: torch.device) -> bool:
     return False
 
 
-def check_device_settings(cfg: DictConfig, device: torch.device) -> None:
-    """Raise SettingError (one line) for a device-dependent setting the device cannot honour."""
+def check_device_settings(cfg: Config, device: torch.device) -> dict[str, bool]:
+    """Raise SettingError (one line) for a device-dependent setting the device cannot honour; else whether
+    each phase's steps are captured in CUDA graphs (cuda_graph_on), derived once for the run."""
+    graphs = {}
     for phase in PHASES:
-        cuda_graph_on(cfg, phase, device)
-        if str(cfg[phase].precision) == "tf32" and device.type != "cuda":
+        graphs[phase] = cuda_graph_on(cfg, phase, device)
+        if getattr(cfg, phase).precision == "tf32" and device.type != "cuda":
             raise SettingError(f"setting '{phase}.precision' is tf32, a CUDA mode, but the run is on {device} "
                                f"(use fp32 or bf16)")
+    return graphs
 
 
 def use_device(device: torch.device) -> None:
@@ -49,9 +51,9 @@ def use_device(device: torch.device) -> None:
         torch.cuda.set_device(device)
 
 
-def step_function(step: Callable[[], dict], cfg: DictConfig, phase: str, device: torch.device,
+def step_function(step: Callable[[], dict], graphed: bool, phase: str,
                   generators: Sequence[torch.Generator]) -> Callable[[], dict]:
-    """The training loop's update for `phase`: `step` itself, or `step` captured in a CUDA graph."""
-    if not cuda_graph_on(cfg, phase, device):
+    """The training loop's update for `phase`: `step` itself, or (graphed) `step` captured in a CUDA graph."""
+    if not graphed:
         return step
     return GraphedStep(step, generators, setting=f"{phase}.cuda_graph")

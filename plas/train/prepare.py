@@ -1,37 +1,54 @@
-"""Everything a run needs, checked and loaded before anything is written: settings, data, env sizes, references."""
+"""Everything a run needs, checked and loaded before anything is written: settings, data, env sizes, references.
+
+The composed config becomes the schema's typed object once, at the edge (`typed`): below it the run reads typed
+fields. The data layer (plas.data) reads its section as a DictConfig (`dataset_node`)."""
 
 from __future__ import annotations
 
 import math
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-from plas.config import SettingError, validate
+from plas.config import Config, SettingError, to_config, validate
 from plas.data.sources import fingerprint, load_transitions, reference_returns
 from plas.data.transitions import DatasetError, check_reward_scale
 from plas.envs.evaluator import env_dims, make_env
+
+
+def typed(cfg: DictConfig | Config) -> Config:
+    """The run's settings as the schema's typed object: a composed config is checked (SettingError, one line)
+    and converted (plas.config.to_config); a Config is already both."""
+    if isinstance(cfg, Config):
+        return cfg
+    validate(cfg)
+    return to_config(cfg)
+
+
+def dataset_node(settings: Config) -> DictConfig:
+    """The dataset section as the data layer reads it (a DictConfig of the same, resolved, values)."""
+    return OmegaConf.structured(settings.dataset)
 
 
 class RunInputs:
     """The validated settings, the transitions and the files they came from, the action bound, the reference
     returns and whether there is an env to evaluate in. Raises SettingError / DatasetError (one line)."""
 
-    def __init__(self, cfg: DictConfig):
-        validate(cfg)
-        self.cfg = cfg
-        ds = cfg.dataset
+    def __init__(self, cfg: DictConfig | Config):
+        self.cfg = settings = typed(cfg)
+        self.dataset = ds = dataset_node(settings)
         self.data, self.files = load_transitions(ds)
-        check_reward_scale(self.data.rewards, float(cfg.policy.discount), ", ".join(self.files))
-        self.max_action = float(ds.max_action)
+        check_reward_scale(self.data.rewards, settings.policy.discount, ", ".join(self.files))
+        self.max_action = settings.dataset.max_action
         self.ref = reference_returns(ds, announce=True)
-        self.evaluate = bool(ds.env_id) and cfg.eval.episodes > 0
+        self.evaluate = bool(ds.env_id) and settings.eval.episodes > 0
         if self.evaluate:
-            self._check_env(ds)
+            self._check_env(settings)
         self.fingerprint = fingerprint(self.data)
 
-    def _check_env(self, ds: DictConfig) -> None:
+    def _check_env(self, settings: Config) -> None:
+        ds = settings.dataset
         try:
-            env = make_env(str(ds.env_id), ds.max_episode_steps)
+            env = make_env(ds.env_id, ds.max_episode_steps)
         except Exception as e:  # gymnasium raises several types for unknown ids / missing extras
             raise SettingError(f"setting 'dataset.env_id': cannot make env '{ds.env_id}' ({e})") from None
         obs_dim, act_dim, env_max_action = env_dims(env)

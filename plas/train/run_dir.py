@@ -312,12 +312,6 @@ def hydra_overrides(run_dir: Path) -> tuple[list[str] | None, str | None]:
     return overrides, None
 
 
-def already_completed(run_dir: Path) -> dict | None:
-    """The summary of a run directory whose run completed (it is then skipped), else None."""
-    summary = read_summary(run_dir) if (Path(run_dir) / SUMMARY).is_file() else None
-    return summary if summary is not None and summary.get("status") == "completed" else None
-
-
 def hydra_record_dir(output_dir: str) -> str | None:
     """Hydra's `hydra.output_subdir` for a job (conf/config.yaml): `.hydra` for a new run, None (Hydra writes
     no record) for a directory that already holds a run with its record, or that another process is running

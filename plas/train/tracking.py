@@ -16,11 +16,14 @@ import os
 import sys
 import time
 import urllib.parse
+from dataclasses import is_dataclass
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+
+from plas.config import Config
 
 from plas.utils import atomic_write_json, file_lock, resolve_path
 
@@ -55,14 +58,16 @@ def flat_settings(tree: dict, prefix: str = "") -> dict[str, Any]:
 class Identity:
     """What every tracker records of a run: its name and group, its settings (nested and flat), its digest."""
 
-    def __init__(self, cfg: DictConfig, run_dir: Path, digest: str, fingerprint: str, group_dir: Path | None):
+    def __init__(self, cfg: Config | DictConfig, run_dir: Path, digest: str, fingerprint: str, group_dir: Path | None):
         self.run_dir = Path(run_dir)
         self.group_dir = None if group_dir is None else Path(group_dir)
         self.group = cfg.logger.group or (self.group_dir.name if self.group_dir is not None else None)
         here, group = self.run_dir.resolve(), None if group_dir is None else self.group_dir.resolve()
         # a sweep's job: its path in the sweep directory (hopper-medium/seed=0, trial-0003); a run alone: its dir
         self.name = str(here.relative_to(group)) if group is not None and here.is_relative_to(group) else here.name
-        self.settings = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
+        # (a DictConfig of the same values for the typed settings: their nested and flattened form)
+        tree = OmegaConf.structured(cfg) if is_dataclass(cfg) else cfg
+        self.settings = OmegaConf.to_container(tree, resolve=True, throw_on_missing=False)
         self.settings.pop("hydra", None)
         self.tags = {"settings_digest": digest, "data_fingerprint": fingerprint}
         self.flat = {**flat_settings(self.settings), **self.tags}
@@ -74,7 +79,7 @@ class TensorBoard:
 
     name = "tensorboard"
 
-    def __init__(self, cfg: DictConfig, who: Identity, saved: dict):
+    def __init__(self, cfg: Config | DictConfig, who: Identity, saved: dict):
         where = cfg.logger.tensorboard.dir
         log_dir = (who.run_dir / "tensorboard" if where is None
                    else resolve_path(where) / (who.group or "") / who.name)
@@ -114,7 +119,7 @@ class MLflow:
 
     name = "mlflow"
 
-    def __init__(self, cfg: DictConfig, who: Identity, saved: dict):
+    def __init__(self, cfg: Config | DictConfig, who: Identity, saved: dict):
         from mlflow.entities import Metric, Param
         from mlflow.tracking import MlflowClient
 
@@ -181,7 +186,7 @@ class Wandb:
 
     name = "wandb"
 
-    def __init__(self, cfg: DictConfig, who: Identity, saved: dict):
+    def __init__(self, cfg: Config | DictConfig, who: Identity, saved: dict):
         import wandb
 
         settings = cfg.logger.wandb
@@ -222,11 +227,11 @@ class Tracking:
         self.trackers = list(trackers or [])
 
     @classmethod
-    def open(cls, cfg: DictConfig, run_dir: Path, digest: str, fingerprint: str,
+    def open(cls, cfg: Config | DictConfig, run_dir: Path, digest: str, fingerprint: str,
              group_dir: Path | None = None) -> Tracking:
         """The trackers cfg.logger enables, for the run in run_dir; group_dir is the directory of its sweep
         (or of plas-batched's members), None for a run on its own."""
-        names = [name for name in TRACKERS if cfg.logger[name].enabled]
+        names = [name for name in TRACKERS if getattr(cfg.logger, name).enabled]
         if not names:
             return cls()
         who = Identity(cfg, run_dir, digest, fingerprint, group_dir)
