@@ -16,15 +16,14 @@ import os
 import sys
 import time
 import urllib.parse
-from dataclasses import is_dataclass
 from collections.abc import Callable
+from dataclasses import is_dataclass
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
 from plas.config import Config
-
 from plas.utils import atomic_write_json, file_lock, resolve_path
 
 try:  # the `tracking` extra: torch's writer needs the tensorboard package (cheap to import, unlike the others)
