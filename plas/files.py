@@ -1,8 +1,8 @@
 """The files plas reads back (checkpoints, CVAEs, summary.json, train_log rows): written atomically with a
 checksum, verified before anything in them is used, and loaded as data only (tensors, numbers, strings).
 
-Torch files are ordinary `torch.save` zips whose zip comment is `plas-sha256:<hex>`, the sha256 of the file
-as torch wrote it: `torch.load` and zip tools read them as usual, and plas checks every byte before unpickling.
+Torch files are ordinary `torch.save` zips whose zip comment is `plas-sha256:<hex>`, the sha256 of the file as
+torch wrote it: `torch.load` and zip tools read them as usual, and plas checks every byte before unpickling.
 JSON objects carry their checksum in a `sha256` key (over the object's canonical JSON without it). Files
 written before plas kept checksums are read as before (a torch zip's CRC-32s are still checked)."""
 
@@ -27,7 +27,8 @@ _TAG = b"plas-sha256:"
 _END = b"PK\x05\x06"  # a zip's end-of-central-directory record: the last 22 bytes, plus its comment
 _COMMENT = len(_TAG) + 64
 TORCH_LIMIT = 2**34  # a size no policy file reaches (16 GiB): only devices and endless files are refused
-JSON_LIMIT = 16 * 2**20  # the largest JSON object plas reads back (a summary is a few KB, a baseline cache a few MB)
+# the largest JSON object plas reads back (a summary is a few KB, a baseline cache a few MB)
+JSON_LIMIT = 16 * 2**20
 
 
 class FileProblem(Exception):
@@ -76,10 +77,11 @@ def _verify_torch(path: Path, data: bytes) -> bool:
         raise DamagedFile(path, "empty file")
     n = _COMMENT
     tail, end = data[-n:], data[-n - 22:-n]
-    if len(data) > n + 22 and tail[:len(_TAG)] == _TAG and end[:4] == _END and end[-2:] == n.to_bytes(2, "little"):
+    if (len(data) > n + 22 and tail[:len(_TAG)] == _TAG and end[:4] == _END
+            and end[-2:] == n.to_bytes(2, "little")):
         if _sha256(data[:-n - 2] + b"\0\0") != tail[len(_TAG):].decode("ascii", "replace"):
-            raise DamagedFile(path, "checksum mismatch (the file changed since it was written: bit-flipped or "
-                                    "overwritten)")
+            raise DamagedFile(path, "checksum mismatch (the file changed since it was written: bit-flipped "
+                                    "or overwritten)")
         return True
     if data[-22:-18] != _END or data[-2:] != b"\0\0":
         raise DamagedFile(path, f"truncated or not a torch file ({len(data)} bytes, no end record)")
@@ -94,7 +96,8 @@ def _verify_torch(path: Path, data: bytes) -> bool:
 
 
 def check_torch(path: Path) -> None:
-    """Verify a torch file's bytes without loading it: DamagedFile (or OSError) if it is not as plas wrote it."""
+    """Verify a torch file's bytes without loading it: DamagedFile (or OSError) if it is not as plas wrote
+    it."""
     _verify_torch(path, read_bytes(path, TORCH_LIMIT))
 
 
@@ -106,9 +109,10 @@ def load_torch(path: Path, map_location=None) -> tuple[object, bool]:
     checked = _verify_torch(path, data)
     try:
         obj = torch.load(io.BytesIO(data), map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError:  # intact bytes, so what they hold was put there: refuse, never retry unsafely
+    except pickle.UnpicklingError:  # intact bytes, so what they hold was put there: refuse, never retry
         raise UnsafeFile(path, "holds more than tensors, numbers and strings (loading it could run code "
-                               "named inside it); refused: delete it if you do not know where it came from") from None
+                               "named inside it); refused: delete it if you do not know where it came "
+                               "from") from None
     except Exception as e:
         raise DamagedFile(path, f"unreadable ({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
     return obj, checked
@@ -126,15 +130,15 @@ def set_aside(path: Path) -> Path | None:
 
 
 # ---- reading a small file ------------------------------------------------------------------------------
-_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
-          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
 
 
 def read_bytes(path: Path, limit: int) -> bytes:
-    """The bytes of a regular file (or a link to one) of at most `limit` bytes. Anything else is refused before
-    a byte is read (DamagedFile): a directory, a named pipe or a device (a read could wait forever or never end,
-    /dev/zero), a larger file, a link to nothing or a loop of links. OSError where it cannot be opened
-    (FileNotFoundError: nothing at the path)."""
+    """The bytes of a regular file (or a link to one) of at most `limit` bytes. Anything else is refused
+    before a byte is read (DamagedFile): a directory, a named pipe or a device (a read could wait forever or
+    never end, /dev/zero), a larger file, a link to nothing or a loop of links. OSError where it cannot be
+    opened (FileNotFoundError: nothing at the path)."""
     try:  # O_NONBLOCK: opening a named pipe does not wait for a writer
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
     except OSError as e:
@@ -202,8 +206,8 @@ def verified(obj: dict, where) -> dict:
 
 
 def read_json(path: Path, limit: int = JSON_LIMIT) -> dict:
-    """A JSON object written by write_json, verified. Raises DamagedFile (also for anything read_bytes refuses;
-    OSError where it cannot be read)."""
+    """A JSON object written by write_json, verified. Raises DamagedFile (also for anything read_bytes
+    refuses; OSError where it cannot be read)."""
     data = read_bytes(path, limit)
     if not data.strip():
         raise DamagedFile(path, "empty file")

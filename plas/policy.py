@@ -1,11 +1,10 @@
-"""A trained policy as one self-contained file (a run's `policy.pt`): written at the end of every completed run,
-loaded with `load_policy(path)` into an object whose `act(obs)` maps numpy observations to actions, and exported
-as a TorchScript or ONNX module that needs neither plas nor Python's pickle to run.
+"""A trained policy as one self-contained file (a run's `policy.pt`): written at the end of every completed
+run, loaded with `load_policy(path)` into an object whose `act(obs)` maps numpy observations to actions, and
+exported as a TorchScript or ONNX module that needs neither plas nor Python's pickle to run.
 
-The file is a dict of tensors, numbers, strings, lists and dicts only, so `torch.load(weights_only=True)` reads
-it and nothing in it is code: the networks are rebuilt from `plas.algo.networks` with the sizes it records. It
-carries plas's checksum (plas.files), checked before it is read.
-"""
+The file is a dict of tensors, numbers, strings, lists and dicts only, so `torch.load(weights_only=True)`
+reads it and nothing in it is code: the networks are rebuilt from `plas.algo.networks` with the sizes it
+records. It carries plas's checksum (plas.files), checked before it is read."""
 
 from __future__ import annotations
 
@@ -25,10 +24,12 @@ from plas.train.run_dir import POLICY
 from plas.utils import resolve_device
 
 FORMAT, VERSION = "plas-policy", 1
-# Besides the weights: what acting needs (sizes, bounds), what evaluating as the run did needs, and the identity
+# Besides the weights: what acting needs (sizes, bounds), what evaluating as the run did needs, and the
+# identity
 # of the run (docs/OUTPUTS.md).
-REQUIRED = ("obs_dim", "action_dim", "latent_dim", "max_action", "max_latent_action", "epsilon", "actor_hidden",
-            "decoder_hidden", "perturbation_hidden", "obs_layout", "actor", "decoder", "perturbation")
+REQUIRED = ("obs_dim", "action_dim", "latent_dim", "max_action", "max_latent_action", "epsilon",
+            "actor_hidden", "decoder_hidden", "perturbation_hidden", "obs_layout", "actor", "decoder",
+            "perturbation")
 
 
 class PolicyFileError(ValueError):
@@ -41,8 +42,8 @@ def hidden_sizes(module: nn.Module) -> list[int]:
 
 
 def observation_layout(env_id: str | None, obs_dim: int) -> list[dict]:
-    """[{"key", "shape"}] of the observation's leaves in the order they are flattened (`plas.envs.spaces`): the
-    env's dict keys where it has some, else one leaf `obs` of the flat size."""
+    """[{"key", "shape"}] of the observation's leaves in the order they are flattened (`plas.envs.spaces`):
+    the env's dict keys where it has some, else one leaf `obs` of the flat size."""
     if not env_id:
         return [{"key": "obs", "shape": [obs_dim]}]
     env = make(env_id, flatten=False)
@@ -56,7 +57,8 @@ def _weights(module: nn.Module | None, prefix: str = "") -> dict[str, torch.Tens
     """Own-storage CPU copies (a batched member's weights are views into the stacked model's)."""
     if module is None:
         return None
-    return {k[len(prefix):]: v.detach().cpu().clone() for k, v in module.state_dict().items() if k.startswith(prefix)}
+    return {k[len(prefix):]: v.detach().cpu().clone() for k, v in module.state_dict().items()
+            if k.startswith(prefix)}
 
 
 def save_policy(path: Path, policy: LatentPolicy, **run: object) -> None:
@@ -88,8 +90,8 @@ def read_record(path: Path) -> dict:
     try:
         record, _ = load_torch(path, "cpu")
     except UnsafeFile:  # anything but plain data: refused, never executed
-        raise PolicyFileError(f"{path}: refused, it holds more than weights and plain values (loading it could "
-                              "run code named inside it)") from None
+        raise PolicyFileError(f"{path}: refused, it holds more than weights and plain values (loading it "
+                              "could run code named inside it)") from None
     except DamagedFile as e:  # empty, truncated, not a torch file, or changed since it was written
         raise PolicyFileError(str(e)) from None
     except OSError as e:
@@ -97,7 +99,8 @@ def read_record(path: Path) -> dict:
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise PolicyFileError(f"{path}: not a plas policy file (no format '{FORMAT}')")
     if record.get("version") != VERSION:
-        raise PolicyFileError(f"{path}: policy file version {record.get('version')}, this plas reads {VERSION}")
+        raise PolicyFileError(f"{path}: policy file version {record.get('version')}, this plas reads "
+                              f"{VERSION}")
     missing = [k for k in REQUIRED if k not in record]
     if missing:
         raise PolicyFileError(f"{path}: policy file lacks {', '.join(missing)}")
@@ -114,8 +117,8 @@ def _load(module: nn.Module, weights: dict, what: str, path: str) -> None:
 
 
 def build(record: dict, device: torch.device) -> LatentPolicy:
-    """The policy network from a checked record, its weights on `device` (the CVAE's encoder, which acting does
-    not use, is not in the file and not built)."""
+    """The policy network from a checked record, its weights on `device` (the CVAE's encoder, which acting
+    does not use, is not in the file and not built)."""
     path = record["path"]
     weights = {name: {k: v.to(device) for k, v in (record[name] or {}).items()}
                for name in ("actor", "decoder", "perturbation")}
@@ -127,8 +130,8 @@ def build(record: dict, device: torch.device) -> LatentPolicy:
                             float(record["max_latent_action"]))
         pert = None
         if record["perturbation"] is not None:
-            pert = Perturbation(obs_dim, act_dim, list(record["perturbation_hidden"]), float(record["epsilon"]),
-                                float(record["max_action"]))
+            pert = Perturbation(obs_dim, act_dim, list(record["perturbation_hidden"]),
+                                float(record["epsilon"]), float(record["max_action"]))
     del cvae.encoder, cvae.mean, cvae.log_std
     _load(cvae.decoder, weights["decoder"], "decoder", path)
     _load(actor, weights["actor"], "actor", path)
@@ -138,7 +141,8 @@ def build(record: dict, device: torch.device) -> LatentPolicy:
 
 
 class Exported(nn.Module):
-    """The policy with the decoder as a registered submodule, so that tracing keeps its weights as parameters."""
+    """The policy with the decoder as a registered submodule, so that tracing keeps its weights as
+    parameters."""
 
     def __init__(self, policy: LatentPolicy):
         super().__init__()
@@ -150,8 +154,8 @@ class Exported(nn.Module):
 
 class Policy:
     """A loaded policy: `act(obs)` for numpy observations (one, or a batch along the first axis; flat vectors,
-    or dicts laid out as `obs_layout` says), `module` the torch network (a batch of float32 tensors -> actions),
-    `info` everything else the file records (env id, dataset, settings digest, provenance, ...)."""
+    or dicts laid out as `obs_layout` says), `module` the torch network (a batch of float32 tensors ->
+    actions), `info` everything else the file records (env id, dataset, settings digest, provenance, ...)."""
 
     def __init__(self, record: dict, device: torch.device | str = "cpu"):
         self.device = resolve_device(str(device))
@@ -185,7 +189,8 @@ class Policy:
         return flat, single
 
     def act(self, obs) -> np.ndarray:
-        """The deterministic action(s) for numpy observation(s): (action_dim,) for one, (n, action_dim) for n."""
+        """The deterministic action(s) for numpy observation(s): (action_dim,) for one, (n, action_dim) for
+        n."""
         flat, single = self.flatten(obs)
         with torch.inference_mode():
             actions = self.module(torch.as_tensor(flat, device=self.device)).cpu().numpy()
@@ -201,24 +206,25 @@ class Policy:
         traced.save(str(path))
 
     def export_onnx(self, path: Path) -> None:
-        """An ONNX graph with input `obs` (batch, obs_dim) and output `action` (batch, action_dim), the batch axis
-        dynamic (needs the `onnx` package: the export extra)."""
+        """An ONNX graph with input `obs` (batch, obs_dim) and output `action` (batch, action_dim), the batch
+        axis dynamic (needs the `onnx` package: the export extra)."""
         batch = torch.export.Dim("batch", min=1)
         onnx_log = logging.getLogger("torch.onnx")
         level = onnx_log.level
-        onnx_log.setLevel(logging.ERROR)  # its notes on operators this graph does not use (torchvision's, ...)
+        # (its notes on operators this graph does not use: torchvision's, ...)
+        onnx_log.setLevel(logging.ERROR)
         try:
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", FutureWarning)
-                torch.onnx.export(Exported(self.module).eval(), (self.example(),), str(path), input_names=["obs"],
-                                  output_names=["action"], dynamic_shapes=({0: batch},), dynamo=True,
-                                  external_data=False, verbose=False)
+                torch.onnx.export(Exported(self.module).eval(), (self.example(),), str(path),
+                                  input_names=["obs"], output_names=["action"], dynamic_shapes=({0: batch},),
+                                  dynamo=True, external_data=False, verbose=False)
         finally:
             onnx_log.setLevel(level)
 
 
 def load_policy(path: str | Path, device: torch.device | str = "cpu") -> Policy:
-    """The policy in a policy file (or RUN_DIR/policy.pt) on `device` (`cpu`, `cuda`, `cuda:1`, or `auto`: CUDA
-    where there is one); PolicyFileError for anything else,
-    including a file holding pickled objects (read with torch.load(weights_only=True))."""
+    """The policy in a policy file (or RUN_DIR/policy.pt) on `device` (`cpu`, `cuda`, `cuda:1`, or `auto`:
+    CUDA where there is one); PolicyFileError for anything else, including a file holding pickled objects
+    (read with torch.load(weights_only=True))."""
     return Policy(read_record(Path(path)), device)

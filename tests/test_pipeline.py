@@ -26,8 +26,8 @@ from plas.train.prepare import typed
 from plas.train.run_dir import RunBusy, RunRefused, read_summary
 from plas.train.runner import run
 
-TINY = ["experiment=debug", "dataset=hopper-medium", "dataset.env_id=null", "cvae.steps=20", "policy.steps=20",
-        "log.every=10", "checkpoint.every=10"]
+TINY = ["experiment=debug", "dataset=hopper-medium", "dataset.env_id=null", "cvae.steps=20",
+        "policy.steps=20", "log.every=10", "checkpoint.every=10"]
 
 
 @pytest.fixture(scope="module")
@@ -51,12 +51,12 @@ def test_the_end_status_comes_from_the_exception_type_not_its_message():
         SettingError("setting 'seed' must be >= 0"): ("failed", False, "setting 'seed' must be >= 0"),
         DatasetError("no transitions"): ("failed", False, "no transitions"),
         RunRefused("another run"): ("failed", False, "another run"),
-        UnsafeFile(Path("x.pt"), "holds code"): ("failed", False, str(UnsafeFile(Path("x.pt"), "holds code"))),
+        UnsafeFile(Path("x.pt"), "code"): ("failed", False, str(UnsafeFile(Path("x.pt"), "code"))),
         # a message that mentions a setting is still a crash: the type decides
         RuntimeError("setting 'x' broke"): ("failed", False, None),
-        OSError(28, "No space left on device", "/full/f"): ("failed", False, "/full/f: No space left on device; "
-                                                            "free some space and run the same command again (it "
-                                                            "resumes from the last checkpoint)"),
+        OSError(28, "No space left on device", "/full/f"): (
+            "failed", False, "/full/f: No space left on device; free some space and run the same command "
+                             "again (it resumes from the last checkpoint)"),
     }
     for e, (status, final, refusal) in cases.items():
         how = ending(e)
@@ -84,19 +84,24 @@ def test_a_run_completes_and_the_same_command_is_skipped_by_the_one_completed_an
 
 
 def test_a_composed_config_and_its_typed_object_run_the_same(data, tmp_path):
-    a = run(compose([*TINY, f"dataset.path={data}", f"cvae_cache_dir={tmp_path / 'cache-a'}"]), tmp_path / "a")
+    a = run(compose([*TINY, f"dataset.path={data}", f"cvae_cache_dir={tmp_path / 'cache-a'}"]),
+            tmp_path / "a")
     b = run(typed(compose([*TINY, f"dataset.path={data}", f"cvae_cache_dir={tmp_path / 'cache-b'}"])),
             tmp_path / "b")
     assert a["settings_digest"] == b["settings_digest"] and a["cvae_key"] == b["cvae_key"]
-    assert (tmp_path / "a" / "train_log.jsonl").read_bytes() == (tmp_path / "b" / "train_log.jsonl").read_bytes()
+    log = "train_log.jsonl"
+    assert (tmp_path / "a" / log).read_bytes() == (tmp_path / "b" / log).read_bytes()
 
 
-# ---- the leaks ----------------------------------------------------------------------------------------------
+# ---- the leaks
+# ----------------------------------------------------------------------------------------------
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc, where no folder can be made")
-def test_a_cvae_cache_folder_that_cannot_be_made_is_one_line_exit_2_and_nothing_left(data, tmp_path, plas_env):
+def test_a_cvae_cache_folder_that_cannot_be_made_is_one_line_exit_2_and_nothing_left(data, tmp_path,
+                                                                                      plas_env):
     run_dir = tmp_path / "run"
     proc = subprocess.run([*PLAS, *TINY, f"dataset.path={data}", "cvae_cache_dir=/proc/plas-cache",
-                           f"hydra.run.dir={run_dir}"], env=plas_env, capture_output=True, text=True, timeout=300)
+                           f"hydra.run.dir={run_dir}"], env=plas_env, capture_output=True, text=True,
+                          timeout=300)
     assert proc.returncode == 2, proc.stderr[-3000:]
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("plas: error: setting 'cvae_cache_dir' (/proc/plas-cache)")
@@ -129,18 +134,21 @@ def test_checkpoints_made_a_plain_file_is_set_aside_and_the_run_finished(data, t
     assert "checkpoints: not a directory; set aside (kept as checkpoints.damaged)" in capsys.readouterr().out
     assert (tmp_path / "run" / "checkpoints.damaged").read_text() == "not a folder"
     again = torch.load(tmp_path / "run" / "checkpoints" / "final_policy.pt", weights_only=True)
-    assert all(torch.equal(weights[k], again[k]) for k in weights) and summary["cvae_key"] == reference["cvae_key"]
+    assert all(torch.equal(weights[k], again[k]) for k in weights)
+    assert summary["cvae_key"] == reference["cvae_key"]
 
 
 def test_a_killed_writers_temporary_baseline_file_is_removed_at_the_next_start(data, tmp_path):
     cache = tmp_path / "cache"
-    evaluated = ["dataset.env_id=Hopper-v5", "dataset.max_episode_steps=10", "eval.episodes=1", "eval.every=20"]
+    evaluated = ["dataset.env_id=Hopper-v5", "dataset.max_episode_steps=10", "eval.episodes=1",
+                 "eval.every=20"]
     cfg = settings(data, cache, *evaluated)
     run(cfg, tmp_path / "first")
     [baseline] = cache.glob("cvae-*.baseline.json")
     left = cache / f".{baseline.name}.k1ll3d.tmp"  # what atomic_write_bytes leaves when SIGKILLed mid-write
     left.write_bytes(b'{"half')
-    other = cache / ".cvae-0123456789abcdef0123.baseline.json.x.tmp"  # another key's: not this run's to remove
+    # another key's: not this run's to remove
+    other = cache / ".cvae-0123456789abcdef0123.baseline.json.x.tmp"
     other.write_bytes(b"")
     assert run(cfg, tmp_path / "second")["decoder_baseline"]["reused"] is True
     assert not left.exists() and other.exists()

@@ -4,9 +4,10 @@ from plas.config import compose
 from plas.train.cvae_cache import cvae_key
 
 
-def test_the_key_of_a_fast_cvae_is_the_one_made_before_the_impl_setting_existed():
-    # The value the code before the redesign (c34cb38) computed for these inputs: cached CVAEs made then are reused.
-    assert cvae_key("abc", compose(["dataset=hopper-medium"]), 11, 3, 1.0) == "b2125a31846a3eb27d6e"
+def test_the_key_of_a_fast_cvae_is_pinned():
+    # One file format (issue 22): the key counts cvae.impl for both implementations; a change of this value
+    # makes every cached CVAE be trained again, so it is pinned.
+    assert cvae_key("abc", compose(["dataset=hopper-medium"]), 11, 3, 1.0) == "e73aa1cac4574271e51d"
 
 
 def test_the_key_follows_the_cvae_settings_the_seed_and_the_implementation():

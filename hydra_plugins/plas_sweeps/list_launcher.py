@@ -67,14 +67,16 @@ class ListLauncher(Launcher):
             row = {"num": initial_job_idx + i, "overrides": list(filter_overrides(overrides)),
                    **job_settings(cfg)}
             self.listed.append(row)
-            print(f"#{row['num']:<4d} {' '.join(row['overrides'])}  ->  max_latent_action={row['max_latent_action']}"
+            print(f"#{row['num']:<4d} {' '.join(row['overrides'])}  ->  "
+                  f"max_latent_action={row['max_latent_action']}"
                   f" epsilon={row['epsilon']} cvae={row['cvae_hidden']}"
                   f"{'  [completed]' if row['completed'] else ''}", flush=True)
             ret = JobReturn()
             ret.status, ret.return_value, ret.overrides = JobStatus.COMPLETED, row, list(overrides)
             returns.append(ret)
         done = sum(r["completed"] for r in self.listed)
-        cvaes = len({(r["dataset"], r["seed"], tuple(r["cvae_hidden"]), r["cvae_steps"]) for r in self.listed})
+        cvaes = len({(r["dataset"], r["seed"], tuple(r["cvae_hidden"]), r["cvae_steps"])
+                     for r in self.listed})
         print(f"{len(self.listed)} jobs ({done} already completed), {cvaes} distinct CVAEs, in "
               f"{self.config.hydra.sweep.dir}; nothing was run", flush=True)
         if self.json_path:

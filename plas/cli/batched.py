@@ -25,7 +25,8 @@ from plas.utils import unwritable
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="plas-batched", description=__doc__.splitlines()[0])
     parser.add_argument("--members", action="append", required=True, metavar="KEY=V1,V2,...",
-                        help=f"the setting(s) the members differ in: {', '.join(VARYING)} (repeat to zip several)")
+                        help=f"the setting(s) the members differ in: {', '.join(VARYING)} (repeat to zip "
+                             "several)")
     parser.add_argument("--out", required=True, help="directory; member k's run directory is OUT/<k>")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides shared by every member")
     args = parser.parse_args(argv)
@@ -54,8 +55,8 @@ def main(argv: list[str] | None = None) -> None:
             done = {k: s for k, (c, d) in enumerate(zip(cfgs, dirs, strict=True))
                     if (s := completed(d, typed(c), say=True)) is not None}
             for k in done:
-                print(f"[plas] {dirs[k]} already completed; skipping (delete its summary.json to run it again)",
-                      flush=True)
+                print(f"[plas] {dirs[k]} already completed; skipping (delete its summary.json to run it "
+                      "again)", flush=True)
             todo = [k for k in range(len(cfgs)) if k not in done]
             trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
                                   [args.overrides + members[k] for k in todo]) if todo else []

@@ -36,7 +36,8 @@ from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, hydra_record_dir
 from plas.train.runner import run
 from plas.utils import is_locked
 
-# conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
+# conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run
+# (plas.train.run_dir)
 OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
 
 
@@ -94,7 +95,8 @@ def end_lines(summary: dict, cfg: Config) -> list[str]:
         return "-" if ret is None else f"{ret:.1f}" + ("" if score is None else f" ({score:.1f})")
 
     k = summary.get("last_k")
-    lines = [f"policy, final evaluation:     {cell(summary.get('final_return'), summary.get('final_normalized_score'))}"]
+    final = cell(summary.get("final_return"), summary.get("final_normalized_score"))
+    lines = [f"policy, final evaluation:     {final}"]
     if summary.get("last_k_return") is not None and k and k > 1:
         lines.append(f"policy, mean of last {k:<2} evals: "
                      f"{cell(summary['last_k_return'], summary.get('last_k_normalized_score'))}")
@@ -121,7 +123,8 @@ def schema_overrides(argv: list[str]) -> list[str] | None:
     parser = get_args_parser()
     parser.error = lambda message: fail("plas", message)  # argparse's usage + error, in the one-line form
     args = parser.parse_args(argv)
-    if args.config_name not in (None, "config") or args.config_path or args.config_dir or args.shell_completion:
+    if (args.config_name not in (None, "config") or args.config_path or args.config_dir
+            or args.shell_completion):
         return None
     return list(args.overrides)
 
@@ -151,7 +154,8 @@ def main() -> None:
         try:
             run_app("plas", app)
         except Interrupted as e:
-            command = (["python", "-m", "plas"] if sys.argv[0].endswith("__main__.py") else ["plas"]) + sys.argv[1:]
+            program = ["python", "-m", "plas"] if sys.argv[0].endswith("__main__.py") else ["plas"]
+            command = program + sys.argv[1:]
             interrupt.say_and_exit(interrupt.resume_line("plas", command, e, e.dir_key), e)
 
 

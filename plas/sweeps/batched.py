@@ -1,5 +1,5 @@
-"""A sweep's jobs as `plas-batched` processes (`plas-sweep batched NAME`): the jobs that differ only in seed, max
-latent action or epsilon (all zero or all positive) become the members of one process, which trains their
+"""A sweep's jobs as `plas-batched` processes (`plas-sweep batched NAME`): the jobs that differ only in seed,
+max latent action or epsilon (all zero or all positive) become the members of one process, which trains their
 policies as one batched model on one device (plas.train.batched); e.g. Figure 6: one process per dataset, 12
 members (4 max latent actions x 3 seeds)."""
 
@@ -13,7 +13,8 @@ from plas.sweeps.grid import expand_sweep, resolve_jobs
 AXES = {"seed": "seed", "max_latent_action": "policy.max_latent_action",
         "policy.max_latent_action": "policy.max_latent_action", "perturbation": "perturbation.epsilon",
         "perturbation.epsilon": "perturbation.epsilon"}
-MEMBER_VALUE = {"seed": "seed", "policy.max_latent_action": "max_latent_action", "perturbation.epsilon": "epsilon"}
+MEMBER_VALUE = {"seed": "seed", "policy.max_latent_action": "max_latent_action",
+                "perturbation.epsilon": "epsilon"}
 
 
 def _key(override: str) -> str:

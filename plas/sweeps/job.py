@@ -23,19 +23,21 @@ class OtherSettings(Exception):
 
 
 def check_same_settings(cfg: Config, run_dir: Path) -> None:
-    """A job directory already holding a run (completed, or interrupted with its checkpoint) of another settings
-    digest would otherwise be skipped as done, or resumed, with that run's results: refuse it. (A sweep's own
-    tree carries its settings digest; this catches an explicit hydra.sweep.dir shared by two settings.)"""
+    """A job directory already holding a run (completed, or interrupted with its checkpoint) of another
+    settings digest would otherwise be skipped as done, or resumed, with that run's results: refuse it. (A
+    sweep's own tree carries its settings digest; this catches an explicit hydra.sweep.dir shared by two
+    settings.)"""
     theirs = (read_summary(run_dir) or {}).get("settings_digest")
     if theirs and theirs != (mine := settings_digest(cfg)):
-        raise OtherSettings(f"{run_dir} holds a run of other settings (settings digest {theirs}; this job's is "
-                            f"{mine}): it is neither skipped nor resumed; give this sweep its own hydra.sweep.dir")
+        raise OtherSettings(f"{run_dir} holds a run of other settings (settings digest {theirs}; this job's "
+                            f"is {mine}): it is neither skipped nor resumed; give this sweep its own "
+                            "hydra.sweep.dir")
 
 
 # ---- one job of a multirun ---------------------------------------------------------------------------
 def multirun_job(cfg, task):
-    """Run one multirun job (`task(settings, on_eval)`, the job's config as the schema's typed object): hand an
-    Optuna trial's reporting hook to the run, record a failure that left no summary.json, and refresh the
+    """Run one multirun job (`task(settings, on_eval)`, the job's config as the schema's typed object): hand
+    an Optuna trial's reporting hook to the run, record a failure that left no summary.json, and refresh the
     sweep's summary table whatever happens (other jobs' rows are kept)."""
     hc = HydraConfig.get()
     run_dir, sweep_dir = Path(hc.runtime.output_dir), Path(str(hc.sweep.dir))

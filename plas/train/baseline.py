@@ -1,6 +1,6 @@
 """The decoder baseline of every run: the CVAE's decoder alone at z = 0 (the policy PLAS starts from, a
-behaviour-cloning policy), evaluated with the same episodes and seeds as the policy's evaluations once per CVAE
-and evaluation setting, and kept beside the cached CVAE so that every run reusing the CVAE reuses it."""
+behaviour-cloning policy), evaluated with the same episodes and seeds as the policy's evaluations once per
+CVAE and evaluation setting, and kept beside the cached CVAE so that every run reusing the CVAE reuses it."""
 
 from __future__ import annotations
 
@@ -39,8 +39,8 @@ def _read(path: Path) -> dict:
 
 
 def decoder_baseline(cfg: Config, cvae: CVAE, key: str, evaluator: Evaluator, normalize) -> dict:
-    """{return_mean, return_std, normalized_score, episodes, returns, reused}: read from the cache when this CVAE
-    was already evaluated with these episodes, else evaluated and added to it."""
+    """{return_mean, return_std, normalized_score, episodes, returns, reused}: read from the cache when this
+    CVAE was already evaluated with these episodes, else evaluated and added to it."""
     path, spec = baseline_path(cfg, key), _spec(cfg)
     with file_lock(path.with_suffix(".lock")) as locked:
         if locked:  # no other process writes this file now: a temporary file of it is a killed writer's

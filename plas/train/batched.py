@@ -1,5 +1,5 @@
-"""Several PLAS runs trained in one process as one batched model (e.g. Figure 6's four max latent actions on one
-CVAE, or several seeds), each member written as an ordinary run directory (docs/OUTPUTS.md).
+"""Several PLAS runs trained in one process as one batched model (e.g. Figure 6's four max latent actions on
+one CVAE, or several seeds), each member written as an ordinary run directory (docs/OUTPUTS.md).
 
     plas-batched --members policy.max_latent_action=0.5,1,2,3 --out outputs/batched/fig6 dataset=hopper-medium
 
@@ -27,21 +27,24 @@ VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
 
 
 def member_overrides(spec: list[str]) -> list[list[str]]:
-    """['seed=0,1', 'policy.max_latent_action=1,2'] -> zipped member overrides (lists of equal length, or 1)."""
+    """['seed=0,1', 'policy.max_latent_action=1,2'] -> zipped member overrides (lists of equal length, or
+    1)."""
     keys, values = [], []
     for item in spec:
         key, sep, vals = item.partition("=")
         if not sep or not vals:
             raise SystemExit(f"plas-batched: error: --members expects key=v1,v2,..., got '{item}'")
         if key not in VARYING:
-            raise SystemExit(f"plas-batched: error: members may differ only in {', '.join(VARYING)}, not '{key}'")
+            raise SystemExit(f"plas-batched: error: members may differ only in {', '.join(VARYING)}, "
+                             f"not '{key}'")
         keys.append(key)
         values.append(vals.split(","))
     n = max(len(v) for v in values)
     for key, v in zip(keys, values, strict=True):
         if len(v) not in (1, n):
             raise SystemExit(f"plas-batched: error: --members {key} has {len(v)} values, others have {n}")
-    return [[f"{key}={v[i if len(v) > 1 else 0]}" for key, v in zip(keys, values, strict=True)] for i in range(n)]
+    return [[f"{key}={v[i if len(v) > 1 else 0]}" for key, v in zip(keys, values, strict=True)]
+            for i in range(n)]
 
 
 def check_members(cfgs: list[Config]) -> None:
@@ -61,14 +64,16 @@ def check_members(cfgs: list[Config]) -> None:
             diff = sorted(k for k in set(base) | set(other) if base.get(k) != other.get(k))
             raise SystemExit(f"plas-batched: error: member {i} differs from member 0 in {', '.join(diff)} "
                              f"(members may differ only in {', '.join(VARYING)}; epsilon all 0 or all > 0)")
-    # Two members of one seed, max latent action and epsilon are one run trained twice (the same numbers twice,
+    # Two members of one seed, max latent action and epsilon are one run trained twice (the same numbers
+    # twice,
     # counted as two seeds nowhere, but costing a member's time): refused.
     seen: dict[tuple, int] = {}
     for i, cfg in enumerate(cfgs):
         same = seen.setdefault((cfg.seed, cfg.policy.max_latent_action, cfg.perturbation.epsilon), i)
         if same != i:
-            raise SystemExit(f"plas-batched: error: members {same} and {i} are the same run (seed {cfg.seed}, max "
-                             f"latent action {cfg.policy.max_latent_action}, epsilon {cfg.perturbation.epsilon})")
+            raise SystemExit(f"plas-batched: error: members {same} and {i} are the same run (seed "
+                             f"{cfg.seed}, max latent action {cfg.policy.max_latent_action}, epsilon "
+                             f"{cfg.perturbation.epsilon})")
 
 
 def compose_members(overrides: list[str], member_spec: list[str]) -> tuple[list[DictConfig], list[list[str]]]:
@@ -87,7 +92,8 @@ def run_batched(cfgs: list[DictConfig | Config], run_dirs: list[Path],
     composed config is saved as the member's .hydra/config.yaml as it is (its interpolations unresolved)."""
     settings = [typed(c) for c in cfgs]
     inputs = RunInputs(settings[0])  # validates member 0; the others differ only in seed / mla / epsilon
-    runs = [Run(s, Path(d), inputs, group_dir=Path(d).parent) for s, d in zip(settings, run_dirs, strict=True)]
+    runs = [Run(s, Path(d), inputs, group_dir=Path(d).parent)
+            for s, d in zip(settings, run_dirs, strict=True)]
     for r in runs:  # before any directory is made
         r.check(resume=False)
     if settings[0].flush_denormals:
@@ -95,9 +101,9 @@ def run_batched(cfgs: list[DictConfig | Config], run_dirs: list[Path],
     for k, (cfg, r) in enumerate(zip(cfgs, runs, strict=True)):
         record = r.dir.path / ".hydra"
         record.mkdir(parents=True, exist_ok=True)
-        OmegaConf.save(cfg if isinstance(cfg, DictConfig) else OmegaConf.structured(cfg), record / "config.yaml",
-                       resolve=False)
+        saved = cfg if isinstance(cfg, DictConfig) else OmegaConf.structured(cfg)
+        OmegaConf.save(saved, record / "config.yaml", resolve=False)
         OmegaConf.save(OmegaConf.create(overrides[k] if overrides else []), record / "overrides.yaml")
         r.open()  # the members are one group (--out)
     with console_log([r.dir.path / CONSOLE for r in runs]):  # the one process's output, in every member's dir
-        return train(runs, inputs)
+        return train(runs, inputs, batched=True)

@@ -1,5 +1,5 @@
-""""Is this run already completed?": the one answer that `plas`, plas-batched's members, a sweep's jobs and the
-list launcher use. A completed run is skipped (its summary is the command's result)."""
+""""Is this run already completed?": the one answer that `plas`, plas-batched's members, a sweep's jobs and
+the list launcher use. A completed run is skipped (its summary is the command's result)."""
 
 from __future__ import annotations
 
@@ -15,9 +15,10 @@ from plas.utils import resolve_path
 
 
 def _check_same_data(settings: Config | DictConfig, run_dir: Path, summary: dict) -> None:
-    """dataset.path is not in the settings digest (the data's content is, through its fingerprint): a completed
-    run found where this command names a file of its own must have been trained on that file's content. (Files
-    found by a pattern or made on first use are not read here: a skip never makes a dataset.)"""
+    """dataset.path is not in the settings digest (the data's content is, through its fingerprint): a
+    completed run found where this command names a file of its own must have been trained on that file's
+    content. (Files found by a pattern or made on first use are not read here: a skip never makes a
+    dataset.)"""
     ds = OmegaConf.structured(settings.dataset)
     path = resolve_path(ds.path) if ds.path and not ds.sources and "{name}" not in ds.path else None
     if path is None or not path.is_file() or summary.get("data_fingerprint") is None:
@@ -25,16 +26,16 @@ def _check_same_data(settings: Config | DictConfig, run_dir: Path, summary: dict
     data, _ = load_transitions(ds)
     if fingerprint(data) != summary["data_fingerprint"]:
         raise RunRefused(f"run directory {run_dir} holds a completed run on other data (data_fingerprint "
-                         f"{summary['data_fingerprint']!r} there, {fingerprint(data)!r} for {path} here): give "
-                         "this run another hydra.run.dir")
+                         f"{summary['data_fingerprint']!r} there, {fingerprint(data)!r} for {path} here): "
+                         "give this run another hydra.run.dir")
 
 
 def completed(run_dir: Path, settings: Config | DictConfig | None = None, say: bool = False) -> dict | None:
     """The summary of a completed run in run_dir (of these settings, where given), else None. A damaged
     summary.json is not trusted (with say, a line says so): the run is resumed from its checkpoint, or trained
-    again; so is a completed run whose policy.pt is damaged or gone (finished again, rewriting it). A completed
-    run of other settings, another seed or other data is refused (RunRefused), not returned as this command's
-    result."""
+    again; so is a completed run whose policy.pt is damaged or gone (finished again, rewriting it). A
+    completed run of other settings, another seed or other data is refused (RunRefused), not returned as this
+    command's result."""
     run_dir = Path(run_dir)
     if not (run_dir / SUMMARY).is_file():
         return None
@@ -56,7 +57,8 @@ def completed(run_dir: Path, settings: Config | DictConfig | None = None, say: b
         check_torch(policy_file)
     except (DamagedFile, OSError) as e:
         if say:
-            print(f"[plas] {policy_file}: {e.reason if isinstance(e, DamagedFile) else e.strerror or e}; the run "
-                  "is finished again from its checkpoint (or trained again without one)", flush=True)
+            why = e.reason if isinstance(e, DamagedFile) else e.strerror or e
+            print(f"[plas] {policy_file}: {why}; the run is finished again from its checkpoint (or trained "
+                  "again without one)", flush=True)
         return None
     return summary

@@ -1,8 +1,9 @@
 """A run's console output kept in its run directory (`console.log`): stdout, stderr and logging records, as a
-terminal would end up showing them, also where no terminal is watching (jobs of a joblib or submitit launcher).
+terminal would end up showing them, also where no terminal is watching (jobs of a joblib or submitit
+launcher).
 
-Python-level, not file-descriptor-level: it sees what Python code prints (the run's lines, tqdm's progress bars,
-warnings, logging), not what native libraries write to the descriptors themselves."""
+Python-level, not file-descriptor-level: it sees what Python code prints (the run's lines, tqdm's progress
+bars, warnings, logging), not what native libraries write to the descriptors themselves."""
 
 from __future__ import annotations
 
@@ -20,8 +21,9 @@ LOG_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"  # Hydra's j
 
 
 class ConsoleFile:
-    """Appends text to files as lines: a line rewritten with carriage returns (a progress bar) is kept in its last
-    state, plus one intermediate state every `every` seconds, so `tail -f` shows a long phase progressing."""
+    """Appends text to files as lines: a line rewritten with carriage returns (a progress bar) is kept in its
+    last state, plus one intermediate state every `every` seconds, so `tail -f` shows a long phase
+    progressing."""
 
     def __init__(self, paths: list[Path], every: float = PROGRESS_EVERY):
         self.files = [open(p, "a", encoding="utf-8") for p in paths]
@@ -51,10 +53,12 @@ class ConsoleFile:
             *lines, rest = (self.pending.get(stream, "") + text).split("\n")
             for line in lines:
                 self._emit(self._last_state(line) if "\r" in line else line)
-            if "\r" in rest:  # a bar being redrawn: keep the state being drawn, note a finished one now and then
+            # a bar being redrawn: keep the state being drawn, note a finished one now and then
+            if "\r" in rest:
                 *done, drawing = rest.split("\r")
                 now = time.monotonic()
-                if now - self.shown.get(stream, self.opened) >= self.every and self._last_state("\r".join(done)):
+                due = now - self.shown.get(stream, self.opened) >= self.every
+                if due and self._last_state("\r".join(done)):
                     self._emit(self._last_state("\r".join(done)))
                     self.shown[stream] = now
                 rest = "\r" + drawing

@@ -1,7 +1,8 @@
-"""Phase 1 with a shared cache: a CVAE trained once per (data, CVAE settings, seed) and reused by every run that
-needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait, saying
-so, at most `cvae_lock_timeout` seconds). Cache entries are checked before use (plas.files): a damaged one is
-set aside and trained again, an unsafe one is refused. A read-only cache that holds the CVAE is used as it is."""
+"""Phase 1 with a shared cache: a CVAE trained once per (data, CVAE settings, seed) and reused by every run
+that needs the same one, also by jobs running at the same time (one trains it under a lock, the others wait,
+saying so, at most `cvae_lock_timeout` seconds). Cache entries are checked before use (plas.files): a damaged
+one is set aside and trained again, an unsafe one is refused. A read-only cache that holds the CVAE is used as
+it is."""
 
 from __future__ import annotations
 
@@ -60,7 +61,8 @@ def check_cache_entries(cfg: Config, key: str) -> None:
     for lock in (lock_path(path), lock_path(baseline_path(cfg, key))):
         if lock.exists() and not lock.is_file():
             raise RunRefused(f"{lock} is {'a directory' if lock.is_dir() else 'not a regular file'}, not the "
-                             "lock file plas keeps in the CVAE cache: remove it (or use another cvae_cache_dir)")
+                             "lock file plas keeps in the CVAE cache: remove it (or use another "
+                             "cvae_cache_dir)")
     for path in cache_paths(cfg, key):
         if path.is_file():
             try:
@@ -74,8 +76,8 @@ PARTIAL_KEYS = ("trainer", "step", "generator", "torch_rng")
 
 
 def _load_entry(path: Path, key: str, device: torch.device, keys: tuple[str, ...]) -> dict | None:
-    """A cache file's state, or None (with a line) when it is damaged or is not this key's: it is set aside and
-    never read again. UnsafeFile passes."""
+    """A cache file's state, or None (with a line) when it is damaged or is not this key's: it is set aside
+    and never read again. UnsafeFile passes."""
     try:
         state, _ = load_torch(path, device)
     except DamagedFile as e:
@@ -91,8 +93,8 @@ def _load_entry(path: Path, key: str, device: torch.device, keys: tuple[str, ...
 
 def cvae_phase(cfg: Config, key: str, inputs: RunInputs, buffer: TensorBuffer, device: torch.device,
                graphed: bool, on_log: Callable[[int, dict], str]) -> tuple[CVAE, bool]:
-    """The run's CVAE (of key `cvae_key`): loaded from the cache, or trained (resuming an interrupted training,
-    its steps in CUDA graphs where `graphed`) and cached. Returns (cvae, reused)."""
+    """The run's CVAE (of key `cvae_key`): loaded from the cache, or trained (resuming an interrupted
+    training, its steps in CUDA graphs where `graphed`) and cached. Returns (cvae, reused)."""
     d = inputs.data
     path, partial, previous = cache_paths(cfg, key)
     cvae = make_cvae(d.obs_dim, d.action_dim, inputs.max_action, cfg.cvae).to(device)
@@ -123,8 +125,10 @@ def cvae_lock(lock: Path, timeout: float | None) -> Iterator[bool]:
 
     def on_wait() -> None:
         waited.append(time.monotonic())
-        limit = "as long as it takes" if timeout is None else f"at most {timeout:g} s (setting cvae_lock_timeout)"
-        print(f"[plas] CVAE phase: another job holds {lock} (it is training this CVAE); waiting {limit}", flush=True)
+        limit = ("as long as it takes" if timeout is None
+                 else f"at most {timeout:g} s (setting cvae_lock_timeout)")
+        print(f"[plas] CVAE phase: another job holds {lock} (it is training this CVAE); waiting {limit}",
+              flush=True)
 
     try:
         with file_lock(lock, timeout=timeout, on_wait=on_wait) as locked:
@@ -133,8 +137,9 @@ def cvae_lock(lock: Path, timeout: float | None) -> Iterator[bool]:
                       f"{time.monotonic() - waited[0]:.0f} s", flush=True)
             yield locked
     except LockTimeout as e:
-        raise LockTimeout(e.errno, f"still held by another job after {timeout:g} s (it is training this CVAE; "
-                                   "raise setting cvae_lock_timeout, or null to wait as long as it takes)",
+        raise LockTimeout(e.errno, f"still held by another job after {timeout:g} s (it is training this "
+                                   "CVAE; raise setting cvae_lock_timeout, or null to wait as long as it "
+                                   "takes)",
                           str(lock)) from None
 
 
@@ -157,10 +162,12 @@ def _train(cfg: Config, cvae: CVAE, buffer: TensorBuffer, device: torch.device, 
     def save(s: int) -> None:
         save_torch({"trainer": trainer.state_dict(), "step": s, "generator": buffer.generator.get_state(),
                     "torch_rng": torch.get_rng_state(),
-                    "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None, "key": key},
+                    "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                    "key": key},
                    partials[0], previous=partials[1])
 
     batch_size = cfg.cvae.batch_size
-    update = step_function(lambda: trainer.update(buffer.sample(batch_size)), graphed, "cvae", [buffer.generator])
+    update = step_function(lambda: trainer.update(buffer.sample(batch_size)), graphed, "cvae",
+                           [buffer.generator])
     train_loop("cvae", update, steps=cfg.cvae.steps, start_step=step, log_every=cfg.log.every,
                checkpoint_every=cfg.checkpoint.every, on_log=on_log, save=save, tensors=trainer.named_tensors)

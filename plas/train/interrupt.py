@@ -1,6 +1,6 @@
-"""Ctrl-C (SIGINT), SIGTERM and SIGHUP: a run stops at the end of the training step it is in, checkpoints that step,
-ends with status `interrupted`, and the command says how to resume and exits with 128 + the signal's number
-(130, 143, 129).
+"""Ctrl-C (SIGINT), SIGTERM and SIGHUP: a run stops at the end of the training step it is in, checkpoints that
+step, ends with status `interrupted`, and the command says how to resume and exits with 128 + the signal's
+number (130, 143, 129).
 
 The console scripts install the handler (`handling()`). Inside the training loop (`deferred()`) a first signal
 only asks to stop: the loop finishes the step (its update, log row, evaluation), saves it and raises
@@ -24,9 +24,9 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class Interrupted(KeyboardInterrupt):
-    """The run was stopped by SIGINT or SIGTERM (a KeyboardInterrupt, so that code which handles Ctrl-C handles
-    both). phase / step / resume_step: set by the training loop it stopped (the last completed step and the
-    step a resumed run starts from); run_dir, dir_key and note: set by the command."""
+    """The run was stopped by SIGINT or SIGTERM (a KeyboardInterrupt, so that code which handles Ctrl-C
+    handles both). phase / step / resume_step: set by the training loop it stopped (the last completed step
+    and the step a resumed run starts from); run_dir, dir_key and note: set by the command."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
@@ -36,7 +36,8 @@ class Interrupted(KeyboardInterrupt):
         self.resume_step: int | None = None
         self.run_dir: Path | None = None
         self.dir_key: str | None = None  # the setting that names run_dir (hydra.run.dir, hydra.sweep.dir)
-        self.note: str | None = None  # what else the command did about it (an Optuna search: the re-queued trial)
+        # what else the command did about it (an Optuna search: the re-queued trial)
+        self.note: str | None = None
 
     @property
     def name(self) -> str:

@@ -35,7 +35,8 @@ def check_finite(phase: str, step: int, values: dict[str, float]) -> None:
     """The logged losses."""
     bad = [k for k, v in values.items() if not math.isfinite(v)]
     if bad:
-        raise Diverged(f"{phase} phase diverged at step {step}: {', '.join(bad)} not finite ({_show(values)})")
+        raise Diverged(f"{phase} phase diverged at step {step}: {', '.join(bad)} not finite "
+                       f"({_show(values)})")
 
 
 def _show(values: dict[str, float]) -> str:
@@ -44,8 +45,8 @@ def _show(values: dict[str, float]) -> str:
 
 def nonfinite_flags(tensors: list[torch.Tensor]) -> torch.Tensor:
     """(len(tensors),) bools with no host sync, True where a tensor may hold a NaN or an inf: one sum per
-    tensor, stacked, and one isfinite over the stack. A sum is NaN or inf when any value is, and otherwise only
-    when the values are so large (~1e38) that they overflow float32 when added, which `first_nonfinite`
+    tensor, stacked, and one isfinite over the stack. A sum is NaN or inf when any value is, and otherwise
+    only when the values are so large (~1e38) that they overflow float32 when added, which `first_nonfinite`
     tells apart. (Sums, since on CPU they run ~10x faster than torch._foreach_norm(ord=inf), and a 2-norm
     would overflow for values above ~1e19, which Adam's second moments may legitimately reach.)"""
     return ~torch.isfinite(torch.stack([t.sum(dtype=torch.float32) for t in tensors]))
@@ -63,7 +64,8 @@ def first_nonfinite(tensors: dict[str, torch.Tensor]) -> str | None:
     return next((name for name in suspects if not bool(torch.isfinite(tensors[name]).all())), None)
 
 
-def check_tensors(phase: str, step: int, tensors: dict[str, torch.Tensor], metrics: dict[str, torch.Tensor]) -> None:
+def check_tensors(phase: str, step: int, tensors: dict[str, torch.Tensor],
+                  metrics: dict[str, torch.Tensor]) -> None:
     """Every network, target and optimiser state (not only the logged losses) is finite, else Diverged
     naming the step and the first tensor that is not."""
     bad = first_nonfinite(tensors)

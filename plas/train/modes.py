@@ -1,6 +1,6 @@
-"""The settings that depend on the run's device, checked and resolved against it before anything is written: CUDA
-graphs of the steps (`cvae.cuda_graph`, `policy.cuda_graph`; auto = on where CUDA is used) and the CUDA-only
-`precision: tf32`."""
+"""The settings that depend on the run's device, checked and resolved against it before anything is written:
+CUDA graphs of the steps (`cvae.cuda_graph`, `policy.cuda_graph`; auto = on where CUDA is used) and the
+CUDA-only `precision: tf32`."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ PHASES = ("cvae", "policy")
 
 
 def cuda_graph_on(cfg: Config, phase: str, device: torch.device) -> bool:
-    """Whether `phase`'s steps are captured: `auto` means on with CUDA, the fast implementation and a torch that
-    can capture them; `true` where one of those is missing is a SettingError."""
+    """Whether `phase`'s steps are captured: `auto` means on with CUDA, the fast implementation and a torch
+    that can capture them; `true` where one of those is missing is a SettingError."""
     section = getattr(cfg, phase)
     value = section.cuda_graph.lower()  # (a YAML `true` arrives as the string "True")
     key = f"{phase}.cuda_graph"
@@ -40,8 +40,8 @@ def check_device_settings(cfg: Config, device: torch.device) -> dict[str, bool]:
     for phase in PHASES:
         graphs[phase] = cuda_graph_on(cfg, phase, device)
         if getattr(cfg, phase).precision == "tf32" and device.type != "cuda":
-            raise SettingError(f"setting '{phase}.precision' is tf32, a CUDA mode, but the run is on {device} "
-                               f"(use fp32 or bf16)")
+            raise SettingError(f"setting '{phase}.precision' is tf32, a CUDA mode, but the run is on "
+                               f"{device} (use fp32 or bf16)")
     return graphs
 
 

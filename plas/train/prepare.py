@@ -1,7 +1,8 @@
-"""Everything a run needs, checked and loaded before anything is written: settings, data, env sizes, references.
+"""Everything a run needs, checked and loaded before anything is written: settings, data, env sizes,
+references.
 
-The composed config becomes the schema's typed object once, at the edge (`typed`): below it the run reads typed
-fields. The data layer (plas.data) reads its section as a DictConfig (`dataset_node`)."""
+The composed config becomes the schema's typed object once, at the edge (`typed`): below it the run reads
+typed fields. The data layer (plas.data) reads its section as a DictConfig (`dataset_node`)."""
 
 from __future__ import annotations
 

@@ -27,10 +27,11 @@ def now() -> str:
 
 def _git(*args: str) -> str | None:
     try:
-        # --no-optional-locks: `git status` would otherwise refresh the checkout's index, writing .git/index.lock,
+        # --no-optional-locks: `git status` would otherwise refresh the checkout's index, writing
+        # .git/index.lock,
         # which a run killed (or out of disk) meanwhile leaves behind, blocking the user's next git command
-        out = subprocess.run(["git", "--no-optional-locks", "-C", str(SOURCE_DIR), *args], capture_output=True,
-                             text=True, timeout=10)
+        out = subprocess.run(["git", "--no-optional-locks", "-C", str(SOURCE_DIR), *args],
+                             capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() if out.returncode == 0 else None
@@ -67,6 +68,8 @@ def device_name(device: torch.device) -> str:
 def provenance(device: torch.device, started_at: str) -> dict:
     """The record of one run (its end time is set when the summary is written)."""
     # (a storage URL on the command line may hold a password: it is masked, as everywhere plas writes)
-    return {**code_version(), "command": [mask_secrets(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]]],
-            "python": platform.python_version(), "packages": package_versions(), "device": device_name(device),
+    command = [mask_secrets(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]]]
+    return {**code_version(), "command": command,
+            "python": platform.python_version(), "packages": package_versions(),
+            "device": device_name(device),
             "host": socket.gethostname(), "started_at": started_at, "ended_at": None}

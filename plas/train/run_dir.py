@@ -40,12 +40,14 @@ TRAIN_LOG = "train_log.jsonl"
 CHECKPOINTS = "checkpoints"
 BASELINE = "decoder_baseline.json"
 POLICY = "policy.pt"  # the self-contained policy file (plas.policy)
-OUR_FILES = (SUMMARY, EVALS, TRAIN_LOG, CHECKPOINTS, BASELINE, POLICY)  # what a run writes itself (beside .hydra/)
+# what a run writes itself (beside .hydra/)
+OUR_FILES = (SUMMARY, EVALS, TRAIN_LOG, CHECKPOINTS, BASELINE, POLICY)
 # Not among OUR_FILES: a command refused before training leaves no run directory, console.log included.
 CONSOLE = "console.log"
 LOCK = ".plas.lock"  # held by the process that runs in the directory (removed when it ends)
 HYDRA_RECORD = ".hydra"
-# The most plas reads of a run's JSON and YAML records (each a few KB) and of its eval.csv (about 100 bytes a row):
+# The most plas reads of a run's JSON and YAML records (each a few KB) and of its eval.csv (about 100 bytes a
+# row):
 # a larger file is refused without being read.
 RECORD_LIMIT = 4 * 2**20
 EVALS_LIMIT = 64 * 2**20
@@ -89,13 +91,13 @@ class RunDirectory:
             with exclusive_lock(self.path / LOCK):
                 yield
         except Busy as e:
-            raise RunBusy(f"run directory {self.path} is in use by another plas process ({e}); wait for it to "
-                          "end, or give this run another hydra.run.dir") from None
+            raise RunBusy(f"run directory {self.path} is in use by another plas process ({e}); wait for it "
+                          "to end, or give this run another hydra.run.dir") from None
 
     def log(self, row: dict) -> None:
-        """One row of train_log.jsonl (a phase, a step and that step's losses), with its checksum. The first row
-        a phase logs in this process replaces that phase's rows from its step on: an interrupted attempt wrote
-        them after the checkpoint this one resumed from (or before any checkpoint, when the phase starts
+        """One row of train_log.jsonl (a phase, a step and that step's losses), with its checksum. The first
+        row a phase logs in this process replaces that phase's rows from its step on: an interrupted attempt
+        wrote them after the checkpoint this one resumed from (or before any checkpoint, when the phase starts
         again)."""
         if row["phase"] not in self._phases_logged:
             self.truncate_log(row["phase"], int(row["step"]) - 1)
@@ -107,8 +109,8 @@ class RunDirectory:
             raise OSError(e.errno, e.strerror, str(self.log_path)) from e
 
     def truncate_log(self, phase: str, step: int) -> None:
-        """After a resume, drop the log rows written after the checkpoint (they will be written again), and any
-        damaged row (a half-written last line of a killed job, a changed byte), saying how many."""
+        """After a resume, drop the log rows written after the checkpoint (they will be written again), and
+        any damaged row (a half-written last line of a killed job, a changed byte), saying how many."""
         if not self.log_path.is_file():
             return
         rows = [parse_json_line(line) for line in self.log_path.read_text(errors="replace").splitlines()
@@ -120,16 +122,16 @@ class RunDirectory:
             return
         atomic_write_bytes(self.log_path, lambda f: f.write("".join(json_line(r) for r in keep).encode()))
         if len(good) < len(rows):
-            print(f"[plas] {self.log_path}: discarded {len(rows) - len(good)} damaged rows (checksum mismatch or "
-                  "not a log row)", flush=True)
+            print(f"[plas] {self.log_path}: discarded {len(rows) - len(good)} damaged rows (checksum "
+                  "mismatch or not a log row)", flush=True)
 
     def save_checkpoint(self, state: dict) -> None:
         """The policy checkpoint, keeping the one it replaces (a damaged newest one falls back on it)."""
         save_torch(state, self.checkpoint_path, previous=self.previous_checkpoint_path)
 
     def load_checkpoint(self, device) -> tuple[dict, Path] | None:
-        """The newest intact policy checkpoint as (state, path), or None. A damaged one is set aside with a line
-        saying so, and the previous one is tried; an unsafe one raises plas.files.UnsafeFile."""
+        """The newest intact policy checkpoint as (state, path), or None. A damaged one is set aside with a
+        line saying so, and the previous one is tried; an unsafe one raises plas.files.UnsafeFile."""
         discarded = False
         for path in (self.checkpoint_path, self.previous_checkpoint_path):
             if not path.is_file():
@@ -154,8 +156,8 @@ class RunDirectory:
         atomic_write_bytes(self.path / EVALS, write)
 
     def evals_sha256(self) -> str | None:
-        """The sha256 of eval.csv as it is now (recorded in a finished run's summary.json, so that an edited row
-        is found; None without one)."""
+        """The sha256 of eval.csv as it is now (recorded in a finished run's summary.json, so that an edited
+        row is found; None without one)."""
         return evals_sha256(self.path / EVALS)
 
     def write_baseline(self, baseline: dict) -> None:
@@ -195,33 +197,37 @@ _OBJECTS = {
                          "episodes": "whole", "returns": ["number"], "reused": "bool"},
     "data_behaviour": {"returns": ["number"], "normalized_scores": ["number"]},
     "provenance": {"git_commit": "text", "git_dirty": "bool", "command": ["text"], "python": "text",
-                   "packages": {}, "device": "text", "host": "text", "started_at": "text", "ended_at": "text"},
+                   "packages": {}, "device": "text", "host": "text", "started_at": "text",
+                   "ended_at": "text"},
 }
 SUMMARY_SCHEMA = {
-    **dict.fromkeys(("settings_digest", "data_fingerprint", "dataset", "env_id", "status", "cvae_key", "device",
-                     "error", "eval_csv_sha256"), "text"),
-    **dict.fromkeys(("seed", "last_k", "policy_steps_done", "policy_steps", "cvae_steps", "transitions"), "whole"),
-    **dict.fromkeys(("max_latent_action", "epsilon", "final_return", "final_normalized_score", "last_k_return",
-                     "last_k_normalized_score", "wall_seconds"), "number"),
+    **dict.fromkeys(("settings_digest", "data_fingerprint", "dataset", "env_id", "status", "cvae_key",
+                     "device", "error", "eval_csv_sha256"), "text"),
+    **dict.fromkeys(("seed", "last_k", "policy_steps_done", "policy_steps", "cvae_steps", "transitions"),
+                    "whole"),
+    **dict.fromkeys(("max_latent_action", "epsilon", "final_return", "final_normalized_score",
+                     "last_k_return", "last_k_normalized_score", "wall_seconds"), "number"),
     "cvae_reused": "bool", "dataset_files": ["text"], **_OBJECTS,
 }
-_EXPECTED = {"text": "a string", "whole": "a whole number", "number": "a finite number", "bool": "true or false"}
+_EXPECTED = {"text": "a string", "whole": "a whole number", "number": "a finite number",
+             "bool": "true or false"}
 
 
 def _type_problem(value, kind) -> str | None:
-    """Why `value` is not of `kind` (a name of _EXPECTED, [kind]: an array of them, {key: kind}: an object), or
-    None; null is always allowed."""
+    """Why `value` is not of `kind` (a name of _EXPECTED, [kind]: an array of them, {key: kind}: an object),
+    or None; null is always allowed."""
     if value is None:
         return None
     if isinstance(kind, list):
         if not isinstance(value, list):
             return f"is {json_kind(value)}, not an array"
-        return next((f"item {i + 1} {p}" for i, v in enumerate(value) if (p := _type_problem(v, kind[0]))), None)
+        return next((f"item {i + 1} {p}" for i, v in enumerate(value) if (p := _type_problem(v, kind[0]))),
+                    None)
     if isinstance(kind, dict):
         if not isinstance(value, dict):
             return f"is {json_kind(value)}, not an object"
-        return next((f"'{k}' {p}" for k, t in kind.items() if k in value and (p := _type_problem(value[k], t))),
-                    None)
+        return next((f"'{k}' {p}" for k, t in kind.items()
+                     if k in value and (p := _type_problem(value[k], t))), None)
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
     fits = {"text": isinstance(value, str), "bool": isinstance(value, bool), "whole": isinstance(value, int)
             and not isinstance(value, bool), "number": number and math.isfinite(value)}[kind]
@@ -234,9 +240,12 @@ def _type_problem(value, kind) -> str | None:
 
 
 def summary_problem(summary: dict) -> str | None:
-    """Why a summary.json object is not one the runner writes (SUMMARY_SCHEMA), in a few words; None when it is."""
+    """Why a summary.json object is not one the runner writes (SUMMARY_SCHEMA), in a few words; None when it
+    is."""
     if not isinstance(summary.get("status"), str):
-        return "no 'status'" if "status" not in summary else f"'status' {_type_problem(summary['status'], 'text')}"
+        if "status" not in summary:
+            return "no 'status'"
+        return f"'status' {_type_problem(summary['status'], 'text')}"
     return next((f"'{k}' {p}" for k, t in SUMMARY_SCHEMA.items() if k in summary
                  and (p := _type_problem(summary[k], t))), None)
 
@@ -244,7 +253,8 @@ def summary_problem(summary: dict) -> str | None:
 def configuration(summary: dict) -> str | None:
     """The identity of a run's configuration: its settings digest and its data's fingerprint
     ('<settings_digest>/<data_fingerprint>'). Runs with the same one differ only in their seed; runs with
-    different ones are never pooled. None for a summary without them (made before runs recorded their identity)."""
+    different ones are never pooled. None for a summary without them (made before runs recorded their
+    identity)."""
     digest, data = summary.get("settings_digest"), summary.get("data_fingerprint")
     if not isinstance(digest, str) or not isinstance(data, str) or not digest or not data:
         return None
@@ -252,11 +262,11 @@ def configuration(summary: dict) -> str | None:
 
 
 def shared_settings_digest(run_dir: Path, summary: dict, keys: tuple[str, ...]) -> str | None:
-    """The settings digest of the run's `.hydra/config.yaml` without `keys`: what the runs of a sweep over those
-    keys share (e.g. Figure 6's runs differ only in policy.max_latent_action). None when there is no usable
-    config (hydra_config), or when its full digest is not the summary's `settings_digest` (the config was edited,
-    or another version of plas digested it): then the run cannot be matched with others beyond its own
-    configuration."""
+    """The settings digest of the run's `.hydra/config.yaml` without `keys`: what the runs of a sweep over
+    those keys share (e.g. Figure 6's runs differ only in policy.max_latent_action). None when there is no
+    usable config (hydra_config), or when its full digest is not the summary's `settings_digest` (the config
+    was edited, or another version of plas digested it): then the run cannot be matched with others beyond its
+    own configuration."""
     cfg, _ = hydra_config(run_dir)
     try:
         if cfg is None or settings_digest(cfg) != summary.get("settings_digest"):
@@ -267,9 +277,9 @@ def shared_settings_digest(run_dir: Path, summary: dict, keys: tuple[str, ...]) 
 
 
 def read_record(path: Path) -> str:
-    """The text of a run's or a sweep's JSON or YAML record (read_text, at most RECORD_LIMIT bytes): DamagedFile
-    for anything but such a file (a directory, a named pipe, a device, a larger file, bytes that are not UTF-8),
-    OSError where it cannot be opened."""
+    """The text of a run's or a sweep's JSON or YAML record (read_text, at most RECORD_LIMIT bytes):
+    DamagedFile for anything but such a file (a directory, a named pipe, a device, a larger file, bytes that
+    are not UTF-8), OSError where it cannot be opened."""
     return read_text(path, RECORD_LIMIT)
 
 
@@ -339,23 +349,24 @@ def read_eval_csv(path: Path) -> list[dict]:
 
 
 def _link_problem(path: str) -> tuple[str | None, bool]:
-    """(why a symbolic link found in a tree is not followed, whether it leads to a directory); (None, False) for a
-    link to a file (its reader checks it)."""
+    """(why a symbolic link found in a tree is not followed, whether it leads to a directory); (None, False)
+    for a link to a file (its reader checks it)."""
     target = os.readlink(path)
     try:
         is_dir = os.path.isdir(os.path.realpath(path, strict=True))
     except OSError as e:
         return ("a loop of symbolic links" if e.errno == errno.ELOOP
                 else f"a symbolic link to {target}, which does not exist"), False
-    return (f"a symbolic link to the directory {target}, not followed (give its target itself)", True) if is_dir \
-        else (None, False)
+    if is_dir:
+        return f"a symbolic link to the directory {target}, not followed (give its target itself)", True
+    return None, False
 
 
 def walk_runs(root: Path, skipped: list[tuple[Path, str]]) -> Iterator[tuple[Path, set[str]]]:
     """(directory, the names in it) for root and every directory below it, minus the NOT_SEARCHED folders, in
     path order. Symbolic links below root are never followed (a loop or a link up the tree would make the walk
-    endless, a link elsewhere would count runs that lie outside it): a link to a directory, to nothing, or a loop
-    is added to `skipped` with why, as is a directory that cannot be listed; in a directory holding a run
+    endless, a link elsewhere would count runs that lie outside it): a link to a directory, to nothing, or a
+    loop is added to `skipped` with why, as is a directory that cannot be listed; in a directory holding a run
     (summary.json or .hydra), links to files and links named as the run's files are left to the readers of its
     files. Iterative: any depth of nesting."""
     stack = [Path(root)]

@@ -79,16 +79,18 @@ def check_checkpoint(state, path: Path, identity: dict, steps: int) -> None:
     """Refuse (RunRefused, one line) a checkpoint that is not a plas policy checkpoint or belongs to another
     run: other settings (their digest), seed, data or CVAE."""
     if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS):
-        raise RunRefused(f"{path} is not a plas policy checkpoint (it lacks {', '.join(CHECKPOINT_KEYS)}); not "
-                         "resumed: delete it to start the policy phase again, or use another hydra.run.dir")
+        raise RunRefused(f"{path} is not a plas policy checkpoint (it lacks {', '.join(CHECKPOINT_KEYS)}); "
+                         "not resumed: delete it to start the policy phase again, or use another "
+                         "hydra.run.dir")
     theirs = state.get("run")
     if not isinstance(theirs, dict):
         raise RunRefused(f"{path} does not say which run it belongs to; not resumed: delete it to start the "
                          "policy phase again, or use another hydra.run.dir")
     differ = [f"{k} {theirs.get(k)!r} there, {v!r} here" for k, v in identity.items() if theirs.get(k) != v]
     if differ:
-        raise RunRefused(f"{path} belongs to another run ({'; '.join(differ)}); not resumed into this one: use "
-                         "another hydra.run.dir, or delete the checkpoint to start this run's policy phase again")
+        raise RunRefused(f"{path} belongs to another run ({'; '.join(differ)}); not resumed into this "
+                         "one: use another hydra.run.dir, or delete the checkpoint to start this run's "
+                         "policy phase again")
     if not isinstance(state["step"], int) or not 0 <= state["step"] <= steps:
         raise RunRefused(f"{path} is at step {state['step']!r}, outside this run's 0..{steps} policy steps")
 
@@ -113,14 +115,16 @@ def check_cache_dir(cfg: Config, key: str) -> None:
             except OSError:
                 pass
     if problem:
-        raise SettingError(f"setting 'cvae_cache_dir' ({cache}): {problem}, and it does not hold this run's CVAE")
+        raise SettingError(f"setting 'cvae_cache_dir' ({cache}): {problem}, and it does not hold this run's "
+                           "CVAE")
 
 
 class Run:
     """One run into one directory (a single run, or one member of a batched one). on_eval(step, eval_row,
     evaluation_index), if given, sees each evaluation and may raise Pruned. group_dir: the directory of the
     sweep (or plas-batched's members) the run belongs to, which names its trackers' group. What is derived
-    from the settings is derived here once: the device and its CUDA graphs, the settings digest, the CVAE key."""
+    from the settings is derived here once: the device and its CUDA graphs, the settings digest, the CVAE
+    key."""
 
     def __init__(self, cfg: Config, run_dir: Path, inputs: RunInputs, on_eval=None,
                  group_dir: Path | None = None):
@@ -138,9 +142,10 @@ class Run:
         self.digest = settings_digest(cfg)
         d = inputs.data
         self.cvae_key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
-        # what a checkpoint must match to be resumed here (settings_digest leaves the seed out: it is beside it)
-        self.identity = {"settings_digest": self.digest, "seed": cfg.seed, "data_fingerprint": inputs.fingerprint,
-                         "cvae_key": self.cvae_key}
+        # what a checkpoint must match to be resumed here (settings_digest leaves the seed out: it is beside
+        # it)
+        self.identity = {"settings_digest": self.digest, "seed": cfg.seed,
+                         "data_fingerprint": inputs.fingerprint, "cvae_key": self.cvae_key}
         self.resume: tuple[dict, Path] | None = None  # the checkpoint to resume from (check)
         self.provenance = provenance(self.device, now())
         self.baseline: dict | None = None  # the decoder's evaluation at z = 0, once the CVAE is there
@@ -148,20 +153,20 @@ class Run:
         self.written: dict | None = None  # the summary.json last written
 
     def check(self, resume: bool = True) -> None:
-        """Before anything is written: the CVAE cache can take the CVAE, the checkpoint to resume (intact, data
-        only, this run's; not for a batched member, whose policy phase starts again) and the cache entries the
-        CVAE phase would read (data only). Damaged files (and a `checkpoints` that is not a directory) are set
-        aside with a line; an unsafe file or another run's checkpoint is refused (RunRefused / UnsafeFile, one
-        line)."""
+        """Before anything is written: the CVAE cache can take the CVAE, the checkpoint to resume (intact,
+        data only, this run's; not for a batched member, whose policy phase starts again) and the cache
+        entries the CVAE phase would read (data only). Damaged files (and a `checkpoints` that is not a
+        directory) are set aside with a line; an unsafe file or another run's checkpoint is refused
+        (RunRefused / UnsafeFile, one line)."""
         check_cache_dir(self.cfg, self.cvae_key)
         folder = self.dir.path / CHECKPOINTS
         if folder.exists() and not folder.is_dir():
             aside = set_aside(folder)
             if aside is None:
-                raise RunRefused(f"{folder} is not a directory (plas keeps the run's checkpoints there) and cannot "
-                                 "be moved away: remove it, or give this run another hydra.run.dir")
-            print(f"[plas] {folder}: not a directory; set aside (kept as {aside.name}): the policy phase starts "
-                  "from step 0", flush=True)
+                raise RunRefused(f"{folder} is not a directory (plas keeps the run's checkpoints there) and "
+                                 "cannot be moved away: remove it, or give this run another hydra.run.dir")
+            print(f"[plas] {folder}: not a directory; set aside (kept as {aside.name}): the policy phase "
+                  "starts from step 0", flush=True)
         self.resume = self.dir.load_checkpoint(self.device) if resume else None
         if self.resume is not None:
             check_checkpoint(*self.resume, self.identity, self.cfg.policy.steps)
@@ -208,7 +213,8 @@ class Run:
             "decoder_baseline": self.baseline, "data_behaviour": self.behaviour,
             "wall_seconds": round(time.time() - self.start, 3), "device": str(self.device), "error": st.error,
             "provenance": {**self.provenance, "ended_at": None if running else now()},
-            # eval.csv is written before this summary and not after it: its digest makes a hand-edited row visible
+            # eval.csv is written before this summary and not after it: its digest makes a hand-edited row
+            # visible
             "eval_csv_sha256": None if running else self.dir.evals_sha256(),
         }
         self.dir.write_summary(out)
@@ -225,7 +231,8 @@ class Run:
 
     def end(self, e: BaseException) -> dict | None:
         """Record how the exception `e` ends the run (plas.train.outcome.ending) in its summary, if that can
-        still be written (on a full disk or in a read-only directory, the error that stopped the run says so)."""
+        still be written (on a full disk or in a read-only directory, the error that stopped the run says
+        so)."""
         st, how = self.state, ending(e)
         st.status, st.error = how.status, how.error
         if isinstance(e, Interrupted) and e.phase == "policy":
@@ -279,19 +286,22 @@ class Run:
         self.state.step, self.state.phase, self.state.status = steps, "done", "completed"
 
     def write_policy(self, policy: LatentPolicy) -> None:
-        """policy.pt: the trained policy with what acting and evaluating it as this run did need (plas.policy)."""
+        """policy.pt: the trained policy with what acting and evaluating it as this run did need
+        (plas.policy)."""
         cfg, ds, evals = self.cfg, self.cfg.dataset, self.state.evals
         save_policy(self.dir.policy_path, policy, env_id=ds.env_id, max_episode_steps=ds.max_episode_steps,
                     dataset=ds.name, seed=cfg.seed, eval_episodes=cfg.eval.episodes,
                     reference_returns=list(self.inputs.ref or []) or None, settings_digest=self.digest,
-                    data_fingerprint=self.inputs.fingerprint, cvae_key=self.cvae_key, provenance=self.provenance,
-                    policy_steps=cfg.policy.steps, final_evaluation=evals[-1] if evals else None)
+                    data_fingerprint=self.inputs.fingerprint, cvae_key=self.cvae_key,
+                    provenance=self.provenance, policy_steps=cfg.policy.steps,
+                    final_evaluation=evals[-1] if evals else None)
 
 
-# ---- the policy phase: one run's trainer, or K members' batched trainer --------------------------------------
+# ---- the policy phase: one run's trainer, or K members' batched trainer
+# --------------------------------------
 class SinglePolicy:
-    """One run's policy phase, with its own trainer (plas.algo: the implementation `policy.impl` names), resumed
-    from its checkpoint, checkpointed, evaluated (its evaluation hook may prune it)."""
+    """One run's policy phase, with its own trainer (plas.algo: the implementation `policy.impl` names),
+    resumed from its checkpoint, checkpointed, evaluated (its evaluation hook may prune it)."""
 
     def __init__(self, run: Run, trainers: list[PolicyTrainer], buffer: TensorBuffer, evaluators: list):
         self.run, self.trainer, self.buffer, self.evaluator = run, trainers[0], buffer, evaluators[0]
@@ -321,8 +331,8 @@ class SinglePolicy:
             return f"eval={row['return_mean']:.1f}" + (f" ({score:.1f})" if score is not None else "")
 
         batch_size = cfg.policy.batch_size
-        update = step_function(lambda: trainer.update(buffer.sample(batch_size)), run.graphs["policy"], "policy",
-                               [buffer.generator])
+        update = step_function(lambda: trainer.update(buffer.sample(batch_size)), run.graphs["policy"],
+                               "policy", [buffer.generator])
         train_loop("policy", update, steps=steps, start_step=step, log_every=cfg.log.every,
                    checkpoint_every=cfg.checkpoint.every, on_log=run.log_losses("policy"), save=save,
                    on_step=on_step, tensors=trainer.named_tensors)
@@ -350,7 +360,8 @@ class BatchedPolicy:
             return [(k, r) for k, r in enumerate(runs) if r.state.status == "running"]
 
         def on_log(step: int, metrics: dict[str, torch.Tensor]) -> str:
-            table = torch.stack(list(metrics.values())).tolist()  # (metrics, K): one host sync for all members
+            # (metrics, K): one host sync for all members
+            table = torch.stack(list(metrics.values())).tolist()
             for k, run in running():
                 values = {key: row[k] for key, row in zip(metrics, table, strict=True)}
                 try:
@@ -374,8 +385,10 @@ class BatchedPolicy:
             return f"evaluated at {step}"
 
         batch_size = c0.policy.batch_size
-        update = step_function(lambda: batched.update(self.buffer.sample_members(self.generators, batch_size)),
-                               runs[0].graphs["policy"], "policy", self.generators)
+        def step() -> dict:
+            return batched.update(self.buffer.sample_members(self.generators, batch_size))
+
+        update = step_function(step, runs[0].graphs["policy"], "policy", self.generators)
         train_loop("policy", update, steps=steps, start_step=0, log_every=c0.log.every,
                    checkpoint_every=c0.checkpoint.every, on_log=on_log, on_step=on_step)
         batched.sync_optimizers()
@@ -383,10 +396,11 @@ class BatchedPolicy:
             run.finish(self.trainers[k], self.generators[k], store=own_storage)
 
 
-def train(runs: list[Run], inputs: RunInputs) -> list[dict]:
-    """The pipeline, for one run or K batched members (directories open, checks done): each run's summary.
-    One run trains with its own trainer; K members with one batched trainer, computing exactly what K
-    separate runs would (same initialisation, same batches, same updates up to floating-point order)."""
+def train(runs: list[Run], inputs: RunInputs, batched: bool = False) -> list[dict]:
+    """The pipeline, for one run or (batched) K members (directories open, checks done): each run's summary.
+    One run trains with its own trainer; K members (plas-batched, also K = 1) with one batched trainer,
+    computing exactly what K separate runs would (same initialisation, same batches, same updates up to
+    floating-point order)."""
     first, d = runs[0], inputs.data
     set_seed(first.cfg.seed)
     for r in runs:
@@ -403,11 +417,12 @@ def train(runs: list[Run], inputs: RunInputs) -> list[dict]:
             seed = r.cfg.seed
             set_seed(seed)
             buffer.generator.manual_seed(seed)
-            cvae = cvaes.setdefault(r.cvae_key, r.cvae_phase(buffer))  # members of one CVAE share it in memory
+            # (members of one CVAE share it in memory)
+            cvae = cvaes.setdefault(r.cvae_key, r.cvae_phase(buffer))
             r.evaluate_baseline(cvae, evaluator)
             set_seed(seed + 1)  # the policy phase's randomness does not depend on the CVAE's origin
             r.state.phase = "policy"
-            if len(runs) == 1:
+            if not batched:
                 buffer.generator.manual_seed(seed + 1)
                 trainers.append(make_policy_trainer(cvae, d.obs_dim, d.action_dim, r.cfg.policy,
                                                     r.cfg.perturbation))
@@ -415,8 +430,8 @@ def train(runs: list[Run], inputs: RunInputs) -> list[dict]:
                 trainers.append(FastPolicyTrainer(cvae, d.obs_dim, d.action_dim, r.cfg.policy,
                                                   r.cfg.perturbation))
                 generators.append(torch.Generator(device=r.device).manual_seed(seed + 1))
-        phase = (SinglePolicy(first, trainers, buffer, evaluators) if len(runs) == 1
-                 else BatchedPolicy(runs, trainers, generators, buffer, evaluators))
+        phase = (BatchedPolicy(runs, trainers, generators, buffer, evaluators) if batched
+                 else SinglePolicy(first, trainers, buffer, evaluators))
         phase.train()
     except BaseException as e:
         for r in runs:
@@ -434,8 +449,8 @@ def train(runs: list[Run], inputs: RunInputs) -> list[dict]:
 def run(cfg: DictConfig | Config, run_dir: Path, on_eval=None, group_dir: Path | None = None) -> dict:
     """Validate and load (raising SettingError / DatasetError / RunRefused before anything is written), then
     train, holding the run directory (RunBusy if another process has it). on_eval(step, eval_row,
-    evaluation_index), if given, sees each evaluation and may raise Pruned; group_dir: the sweep directory of a
-    multirun's job."""
+    evaluation_index), if given, sees each evaluation and may raise Pruned; group_dir: the sweep directory of
+    a multirun's job."""
     cfg = typed(cfg)
     done = completed(run_dir, cfg, say=True)
     if done is None:

@@ -1,5 +1,5 @@
-"""Training speed on synthetic Hopper-sized data: the timing helpers `plas-sweep cost` prices sweeps with and the
-benchmark (`python -m plas.bench`) measures with."""
+"""Training speed on synthetic Hopper-sized data: the timing helpers `plas-sweep cost` prices sweeps with and
+the benchmark (`python -m plas.bench`) measures with."""
 
 from __future__ import annotations
 
@@ -20,8 +20,9 @@ def synthetic_buffer(device: torch.device, seed: int = 0) -> TensorBuffer:
     g = torch.Generator().manual_seed(seed)
     obs = torch.randn(N, STATE_DIM, generator=g)
     act = torch.rand(N, ACTION_DIM, generator=g) * 2 - 1
-    return TensorBuffer.from_arrays(obs, act, torch.randn(N, generator=g), torch.randn(N, STATE_DIM, generator=g),
-                                    torch.zeros(N), device=device, seed=seed)
+    return TensorBuffer.from_arrays(obs, act, torch.randn(N, generator=g),
+                                    torch.randn(N, STATE_DIM, generator=g), torch.zeros(N), device=device,
+                                    seed=seed)
 
 
 def _sync(device: torch.device) -> None:
@@ -38,7 +39,8 @@ def timed(update, buffer: TensorBuffer, batch_size: int, steps: int, clock=time.
     return steps / (clock() - start)
 
 
-def round_robin(candidates: dict, steps: int, repeats: int, warmup: int | None = None) -> dict[str, list[float]]:
+def round_robin(candidates: dict, steps: int, repeats: int,
+                warmup: int | None = None) -> dict[str, list[float]]:
     """candidates: name -> run(n_steps) returning steps/s. Warm-up once, then repeat r of every candidate
     before repeat r + 1 of any."""
     for run in candidates.values():

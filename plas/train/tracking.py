@@ -3,11 +3,10 @@ also goes to the trackers the logger group enables (TensorBoard, MLflow, W&B; do
 same prefixed names, the resolved settings as hyper-parameters and the settings digest.
 
 A tracker is a convenience beside the run's files, never a reason to lose a run: one that fails (a server
-gone, a disk full) is reported in one line and dropped, and training goes on. A sweep's jobs (or plas-batched's
-members) form one group: the MLflow experiment and the W&B group are named after the sweep's directory, and
-MLflow's default file store lives there. `tracking.json` in the run directory keeps the trackers' run ids, so
-a resumed run continues its MLflow and W&B runs instead of starting new ones.
-"""
+gone, a disk full) is reported in one line and dropped, and training goes on. A sweep's jobs (or
+plas-batched's members) form one group: the MLflow experiment and the W&B group are named after the sweep's
+directory, and MLflow's default file store lives there. `tracking.json` in the run directory keeps the
+trackers' run ids, so a resumed run continues its MLflow and W&B runs instead of starting new ones."""
 
 from __future__ import annotations
 
@@ -26,7 +25,8 @@ from omegaconf import DictConfig, OmegaConf
 from plas.config import Config
 from plas.utils import atomic_write_json, file_lock, resolve_path
 
-try:  # the `tracking` extra: torch's writer needs the tensorboard package (cheap to import, unlike the others)
+# the `tracking` extra: torch's writer needs the tensorboard package (cheap to import, unlike the others)
+try:
     from torch.utils.tensorboard import SummaryWriter
     from torch.utils.tensorboard.summary import hparams as tensorboard_hparams
 except ImportError:
@@ -57,13 +57,16 @@ def flat_settings(tree: dict, prefix: str = "") -> dict[str, Any]:
 class Identity:
     """What every tracker records of a run: its name and group, its settings (nested and flat), its digest."""
 
-    def __init__(self, cfg: Config | DictConfig, run_dir: Path, digest: str, fingerprint: str, group_dir: Path | None):
+    def __init__(self, cfg: Config | DictConfig, run_dir: Path, digest: str, fingerprint: str,
+                 group_dir: Path | None):
         self.run_dir = Path(run_dir)
         self.group_dir = None if group_dir is None else Path(group_dir)
         self.group = cfg.logger.group or (self.group_dir.name if self.group_dir is not None else None)
         here, group = self.run_dir.resolve(), None if group_dir is None else self.group_dir.resolve()
-        # a sweep's job: its path in the sweep directory (hopper-medium/seed=0, trial-0003); a run alone: its dir
-        self.name = str(here.relative_to(group)) if group is not None and here.is_relative_to(group) else here.name
+        # a sweep's job: its path in the sweep directory (hopper-medium/seed=0, trial-0003); a run alone: its
+        # dir
+        inside = group is not None and here.is_relative_to(group)
+        self.name = str(here.relative_to(group)) if inside else here.name
         # (a DictConfig of the same values for the typed settings: their nested and flattened form)
         tree = OmegaConf.structured(cfg) if is_dataclass(cfg) else cfg
         self.settings = OmegaConf.to_container(tree, resolve=True, throw_on_missing=False)
@@ -154,7 +157,8 @@ class MLflow:
 
     def _experiment(self, name: str, store: Path | None) -> str:
         """The experiment's id, made by the first job of a group; parallel jobs take turns on a file store
-        (which does not check names itself), a database or server refuses the second maker (then look again)."""
+        (which does not check names itself), a database or server refuses the second maker (then look
+        again)."""
         def get_or_create() -> str:
             found = self.client.get_experiment_by_name(name)
             if found is not None:
@@ -267,7 +271,8 @@ class Tracking:
         self._log(values, step, phase)
 
     def log_eval(self, step: int, row: dict) -> None:
-        """An eval.csv row: eval/return (the mean over the episodes), eval/return_std, eval/normalized_score."""
+        """An eval.csv row: eval/return (the mean over the episodes), eval/return_std,
+        eval/normalized_score."""
         self._log({"eval/return": row["return_mean"], "eval/return_std": row["return_std"],
                    "eval/normalized_score": row["normalized_score"]}, step, "policy")
 
@@ -292,6 +297,7 @@ class Tracking:
 
 
 def _dropped(name: str, what: str, e: Exception) -> None:
-    print(f"[plas] logger.{name}: {what} failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
+    first = str(e).splitlines()[0] if str(e) else ""
+    print(f"[plas] logger.{name}: {what} failed ({type(e).__name__}: {first}); "
           "this tracker is off for the rest of the run (the run's own files are complete)", file=sys.stderr,
           flush=True)
