@@ -30,12 +30,13 @@ def _check_same_data(settings: Config | DictConfig, run_dir: Path, summary: dict
                          "give this run another hydra.run.dir")
 
 
-def completed(run_dir: Path, settings: Config | DictConfig | None = None, say: bool = False) -> dict | None:
+def completed(run_dir: Path, settings: Config | DictConfig | None = None, say: bool = False,
+              digest: str | None = None) -> dict | None:
     """The summary of a completed run in run_dir (of these settings, where given), else None. A damaged
     summary.json is not trusted (with say, a line says so): the run is resumed from its checkpoint, or trained
     again; so is a completed run whose policy.pt is damaged or gone (finished again, rewriting it). A
     completed run of other settings, another seed or other data is refused (RunRefused), not returned as this
-    command's result."""
+    command's result. digest: the settings' digest, where the caller has it already."""
     run_dir = Path(run_dir)
     if not (run_dir / SUMMARY).is_file():
         return None
@@ -46,7 +47,7 @@ def completed(run_dir: Path, settings: Config | DictConfig | None = None, say: b
     if summary is None or summary.get("status") != "completed":
         return None
     if settings is not None:
-        here = {"settings_digest": settings_digest(settings), "seed": settings.seed}
+        here = {"settings_digest": digest or settings_digest(settings), "seed": settings.seed}
         differ = [f"{k} {summary.get(k)!r} there, {v!r} here" for k, v in here.items() if summary.get(k) != v]
         if differ:
             raise RunRefused(f"run directory {run_dir} holds a completed run of other settings "

@@ -127,7 +127,7 @@ class Run:
     key."""
 
     def __init__(self, cfg: Config, run_dir: Path, inputs: RunInputs, on_eval=None,
-                 group_dir: Path | None = None):
+                 group_dir: Path | None = None, digest: str | None = None):
         self.cfg, self.inputs, self.on_eval, self.group_dir = cfg, inputs, on_eval, group_dir
         self.state = RunState()
         self.tracking = Tracking()  # the logger group's trackers, once the directory exists
@@ -139,7 +139,7 @@ class Run:
         self.graphs = check_device_settings(cfg, self.device)
         use_device(self.device)
         self.start = time.time()
-        self.digest = settings_digest(cfg)
+        self.digest = digest or settings_digest(cfg)  # (given by a caller that derived it already)
         d = inputs.data
         self.cvae_key = cvae_key(inputs.fingerprint, cfg, d.obs_dim, d.action_dim, inputs.max_action)
         # what a checkpoint must match to be resumed here (settings_digest leaves the seed out: it is beside
@@ -452,13 +452,14 @@ def run(cfg: DictConfig | Config, run_dir: Path, on_eval=None, group_dir: Path |
     evaluation_index), if given, sees each evaluation and may raise Pruned; group_dir: the sweep directory of
     a multirun's job."""
     cfg = typed(cfg)
-    done = completed(run_dir, cfg, say=True)
+    digest = settings_digest(cfg)
+    done = completed(run_dir, cfg, say=True, digest=digest)
     if done is None:
         with RunDirectory(run_dir).held():
-            done = completed(run_dir, cfg)  # (another process may have completed it meanwhile)
+            done = completed(run_dir, cfg, digest=digest)  # (another process may have completed it meanwhile)
             if done is None:
                 inputs = RunInputs(cfg)
-                job = Run(cfg, run_dir, inputs, on_eval, group_dir)
+                job = Run(cfg, run_dir, inputs, on_eval, group_dir, digest)
                 job.check()
                 if cfg.flush_denormals:
                     flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
