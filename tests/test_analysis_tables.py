@@ -18,7 +18,7 @@ from analysis.__main__ import main
 from analysis.runs import Metric, load_runs, paper_row
 from plas.data.scores import normalized_score
 from plas.train.run_dir import RunDirectory
-from plas.train.runner import Run
+from plas.train.runner import Run, RunState
 
 
 class _Data:
@@ -55,7 +55,7 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
     except KeyError:
         ref = False
     score = (lambda r: normalized_score(dataset, r)) if ref else (lambda r: None)  # noqa: E731
-    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"],
+    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"], dataset=cfg.dataset, max_action=1.0,
                                          fingerprint=fingerprint or f"fp-{dataset}"))
     if baseline is not None:
         b = baseline + seed
@@ -69,7 +69,9 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
         run.dir.write_evals(evals)
     for e in evals:
         run.dir.log({"phase": "policy", "step": e["step"], "train/critic_loss": 0.5, "train/actor_loss": -1.0})
-    summary = run.summary(status, evals, False, evals[-1]["step"] if evals else 0, error, f"cvae-{dataset}-{seed}")
+    run.state = RunState(step=evals[-1]["step"] if evals else 0, evals=evals, cvae_key=f"cvae-{dataset}-{seed}",
+                         cvae_reused=False, status=status, error=error)
+    summary = run.summary()
     if not identity:
         RunDirectory(path).write_summary({k: v for k, v in summary.items()
                                           if k not in ("settings_digest", "data_fingerprint")})
