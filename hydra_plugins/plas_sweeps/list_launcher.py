@@ -35,7 +35,7 @@ def job_settings(cfg: DictConfig) -> dict:
     their own max latent action or network)."""
     # Lazy on purpose: Hydra imports every plugin under hydra_plugins/ when any app starts, and plas.train
     # pulls in torch (through plas.utils); plas is imported only when this launcher is used.
-    from plas.train.run_dir import already_completed
+    from plas.train.completion import completed
 
     run_dir = Path(str(cfg.hydra.sweep.dir)) / str(cfg.hydra.sweep.subdir)
     return {
@@ -43,7 +43,7 @@ def job_settings(cfg: DictConfig) -> dict:
         "max_latent_action": float(cfg.policy.max_latent_action), "epsilon": float(cfg.perturbation.epsilon),
         "cvae_hidden": list(cfg.cvae.hidden), "cvae_steps": int(cfg.cvae.steps),
         "policy_steps": int(cfg.policy.steps), "run_dir": str(run_dir),
-        "completed": already_completed(run_dir) is not None,
+        "completed": completed(run_dir) is not None,
     }
 
 
@@ -67,14 +67,16 @@ class ListLauncher(Launcher):
             row = {"num": initial_job_idx + i, "overrides": list(filter_overrides(overrides)),
                    **job_settings(cfg)}
             self.listed.append(row)
-            print(f"#{row['num']:<4d} {' '.join(row['overrides'])}  ->  max_latent_action={row['max_latent_action']}"
+            print(f"#{row['num']:<4d} {' '.join(row['overrides'])}  ->  "
+                  f"max_latent_action={row['max_latent_action']}"
                   f" epsilon={row['epsilon']} cvae={row['cvae_hidden']}"
                   f"{'  [completed]' if row['completed'] else ''}", flush=True)
             ret = JobReturn()
             ret.status, ret.return_value, ret.overrides = JobStatus.COMPLETED, row, list(overrides)
             returns.append(ret)
         done = sum(r["completed"] for r in self.listed)
-        cvaes = len({(r["dataset"], r["seed"], tuple(r["cvae_hidden"]), r["cvae_steps"]) for r in self.listed})
+        cvaes = len({(r["dataset"], r["seed"], tuple(r["cvae_hidden"]), r["cvae_steps"])
+                     for r in self.listed})
         print(f"{len(self.listed)} jobs ({done} already completed), {cvaes} distinct CVAEs, in "
               f"{self.config.hydra.sweep.dir}; nothing was run", flush=True)
         if self.json_path:
