@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import signal
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -111,3 +114,76 @@ def plas_env(tmp_path):
 
 
 PLAS = [sys.executable, "-m", "plas"]
+
+
+@dataclass
+class Done:
+    """How a command called in-process ended: its exit code (0 when main() returned) and what it printed."""
+
+    code: int | str | None
+    out: str
+    err: str
+
+    @property
+    def err_lines(self) -> list[str]:
+        return self.err.strip().splitlines()
+
+
+def _logging_state():
+    loggers = [logging.getLogger()] + [lg for lg in logging.Logger.manager.loggerDict.values()
+                                        if isinstance(lg, logging.Logger)]
+    return {lg: (list(lg.handlers), lg.level, lg.disabled, lg.propagate) for lg in loggers}
+
+
+@pytest.fixture
+def command(monkeypatch, capsys):
+    """`command(main, *argv, prog=..., cwd=..., env={...})`: a console script's main() (plas.cli.train:main,
+    plas.cli.batched:main, ..., analysis.__main__:main) called in this process with sys.argv = [prog, *argv],
+    as the installed script calls it; returns Done(exit code, stdout, stderr). What the command changes is put
+    back after: Hydra's global state, the signal handlers, the working directory, the environment (env: values
+    set for the call, None removes one), sys.stdout/stderr, sys.excepthook, and the logging handlers and levels
+    (Hydra configures logging)."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    def call(main, *argv, prog: str = "plas", cwd: Path | None = None, env: dict | None = None) -> Done:
+        saved_env, saved_cwd = dict(os.environ), os.getcwd()
+        saved_streams, saved_hook = (sys.stdout, sys.stderr), sys.excepthook
+        saved_signals = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+        saved_logging = _logging_state()
+        monkeypatch.setattr(sys, "argv", [prog, *(str(a) for a in argv)])
+        for key, value in (env or {}).items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = str(value)
+        GlobalHydra.instance().clear()
+        capsys.readouterr()
+        code = 0
+        try:
+            if cwd is not None:
+                os.chdir(cwd)
+            main()
+        except SystemExit as e:
+            code = e.code
+        finally:
+            GlobalHydra.instance().clear()
+            os.chdir(saved_cwd)
+            os.environ.clear()
+            os.environ.update(saved_env)
+            sys.stdout, sys.stderr = saved_streams
+            sys.excepthook = saved_hook
+            for s, h in saved_signals.items():
+                signal.signal(s, h)
+            for lg in _logging_state():
+                if lg not in saved_logging:
+                    lg.handlers, lg.disabled = [], False
+            for lg, (handlers, level, disabled, propagate) in saved_logging.items():
+                for h in lg.handlers:
+                    if h not in handlers:
+                        h.close()
+                lg.handlers, lg.disabled, lg.propagate = handlers, disabled, propagate
+                lg.setLevel(level)
+        captured = capsys.readouterr()
+        return Done(code, captured.out, captured.err)
+
+    return call

@@ -17,7 +17,9 @@ import pytest
 from conftest import PLAS, write_d4rl_file
 
 from plas.cli.batched import main as batched_main
+from plas.cli.collect import main as collect_main
 from plas.cli.sweep import main as sweep_main
+from plas.cli.train import main as train_main
 from plas.config import SETTINGS, SettingError, _unwrap, check_overrides, compose, validate
 from plas.data.transitions import DatasetError
 from plas.train.prepare import RunInputs
@@ -289,7 +291,9 @@ def test_an_unwritable_cvae_cache_is_refused_unless_it_holds_the_cvae(tmp_path, 
 # ---- through the real command ----------------------------------------------------------------------------
 @pytest.mark.parametrize("case", ["NaN terminal", "actions outside the box", "interpolation", "run dir is a file",
                                   "argparse", "no such config"])
-def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp_path, plas_env, case):
+def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp_path, plas_env, command, case):
+    """plas's main() in-process, as the console script calls it (test_the_console_script_refuses_... runs the
+    real process once)."""
     faults = {f[0]: f for f in DATA_FAULTS}
     afile = tmp_path / "afile"
     afile.write_text("x")
@@ -305,30 +309,46 @@ def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp
         name, change, key, words = faults[case]
         data = corpus_file(tmp_path, name, change)
     before = set(tmp_path.iterdir())
-    proc = subprocess.run([*PLAS, *args, "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
-                           "dataset.env_id=null", "dataset.obs_dim=null", "dataset.action_dim=null",
-                           *([] if case == "run dir is a file" else [f"hydra.run.dir={run_dir}"])],
-                          env=plas_env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    err = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2, proc.stderr[-3000:]
-    assert len(err) == 1 and err[0].startswith("plas: error: ") and words in err[0], proc.stderr
+    done = command(train_main, *args, "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
+                   "dataset.env_id=null", "dataset.obs_dim=null", "dataset.action_dim=null",
+                   *([] if case == "run dir is a file" else [f"hydra.run.dir={run_dir}"]), cwd=tmp_path,
+                   env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    assert done.code == 2, done.err[-3000:]
+    assert len(done.err_lines) == 1 and done.err_lines[0].startswith("plas: error: "), done.err
+    assert words in done.err_lines[0], done.err
     assert set(tmp_path.iterdir()) == before  # no run directory, no CVAE cache, no dataset
     assert not Path(plas_env["PLAS_CVAE_CACHE"]).exists()
 
 
-@pytest.mark.parametrize("command, before", [("plas", []), ("plas-collect", ["outputs"])])
+def test_the_console_script_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp_path, plas_env):
+    """The real process, once: the exit code and the one line of the installed command."""
+    data = corpus_file(tmp_path, "nan", dict((f[0], f[1]) for f in DATA_FAULTS)["NaN terminal"])
+    before = set(tmp_path.iterdir())
+    proc = subprocess.run([*PLAS, "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
+                           "dataset.env_id=null", "dataset.obs_dim=null", "dataset.action_dim=null",
+                           f"hydra.run.dir={tmp_path / 'run'}"],
+                          env=plas_env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert len(err) == 1 and err[0].startswith("plas: error: ") and "key 'terminals'" in err[0], proc.stderr
+    assert set(tmp_path.iterdir()) == before
+    assert not Path(plas_env["PLAS_CVAE_CACHE"]).exists()
+
+
+@pytest.mark.parametrize("which, before", [("plas", []), ("plas-collect", ["outputs"])])
 def test_a_refused_command_removes_the_default_output_folders_it_made_and_keeps_the_ones_there_before(
-        tmp_path, plas_env, command, before):
+        tmp_path, plas_env, command, which, before):
     """Hydra makes the default run (or log) directory and every missing folder above it before the job starts
     (outputs/runs/<dataset>/<time>, outputs/collect/logs/...); a command refused there removes what it made (one
     helper, plas.cli.composing.remove_made_folders, for both commands)."""
-    program, args = {"plas": (PLAS, ["experiment=debug", "dataset.path=/nonexistent.hdf5"]),
-                     "plas-collect": ([sys.executable, "-m", "plas.cli.collect"], ["env=nope"])}[command]
-    env = {k: v for k, v in plas_env.items() if k != "PLAS_COLLECT_DIR"}
+    main, args = {"plas": (train_main, ["experiment=debug", "dataset.path=/nonexistent.hdf5"]),
+                  "plas-collect": (collect_main, ["env=nope"])}[which]
     for name in before:
         (tmp_path / name).mkdir()
-    r = subprocess.run([*program, *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    done = command(main, *args, prog=which, cwd=tmp_path,
+                   env={"PLAS_COLLECT_DIR": None, "PLAS_CVAE_CACHE": plas_env["PLAS_CVAE_CACHE"],
+                        "PLAS_DATA_DIR": plas_env["PLAS_DATA_DIR"]})
+    assert done.code == 2 and len(done.err_lines) == 1, done.err
     assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == before
 
 

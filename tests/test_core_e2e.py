@@ -12,12 +12,19 @@ import pytest
 import torch
 from conftest import PLAS, write_d4rl_file
 
+from plas.cli.train import main as train_main
+
 
 def run_plas(args, env, check=True):
     proc = subprocess.run(PLAS + list(args), env=env, capture_output=True, text=True, timeout=300)
     if check and proc.returncode != 0:
         raise AssertionError(f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     return proc
+
+
+def outputs(plas_env: dict) -> dict:
+    """The variables of plas_env that place a command's outputs (for a command called in-process)."""
+    return {k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")}
 
 
 def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_env):
@@ -104,26 +111,27 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, p
     (["dataset=hopper-medium", "DATA", "device=cpu", "cvae.cuda_graph=true"],
      "setting 'cvae.cuda_graph' is true but the run is on cpu (CUDA graphs need device=cuda)"),
 ])
-def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, args, message):
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, command, args, message):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=100)
     args = [f"dataset.path={data}" if a == "DATA" else a for a in args]
     run = tmp_path / "run"
-    proc = run_plas(["experiment=debug", f"hydra.run.dir={run}"] + args, plas_env, check=False)
-    assert proc.returncode == 2
-    err = proc.stderr.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("plas: error: ") and message in err[0], proc.stderr
+    done = command(train_main, "experiment=debug", f"hydra.run.dir={run}", *args, env=outputs(plas_env))
+    assert done.code == 2, done.err
+    err = done.err_lines
+    assert len(err) == 1 and err[0].startswith("plas: error: ") and message in err[0], done.err
     assert not run.exists()
     assert not Path(plas_env["PLAS_CVAE_CACHE"]).exists()
 
 
-def test_unknown_dataset_is_refused(plas_env, tmp_path):
-    proc = run_plas(["dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}"], plas_env, check=False)
-    assert proc.returncode != 0 and "hopper-nonsense" in proc.stderr
+def test_unknown_dataset_is_refused(plas_env, tmp_path, command):
+    done = command(train_main, "dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}", env=outputs(plas_env))
+    assert done.code not in (0, None) and "hopper-nonsense" in done.err
 
 
-def test_cfg_job_prints_resolved_settings(plas_env):
-    proc = run_plas(["--cfg", "job", "--resolve", "dataset=halfcheetah-medium-expert"], plas_env)
-    assert "name: halfcheetah-medium-expert" in proc.stdout and "max_latent_action: 0.5" in proc.stdout
+def test_cfg_job_prints_resolved_settings(command):
+    done = command(train_main, "--cfg", "job", "--resolve", "dataset=halfcheetah-medium-expert")
+    assert done.code == 0, done.err
+    assert "name: halfcheetah-medium-expert" in done.out and "max_latent_action: 0.5" in done.out
 
 
 def test_console_script_is_installed(plas_env):
@@ -161,10 +169,12 @@ def test_reference_and_fast_implementations_give_the_same_run(tmp_path, plas_env
         assert float(a["return_mean"]) == pytest.approx(float(b["return_mean"]), rel=1e-3, abs=1e-3)
 
 
-def test_help_lists_the_groups_the_main_settings_and_every_command(plas_env):
+def test_help_lists_the_groups_the_main_settings_and_every_command(command):
     import tomllib
 
-    out = subprocess.run(PLAS + ["--help"], env=plas_env, capture_output=True, text=True, timeout=60).stdout
+    done = command(train_main, "--help")
+    assert done.code == 0, done.err
+    out = done.out
     assert "experiment: debug, original-code, quickstart, robot" in out and "sweep: figure6" in out
     assert "policy.max_latent_action" in out and "plas -sc install=bash" in out
     scripts = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())["project"]["scripts"]
@@ -172,14 +182,14 @@ def test_help_lists_the_groups_the_main_settings_and_every_command(plas_env):
         assert f"  {name} " in out or name == "plas", name
 
 
-def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env):
+def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env, command):
     home = tmp_path / "home"
     data = write_d4rl_file(home / "data" / "hopper_tiny.hdf5", n=400, episode_len=100)
     env = {**plas_env, "HOME": str(home)}
     run = tmp_path / "run"
-    bare = run_plas(["experiment=debug", "dataset=hopper-medium", "dataset.path=~/data/hopper_tiny.hdf5"], env,
-                    check=False)
-    assert bare.returncode == 2 and bare.stderr.strip().splitlines() == [
+    bare = command(train_main, "experiment=debug", "dataset=hopper-medium", "dataset.path=~/data/hopper_tiny.hdf5",
+                   cwd=tmp_path, env={**outputs(plas_env), "HOME": home})
+    assert bare.code == 2 and bare.err_lines == [
         "plas: error: cannot parse override 'dataset.path=~/data/hopper_tiny.hdf5': ~ must be quoted: "
         "'dataset.path=\"~/data/hopper_tiny.hdf5\"' (or write $HOME/...)"]
     run_plas(["experiment=debug", "dataset=hopper-medium", 'dataset.path="~/data/hopper_tiny.hdf5"',
