@@ -4,8 +4,6 @@ system) ends in one line, and no file or folder is left behind."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections import namedtuple
 
 import fault_helpers
@@ -140,15 +138,17 @@ def test_new_envs_and_sizes_may_be_added(tmp_path):
     (["level=random", "out=OUTDIR"], "is a directory; name the .hdf5 file to write"),
     (["seed=[1"], "plas-collect: error: "),
 ])
-def test_the_console_script_refuses_in_one_line_and_leaves_nothing(tmp_path, args, words):
+def test_the_console_script_refuses_in_one_line_and_leaves_nothing(tmp_path, command, args, words):
+    """plas-collect's main() in-process (tests/test_collect.py starts the real process once)."""
+    from plas.cli.collect import main
+
     (tmp_path / "outdir").mkdir()
     before = sorted(tmp_path.rglob("*"))
     args = [a.replace("OUTDIR", str(tmp_path / "outdir")) for a in args]
-    proc = subprocess.run([sys.executable, "-m", "plas.cli.collect", *args, f"work_dir={tmp_path / 'work'}",
-                           f"data_dir={tmp_path / 'data'}"], capture_output=True, text=True, timeout=300,
-                          cwd=tmp_path)
-    err = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2 and len(err) == 1, proc.stderr[-3000:]
+    done = command(main, *args, f"work_dir={tmp_path / 'work'}", f"data_dir={tmp_path / 'data'}",
+                   prog="plas-collect", cwd=tmp_path)
+    err = done.err_lines
+    assert done.code == 2 and len(err) == 1, done.err[-3000:]
     assert err[0].startswith("plas-collect: error: ") and words in err[0], err
     assert sorted(tmp_path.rglob("*")) == before  # no work_dir/logs/..., no data_dir
 

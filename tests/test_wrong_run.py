@@ -5,12 +5,14 @@ a directory another process is running in is refused by its lock, in one line, w
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import time
 from pathlib import Path
 
 from conftest import PLAS, write_d4rl_file
 
+from plas.cli.train import main as train_main
 from plas.train.run_dir import LOCK
 
 
@@ -23,7 +25,11 @@ def plas(args: list[str], env: dict) -> subprocess.CompletedProcess:
     return subprocess.run(PLAS + args, env=env, capture_output=True, text=True, timeout=600)
 
 
-def test_rerunning_a_completed_directory_leaves_its_hydra_record_untouched(tmp_path, plas_env):
+def outputs(plas_env: dict) -> dict:
+    return {k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")}
+
+
+def test_rerunning_a_completed_directory_leaves_its_hydra_record_untouched(tmp_path, plas_env, command):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=300)
     run_dir = tmp_path / "run"
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",
@@ -32,24 +38,27 @@ def test_rerunning_a_completed_directory_leaves_its_hydra_record_untouched(tmp_p
     assert first.returncode == 0, first.stderr[-2000:]
     before = record(run_dir)
     assert set(before) == {"config.yaml", "hydra.yaml", "overrides.yaml"}
-    time.sleep(0.05)  # (so that a rewrite would show in the modification times)
-    same = plas(common + ["log.every=5"], plas_env)  # log.every does not change results: the same run
-    assert same.returncode == 0 and "already completed; skipping" in same.stdout
-    other = plas(common + ["seed=3"], plas_env)
-    assert other.returncode == 2 and "[plas] dataset" not in other.stdout
-    [line] = other.stderr.strip().splitlines()
+    for path in (run_dir / ".hydra").iterdir():  # an hour back, so that a rewrite would show in the times
+        os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns - 3600 * 10**9))
+    before = record(run_dir)
+    # the reruns in-process (plas's main(), as the console script calls it)
+    same = command(train_main, *common, "log.every=5", env=outputs(plas_env))  # log.every changes no result
+    assert same.code in (0, None) and "already completed; skipping" in same.out, same.err[-2000:]
+    other = command(train_main, *common, "seed=3", env=outputs(plas_env))
+    assert other.code == 2 and "[plas] dataset" not in other.out
+    [line] = other.err_lines
     assert line.startswith("plas: error: ") and "holds a completed run of other settings" in line
     assert "seed 0 there, 3 here" in line
     assert record(run_dir) == before
     assert json.loads((run_dir / "summary.json").read_text())["seed"] == 0
 
 
-def test_a_second_process_on_a_running_directory_is_refused_by_the_lock(tmp_path, plas_env):
+def test_a_second_process_on_a_running_directory_is_refused_by_the_lock(tmp_path, plas_env, command):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=300)
     run_dir = tmp_path / "run"
-    command = PLAS + ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "dataset.env_id=null",
-                      "policy.steps=1000000", f"hydra.run.dir={run_dir}"]
-    first = subprocess.Popen(command, env=plas_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    args = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "dataset.env_id=null",
+            "policy.steps=1000000", f"hydra.run.dir={run_dir}"]
+    first = subprocess.Popen(PLAS + args, env=plas_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 300
         while "pid" not in ((run_dir / LOCK).read_text() if (run_dir / LOCK).is_file() else "") and \
@@ -57,13 +66,14 @@ def test_a_second_process_on_a_running_directory_is_refused_by_the_lock(tmp_path
             time.sleep(0.05)
         assert first.poll() is None, "the first process ended before the test started the second"
         before = record(run_dir)
-        second = subprocess.run(command, env=plas_env, capture_output=True, text=True, timeout=600)
+        # the second in-process: plas's main(), as the console script calls it
+        second = command(train_main, *args, env=outputs(plas_env))
         assert first.poll() is None  # the first still runs: the second really met its lock
-        assert second.returncode == 2
-        [line] = second.stderr.strip().splitlines()
+        assert second.code == 2
+        [line] = second.err_lines
         assert line.startswith(f"plas: error: run directory {run_dir} is in use by another plas process (pid "
                                f"{first.pid} on ")
-        assert "[plas] dataset" not in second.stdout  # refused before loading anything
+        assert "[plas] dataset" not in second.out  # refused before loading anything
         assert record(run_dir) == before
         assert "in use by another" not in (run_dir / "console.log").read_text()  # nothing of it in the first's log
     finally:
