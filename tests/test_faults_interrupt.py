@@ -237,12 +237,24 @@ def test_the_first_row_a_phase_logs_replaces_what_an_interrupted_attempt_logged_
     assert log_rows(tmp_path)[-2]["loss"] == 1.0
 
 
+# The console script `plas` as installed (import plas.cli.train, call main()), with its argv[0], but saying when
+# plas.cli (the first package it imports, which installs the one-line Ctrl-C hook) is imported: the test waits
+# for that file, not for a fixed time that races the interpreter's start.
+IMPORTING = """import pathlib, sys
+sys.argv[0] = "plas"
+import plas.cli
+pathlib.Path(sys.argv.pop(1)).touch()
+from plas.cli.train import main
+sys.exit(main())
+"""
+
+
 def test_ctrl_c_while_the_command_still_imports_is_one_line_and_leaves_nothing(tmp_path, tmp_path_factory, plas_env):
     # torch, Hydra and Gymnasium take seconds to import, before any handler of the command is installed
-    run_dir = tmp_path / "run"
-    job = Job([*STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={run_dir}"],
-              fault_env(plas_env), tmp_path / "out")
-    time.sleep(0.5)
+    run_dir, importing = tmp_path / "run", tmp_path / "importing"
+    job = Job([str(importing), *STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={run_dir}"],
+              fault_env(plas_env), tmp_path / "out", program=[sys.executable, "-c", IMPORTING])
+    job.wait_for(importing.exists, "the command importing its packages")
     job.proc.send_signal(signal.SIGINT)
     assert job.wait() in (-signal.SIGINT, 130)  # (130 where the signal came after the command's handler)
     assert_no_traceback(job)
