@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import signal
 import sys
 import tempfile
@@ -141,8 +142,8 @@ def command(monkeypatch, capsys):
     plas.cli.batched:main, ..., analysis.__main__:main) called in this process with sys.argv = [prog, *argv],
     as the installed script calls it; returns Done(exit code, stdout, stderr). What the command changes is put
     back after: Hydra's global state, the signal handlers, the working directory, the environment (env: values
-    set for the call, None removes one), sys.stdout/stderr, sys.excepthook, and the logging handlers and levels
-    (Hydra configures logging)."""
+    set for the call, None removes one), sys.stdout/stderr, sys.excepthook, the logging handlers and levels
+    (Hydra configures logging), the random generators a run seeds and torch's flush-denormal mode."""
     from hydra.core.global_hydra import GlobalHydra
 
     def call(main, *argv, prog: str = "plas", cwd: Path | None = None, env: dict | None = None) -> Done:
@@ -150,6 +151,7 @@ def command(monkeypatch, capsys):
         saved_streams, saved_hook = (sys.stdout, sys.stderr), sys.excepthook
         saved_signals = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
         saved_logging = _logging_state()
+        saved_random = torch.get_rng_state(), np.random.get_state(), random.getstate()
         monkeypatch.setattr(sys, "argv", [prog, *(str(a) for a in argv)])
         for key, value in (env or {}).items():
             if value is None:
@@ -172,6 +174,10 @@ def command(monkeypatch, capsys):
             os.environ.update(saved_env)
             sys.stdout, sys.stderr = saved_streams
             sys.excepthook = saved_hook
+            torch.set_rng_state(saved_random[0])
+            np.random.set_state(saved_random[1])
+            random.setstate(saved_random[2])
+            torch.set_flush_denormal(False)  # (a run's flush_denormals=true sets it process-wide)
             for s, h in saved_signals.items():
                 signal.signal(s, h)
             for lg in _logging_state():

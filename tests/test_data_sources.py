@@ -5,8 +5,6 @@ new one; and pairs plas-collect cannot make are refused with one line."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +12,7 @@ from conftest import REPO, write_d4rl_file
 from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
 
+from plas.cli.train import main as train_main
 from plas.config import compose, config_context
 from plas.data.collect.recipe import Plan, load_config
 from plas.data.sources import load_transitions, old_dataset_spelling, source_files
@@ -140,26 +139,25 @@ def test_old_spellings_give_the_new_one(hydra_ready, tmp_path):
         compose(["dataset=hopper-medium-replay-local"])  # no file of that name any more: Hydra's refusal
 
 
-def test_plas_records_the_local_name(tmp_path, plas_env):
-    """End to end: a run on plas-collect's (small) file writes the former -local name in summary.json and
-    under it in the run directory's path."""
+def test_plas_records_the_local_name(tmp_path, plas_env, command):
+    """End to end (plas's main() in-process): a run on plas-collect's (small) file writes the former -local name
+    in summary.json and under it in the run directory's path."""
     write_d4rl_file(collect_out(tmp_path, "hopper", "medium", "small"), n=300)
     run = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "plas", "experiment=debug", "dataset=hopper-medium",
-                           "source=local-small", f"data_dir={tmp_path / 'data'}", "eval.episodes=1",
-                           f"hydra.run.dir={run}"], env=plas_env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    done = command(train_main, "experiment=debug", "dataset=hopper-medium", "source=local-small",
+                   f"data_dir={tmp_path / 'data'}", "eval.episodes=1", f"hydra.run.dir={run}",
+                   env={"PLAS_CVAE_CACHE": plas_env["PLAS_CVAE_CACHE"]})
+    assert done.code in (0, None), done.err
     summary = json.loads((run / "summary.json").read_text())
     assert summary["dataset"] == "hopper-medium-small-local"
     assert summary["dataset_files"] == [str(tmp_path / "data" / "hopper-medium-small.hdf5")]
     assert Path(summary["dataset_files"][0]).is_file()
 
 
-def test_the_plas_command_refuses_an_old_spelling_with_the_new_one(tmp_path, plas_env):
+def test_the_plas_command_refuses_an_old_spelling_with_the_new_one(tmp_path, command):
     run_dir = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "plas", "dataset=hopper-medium-replay-local",
-                           f"hydra.run.dir={run_dir}"], env=plas_env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert proc.stderr.strip() == ("plas: error: dataset 'hopper-medium-replay-local' is now spelled "
+    done = command(train_main, "dataset=hopper-medium-replay-local", f"hydra.run.dir={run_dir}")
+    assert done.code == 2
+    assert done.err.strip() == ("plas: error: dataset 'hopper-medium-replay-local' is now spelled "
                                    "`dataset=hopper-medium-replay source=local`")
     assert not run_dir.exists()

@@ -8,7 +8,6 @@ from __future__ import annotations
 import csv
 import signal
 import socket
-import subprocess
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -24,6 +23,7 @@ from optuna.trial import TrialState
 
 from hydra_plugins.plas_optuna_sweeper.optuna_sweeper import WARMUP_EVALS
 from plas.cli.sweep import main as sweep_command
+from plas.cli.train import main as train_main
 from plas.config import compose
 from plas.sweeps.search import (
     DIR_ATTR,
@@ -55,13 +55,15 @@ def test_a_storage_url_whose_driver_is_missing_names_the_setting_and_the_pip_pac
         check_driver("postgres://plas@h/optuna")
 
 
-def test_the_command_refuses_a_missing_driver_in_one_line_with_exit_2_and_writes_nothing(tmp_path, plas_env):
+def test_the_command_refuses_a_missing_driver_in_one_line_with_exit_2_and_writes_nothing(tmp_path, plas_env,
+                                                                                         command):
+    """plas's main() in-process, as the console script calls it."""
     sweep = tmp_path / "search"
-    r = subprocess.run([*PLAS, "-m", "+sweep=optuna-mla", "experiment=debug", f"hydra.sweep.dir={sweep}",
-                        "hydra.sweeper.storage=mysql+pymysql://plas:pw@127.0.0.1:1/optuna"], env=plas_env,
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 2, r.stderr[-3000:]
-    assert r.stderr.strip().splitlines() == [
+    done = command(train_main, "-m", "+sweep=optuna-mla", "experiment=debug", f"hydra.sweep.dir={sweep}",
+                   "hydra.sweeper.storage=mysql+pymysql://plas:pw@127.0.0.1:1/optuna",
+                   env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    assert done.code == 2, done.err[-3000:]
+    assert done.err_lines == [
         "plas: error: setting 'hydra.sweeper.storage' (mysql+pymysql://plas:***@127.0.0.1:1/optuna): its driver "
         "'pymysql' (module 'pymysql') is not installed: pip install 'PyMySQL'"]
     assert not sweep.exists()

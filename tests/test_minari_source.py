@@ -4,16 +4,16 @@ from metadata, a missing id (one line), and the Hydra spelling `dataset=minari d
 from __future__ import annotations
 
 import json
-import subprocess
 from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import PLAS, REPO
+from conftest import REPO
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from plas.cli.train import main as train_main
 from plas.data.minari import d4rl_name, episodes_to_transitions, make_random_dataset
 from plas.data.sources import load_transitions, reference_returns
 from plas.data.transitions import DatasetError
@@ -131,31 +131,33 @@ def test_sources_can_mix_minari_datasets_and_keep_episode_boundaries(tmp_path, m
     np.testing.assert_array_equal(data.observations[a.total_steps], first_b.observations[0].astype(np.float32))
 
 
-def test_a_missing_minari_id_fails_with_one_clear_line(tmp_path, plas_env):
-    plas_env["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
+def outputs(plas_env: dict) -> dict:
+    return {k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")}
+
+
+def test_a_missing_minari_id_fails_with_one_clear_line(tmp_path, plas_env, command):
     run_dir = tmp_path / "run"
-    proc = subprocess.run(PLAS + ["dataset=minari", "dataset.minari_id=D4RL/nothing/here-v0", f"hydra.run.dir={run_dir}"],
-                          env=plas_env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    lines = [x for x in proc.stderr.splitlines() if x.strip()]
-    assert len(lines) == 1, proc.stderr
+    done = command(train_main, "dataset=minari", "dataset.minari_id=D4RL/nothing/here-v0", f"hydra.run.dir={run_dir}",
+                   env={"MINARI_DATASETS_PATH": tmp_path / "minari", **outputs(plas_env)})
+    assert done.code == 2
+    lines = [x for x in done.err.splitlines() if x.strip()]
+    assert len(lines) == 1, done.err
     assert "Minari dataset 'D4RL/nothing/here-v0' not found at" in lines[0] and "never downloads" in lines[0]
     assert not run_dir.exists()
 
 
-def test_plas_trains_on_a_local_minari_dataset_by_its_id(tmp_path, plas_env, monkeypatch):
-    """The command line spelling: `plas dataset=minari dataset.minari_id=...`, evaluated in the dataset's own env."""
+def test_plas_trains_on_a_local_minari_dataset_by_its_id(tmp_path, plas_env, monkeypatch, command):
+    """The command line spelling: `plas dataset=minari dataset.minari_id=...` (plas's main() in-process),
+    evaluated in the dataset's own env."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    plas_env["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
     made = make_random_dataset("mujoco/hopper/medium-v0", "Hopper-v5", episodes=3, max_episode_steps=20)
     expected = sum(len(e.actions) - (not e.terminations[-1]) for e in made.iterate_episodes())  # qlearning
     run_dir = tmp_path / "run"
-    proc = subprocess.run(PLAS + ["dataset=minari", "dataset.minari_id=mujoco/hopper/medium-v0", "experiment=debug",
-                                  "cvae.steps=4", "policy.steps=4", "eval.every=4", "eval.episodes=1", "eval.last_k=1",
-                                  "checkpoint.every=4", "log.every=2", f"hydra.run.dir={run_dir}"],
-                          env=plas_env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "reference returns (-20.272305, 3234.3) from the D4RL reference returns of hopper-medium" in proc.stdout
+    done = command(train_main, "dataset=minari", "dataset.minari_id=mujoco/hopper/medium-v0", "experiment=debug",
+                   "cvae.steps=4", "policy.steps=4", "eval.every=4", "eval.episodes=1", "eval.last_k=1",
+                   "checkpoint.every=4", "log.every=2", f"hydra.run.dir={run_dir}", env=outputs(plas_env))
+    assert done.code in (0, None), done.err[-2000:]
+    assert "reference returns (-20.272305, 3234.3) from the D4RL reference returns of hopper-medium" in done.out
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["transitions"] == expected and s["dataset_files"] == [str(tmp_path / "minari/mujoco/hopper/medium-v0")]
     assert s["status"] == "completed" and s["env_id"] == "minari:mujoco/hopper/medium-v0"

@@ -9,9 +9,10 @@ import subprocess
 import numpy as np
 import pytest
 import torch
-from conftest import PLAS, REPO, write_d4rl_file
+from conftest import REPO, write_d4rl_file
 
 from plas.algo.networks import CVAE, DecoderPolicy
+from plas.cli.train import main as train_main
 from plas.config import compose, settings_digest
 from plas.files import read_json
 from plas.train import provenance
@@ -61,15 +62,16 @@ def test_configuration_needs_both_identity_fields():
     assert configuration({"settings_digest": 3, "data_fingerprint": "b"}) is None
 
 
-def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, plas_env):
+def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, plas_env, command):
+    """Three runs of plas's main() in-process, as the console script calls it."""
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2"]
 
     def run(name, *extra):
-        proc = subprocess.run(PLAS + common + list(extra) + [f"hydra.run.dir={tmp_path / name}"], env=plas_env,
-                              capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        return proc.stdout, json.loads((tmp_path / name / "summary.json").read_text())
+        done = command(train_main, *common, *extra, f"hydra.run.dir={tmp_path / name}",
+                       env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+        assert done.code in (0, None), done.err[-2000:]
+        return done.out, json.loads((tmp_path / name / "summary.json").read_text())
 
     out, s = run("a")
     assert s["settings_digest"] == settings_digest(compose(common)) and len(s["data_fingerprint"]) == 32

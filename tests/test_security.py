@@ -19,6 +19,7 @@ from conftest import PLAS, write_d4rl_file
 from optuna.trial import TrialState
 from postgres_helpers import ESCAPED, PASSWORD
 
+from plas.cli.train import main as train_main
 from plas.config import compose
 from plas.files import UnsafeFile, save_torch
 from plas.sweeps.search import PASSWORD_ENV, connection_url, without_password
@@ -89,15 +90,16 @@ def test_the_crafted_file_would_run_code_if_loaded_unsafely(tmp_path):
     assert marker.exists()
 
 
-def test_plas_refuses_an_unsafe_cache_entry_with_one_line_and_exit_2(setup, tmp_path, plas_env):
+def test_plas_refuses_an_unsafe_cache_entry_with_one_line_and_exit_2(setup, tmp_path, plas_env, command):
+    """plas's main() in-process, as the console script calls it."""
     _, overrides, (cached, _, _) = setup
     marker = tmp_path / "marker"
     write(crafted(marker), cached, checksum=True)
     run_dir = tmp_path / "run"
-    r = subprocess.run(PLAS + overrides + [f"hydra.run.dir={run_dir}"], env=plas_env, capture_output=True,
-                       text=True, timeout=600)
-    assert r.returncode == 2
-    [line] = r.stderr.strip().splitlines()
+    done = command(train_main, *overrides, f"hydra.run.dir={run_dir}",
+                   env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    assert done.code == 2, done.err
+    [line] = done.err_lines
     assert line.startswith(f"plas: error: {cached}: holds more than tensors, numbers and strings")
     assert not marker.exists() and not run_dir.exists()  # refused before anything was written
 
