@@ -73,14 +73,17 @@ def test_resolved_settings_follow_the_dataset_defaults_and_the_sweep_axis():
     assert {r["dataset"] for r in t45} == MORE24 and {r["max_latent_action"] for r in t45} == {1.0}
 
 
-def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env):
+def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env, command):
+    """plas's main() in-process, as the console script calls it."""
+    from plas.cli.train import main
+
     out = tmp_path / "jobs.json"
     sweep_dir = tmp_path / "sweep"
-    r = subprocess.run([sys.executable, "-m", "plas", "-m", "+sweep=figure6", "hydra/launcher=list",
-                        "dataset=hopper-medium-replay,walker2d-medium", "seed=0", f"hydra.sweep.dir={sweep_dir}",
-                        f"hydra.launcher.json={out}"], env=plas_env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "8 jobs (0 already completed), 2 distinct CVAEs" in r.stdout
+    r = command(main, "-m", "+sweep=figure6", "hydra/launcher=list", "dataset=hopper-medium-replay,walker2d-medium",
+                "seed=0", f"hydra.sweep.dir={sweep_dir}", f"hydra.launcher.json={out}",
+                env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    assert r.code in (0, None), r.err[-3000:]
+    assert "8 jobs (0 already completed), 2 distinct CVAEs" in r.out
     rows = json.loads(out.read_text())
     assert len(rows) == 8
     assert {(x["dataset"], x["max_latent_action"]) for x in rows} == {

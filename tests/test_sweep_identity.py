@@ -14,6 +14,7 @@ import pytest
 from conftest import PLAS, write_d4rl_file
 from omegaconf import OmegaConf
 
+from plas.cli.train import main as train_main
 from plas.config import compose, config_context, settings_digest, sweep_axes, sweep_digest
 from plas.sweeps.grid import sweep_tree
 from plas.sweeps.job import OtherSettings, check_same_settings
@@ -122,31 +123,33 @@ def run(cmd: list[str], cwd: Path, env: dict) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
-def list_jobs(tmp_path: Path, env: dict, *overrides: str) -> tuple[subprocess.CompletedProcess, list[dict]]:
-    """`plas -m +sweep=figure6 OVERRIDES hydra/launcher=list`: Hydra composes the sweep and each job as a real
-    multirun does (BasicSweeper, load_sweep_config), and the launcher lists each job's directory."""
+def list_jobs(command, tmp_path: Path, env: dict, *overrides: str) -> tuple:
+    """`plas -m +sweep=figure6 OVERRIDES hydra/launcher=list` (plas's main() in-process, in tmp_path): Hydra
+    composes the sweep and each job as a real multirun does (BasicSweeper, load_sweep_config), and the launcher
+    lists each job's directory."""
     out = tmp_path / "jobs.json"
-    r = run([*PLAS, "-m", "+sweep=figure6", *overrides, "hydra/launcher=list", f"hydra.launcher.json={out}"],
-            tmp_path, env)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return r, json.loads(out.read_text())
+    done = command(train_main, "-m", "+sweep=figure6", *overrides, "hydra/launcher=list",
+                   f"hydra.launcher.json={out}", cwd=tmp_path,
+                   env={k: env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    assert done.code in (0, None), done.err[-3000:]
+    return done, json.loads(out.read_text())
 
 
-def test_hydra_resolves_the_tree_once_per_sweep_with_its_non_swept_overrides(tmp_path, plas_env):
+def test_hydra_resolves_the_tree_once_per_sweep_with_its_non_swept_overrides(tmp_path, plas_env, command):
     # two datasets whose files set different defaults (hopper-medium-replay: small CVAE, mla 0.5) and two seeds:
     # every job's directory is in the one tree of the sweep's non-swept overrides, not of its own settings
     fixed = ["experiment=debug", "eval.episodes=1"]
-    r, jobs = list_jobs(tmp_path, plas_env, *fixed, "dataset=hopper-medium,hopper-medium-replay", "seed=0,1",
-                        "max_latent_action=mla1")
+    r, jobs = list_jobs(command, tmp_path, plas_env, *fixed, "dataset=hopper-medium,hopper-medium-replay",
+                        "seed=0,1", "max_latent_action=mla1")
     with config_context():
         tree, real_tree = sweep_tree("figure6", fixed), sweep_tree("figure6")
-    assert tree != real_tree and f"in {tree}; nothing was run" in r.stdout
+    assert tree != real_tree and f"in {tree}; nothing was run" in r.out
     assert len(jobs) == 4 and {Path(j["run_dir"]).parents[4].as_posix() for j in jobs} == {tree}
     assert {j["cvae_hidden"][0] for j in jobs} == {32}  # experiment=debug applies to every job
 
 
 @pytest.mark.slow  # three `plas` multiruns: about 30 s on an idle 2-core machine
-def test_a_debug_multirun_lands_in_its_own_tree_and_a_rerun_skips_its_jobs(tmp_path, plas_env):
+def test_a_debug_multirun_lands_in_its_own_tree_and_a_rerun_skips_its_jobs(tmp_path, plas_env, command):
     data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5")
     fixed = ["experiment=debug", f"dataset.path={data}", "eval.episodes=1"]
     debug = [*PLAS, "-m", "+sweep=figure6", *fixed, "dataset=hopper-medium,hopper-medium-replay", "seed=0",
@@ -170,7 +173,7 @@ def test_a_debug_multirun_lands_in_its_own_tree_and_a_rerun_skips_its_jobs(tmp_p
     assert r2.returncode == 0 and r2.stdout.count("already completed; skipping") == 2, r2.stderr[-3000:]
     assert sorted((tmp_path / "outputs").rglob("summary.json")) == runs
     # the real sweep: another tree for every job
-    r3, jobs = list_jobs(tmp_path, plas_env, f"dataset.path={data}", "dataset=hopper-medium,hopper-medium-replay",
-                         "seed=0", "max_latent_action=mla1")
+    r3, jobs = list_jobs(command, tmp_path, plas_env, f"dataset.path={data}",
+                         "dataset=hopper-medium,hopper-medium-replay", "seed=0", "max_latent_action=mla1")
     assert real_tree != tree and {Path(j["run_dir"]).parents[2].as_posix() for j in jobs} == {real_tree}
     assert not any(j["completed"] for j in jobs)
