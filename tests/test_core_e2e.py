@@ -27,7 +27,8 @@ def outputs(plas_env: dict) -> dict:
     return {k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")}
 
 
-def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_env):
+def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_env, command):
+    """The first run is the real command; the second, plas's main() in-process."""
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2"]
     run1, run2 = tmp_path / "run1", tmp_path / "run2"
@@ -55,9 +56,10 @@ def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_en
     assert all("train/critic_loss" in r and "train/actor_loss" in r for r in log if r["phase"] == "policy")
 
     # Same data, CVAE settings and seed, different policy settings: the CVAE comes from the cache.
-    out2 = run_plas(common + ["perturbation.epsilon=0.05", "policy.max_latent_action=1.0",
-                              f"hydra.run.dir={run2}"], plas_env)
-    assert "reusing cached CVAE" in out2.stdout
+    out2 = command(train_main, *common, "perturbation.epsilon=0.05", "policy.max_latent_action=1.0",
+                   f"hydra.run.dir={run2}", env=outputs(plas_env))
+    assert out2.code in (0, None), out2.err[-3000:]
+    assert "reusing cached CVAE" in out2.out
     s2 = json.loads((run2 / "summary.json").read_text())
     assert s2["cvae_reused"] is True and s2["cvae_key"] == s1["cvae_key"]
     assert s2["epsilon"] == 0.05 and s2["max_latent_action"] == 1.0
@@ -185,15 +187,16 @@ def test_help_lists_the_groups_the_main_settings_and_every_command(command):
 def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env, command):
     home = tmp_path / "home"
     data = write_d4rl_file(home / "data" / "hopper_tiny.hdf5", n=400, episode_len=100)
-    env = {**plas_env, "HOME": str(home)}
     run = tmp_path / "run"
     bare = command(train_main, "experiment=debug", "dataset=hopper-medium", "dataset.path=~/data/hopper_tiny.hdf5",
                    cwd=tmp_path, env={**outputs(plas_env), "HOME": home})
     assert bare.code == 2 and bare.err_lines == [
         "plas: error: cannot parse override 'dataset.path=~/data/hopper_tiny.hdf5': ~ must be quoted: "
         "'dataset.path=\"~/data/hopper_tiny.hdf5\"' (or write $HOME/...)"]
-    run_plas(["experiment=debug", "dataset=hopper-medium", 'dataset.path="~/data/hopper_tiny.hdf5"',
-              "eval.episodes=0", 'cvae_cache_dir="~/cache"', f"hydra.run.dir={run}"], env)
+    done = command(train_main, "experiment=debug", "dataset=hopper-medium", 'dataset.path="~/data/hopper_tiny.hdf5"',
+                   "eval.episodes=0", 'cvae_cache_dir="~/cache"', f"hydra.run.dir={run}", cwd=tmp_path,
+                   env={**outputs(plas_env), "HOME": home})
+    assert done.code in (0, None), done.err[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["dataset_files"] == [str(data)]
     assert list((home / "cache").glob("cvae-*.pt"))
