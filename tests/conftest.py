@@ -30,8 +30,9 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope="session", autouse=True)
 def private_system_temp(tmp_path_factory):
     """The system temp folder, for this process and the commands the tests start, is one inside the session's
-    own: what libraries put there on their own (wandb's debug log, torch's caches, and what plas already removes
-    itself: SB3's logger folders, gymnasium-robotics' maze XML files) never reaches the machine's /tmp."""
+    own: what libraries put there on their own (wandb's debug log, torch's caches, and what plas already
+    removes itself: SB3's logger folders, gymnasium-robotics' maze XML files) never reaches the machine's
+    /tmp."""
     folder = tmp_path_factory.mktemp("system-temp")
     saved = os.environ.get("TMPDIR"), tempfile.tempdir
     os.environ["TMPDIR"], tempfile.tempdir = str(folder), str(folder)
@@ -44,7 +45,8 @@ def private_system_temp(tmp_path_factory):
 
 
 def dataset_config(**values):
-    """A dataset config as a composed run has it (every key of the schema, its defaults), with these values."""
+    """A dataset config as a composed run has it (every key of the schema, its defaults), with these
+    values."""
     return OmegaConf.merge(OmegaConf.structured(DatasetConfig), values)
 
 
@@ -53,12 +55,35 @@ def cvae_trainer(cvae, lr: float, kl_weight: float, precision: str = "fp32", imp
     return make_cvae_trainer(cvae, CVAEConfig(lr=lr, kl_weight=kl_weight, precision=precision, impl=impl))
 
 
-def policy_trainer(cvae, state_dim: int, action_dim: int, *, hidden, perturbation_hidden, max_latent_action: float,
-                   epsilon: float, actor_lr: float, critic_lr: float, discount: float, tau: float, lmbda: float,
-                   precision: str = "fp32", impl: str = "fast"):
+def policy_trainer(
+    cvae,
+    state_dim: int,
+    action_dim: int,
+    *,
+    hidden,
+    perturbation_hidden,
+    max_latent_action: float,
+    epsilon: float,
+    actor_lr: float,
+    critic_lr: float,
+    discount: float,
+    tau: float,
+    lmbda: float,
+    precision: str = "fp32",
+    impl: str = "fast",
+):
     """A policy trainer with these settings, spelled as keywords for the tests' readability."""
-    policy = PolicyConfig(hidden=list(hidden), actor_lr=actor_lr, critic_lr=critic_lr, discount=discount, tau=tau,
-                          lmbda=lmbda, max_latent_action=max_latent_action, precision=precision, impl=impl)
+    policy = PolicyConfig(
+        hidden=list(hidden),
+        actor_lr=actor_lr,
+        critic_lr=critic_lr,
+        discount=discount,
+        tau=tau,
+        lmbda=lmbda,
+        max_latent_action=max_latent_action,
+        precision=precision,
+        impl=impl,
+    )
     return make_policy_trainer(cvae, state_dim, action_dim, policy,
                                PerturbationConfig(epsilon=epsilon, hidden=list(perturbation_hidden)))
 

@@ -1,6 +1,6 @@
-"""Helpers of the fault tests (issue 14, classes 6-7): the real `plas` command started as a subprocess on a tiny
-dataset, waited for at a given training step, signalled, killed, starved of disk space or given a read-only
-directory; and small file systems (tmpfs) where the test may mount them."""
+"""Helpers of the fault tests (issue 14, classes 6-7): the real `plas` command started as a subprocess on a
+tiny dataset, waited for at a given training step, signalled, killed, starved of disk space or given a
+read-only directory; and small file systems (tmpfs) where the test may mount them."""
 
 from __future__ import annotations
 
@@ -17,10 +17,17 @@ import pytest
 import torch
 from conftest import PLAS, write_d4rl_file
 
-# Steps enough that a signal sent when a row is logged arrives long before the phase ends (a step takes about a
-# millisecond on an idle machine), few enough that a run takes a few seconds.
-STEPS = ["experiment=debug", "dataset=hopper-medium", "dataset.env_id=null", "cvae.steps=600", "policy.steps=600",
-         "log.every=10", "checkpoint.every=200"]
+# Steps enough that a signal sent when a row is logged arrives long before the phase ends (a step takes about
+# a millisecond on an idle machine), few enough that a run takes a few seconds.
+STEPS = [
+    "experiment=debug",
+    "dataset=hopper-medium",
+    "dataset.env_id=null",
+    "cvae.steps=600",
+    "policy.steps=600",
+    "log.every=10",
+    "checkpoint.every=200",
+]
 
 
 def fault_env(plas_env: dict) -> dict:
@@ -45,8 +52,12 @@ def reference_run(tmp_path_factory) -> Path:
         root = tmp_path_factory.mktemp("reference")
         env = fault_env({**os.environ, "PLAS_CVAE_CACHE": str(root / "cache"),
                          "PLAS_DATA_DIR": str(root / "datasets"), "PYTHONUNBUFFERED": "1"})
-        job = run([*STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={root / 'run'}"], env,
-                  root / "out", preexec_fn=lambda: os.umask(0o002))
+        job = run(
+            [*STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={root / 'run'}"],
+            env,
+            root / "out",
+            preexec_fn=lambda: os.umask(0o002),
+        )
         assert job.proc.returncode == 0, job.stderr[-3000:]
         _SESSION["reference"] = root
     return _SESSION["reference"]
@@ -55,13 +66,26 @@ def reference_run(tmp_path_factory) -> Path:
 class Job:
     """A `plas`-like command running in the background, its output in files."""
 
-    def __init__(self, args: list[str], env: dict, out: Path, preexec_fn=None, program: list[str] | None = None,
-                 cwd: Path | None = None):
+    def __init__(
+        self,
+        args: list[str],
+        env: dict,
+        out: Path,
+        preexec_fn=None,
+        program: list[str] | None = None,
+        cwd: Path | None = None,
+    ):
         out.mkdir(parents=True, exist_ok=True)
         self.stdout_path, self.stderr_path = out / "stdout.txt", out / "stderr.txt"
         with open(self.stdout_path, "w") as o, open(self.stderr_path, "w") as e:
-            self.proc = subprocess.Popen((PLAS if program is None else program) + list(args), env=env, stdout=o,
-                                         stderr=e, preexec_fn=preexec_fn, cwd=cwd)
+            self.proc = subprocess.Popen(
+                (PLAS if program is None else program) + list(args),
+                env=env,
+                stdout=o,
+                stderr=e,
+                preexec_fn=preexec_fn,
+                cwd=cwd,
+            )
 
     @property
     def stdout(self) -> str:
@@ -87,8 +111,10 @@ class Job:
             time.sleep(0.01)
 
     def wait_for_step(self, run_dir: Path, phase: str, step: int) -> None:
-        self.wait_for(lambda: any(r["phase"] == phase and r["step"] >= step for r in log_rows(run_dir, strict=False)),
-                      f"{phase} step {step}")
+        self.wait_for(
+            lambda: any(r["phase"] == phase and r["step"] >= step for r in log_rows(run_dir, strict=False)),
+            f"{phase} step {step}",
+        )
 
     def kill(self, sig: int) -> int:
         self.proc.send_signal(sig)
@@ -153,7 +179,8 @@ def error_line(job: Job) -> str:
 
 def can_mount() -> bool:
     """Root may mount small tmpfs folders, but only with PLAS_TEST_MOUNTS=1: in the CI run of 2026-12-15 the
-    checkout's files went missing while the suite ran (not explained yet), so the default run stays off them."""
+    checkout's files went missing while the suite ran (not explained yet), so the default run stays off
+    them."""
     return (os.environ.get("PLAS_TEST_MOUNTS") == "1" and os.geteuid() == 0
             and subprocess.run(["mount", "--version"], capture_output=True).returncode == 0)
 

@@ -1,5 +1,6 @@
-"""The tests' PostgreSQL server: one throw-away cluster per test session (initdb, pg_ctl) on a free loopback port,
-a fresh database for each test. Over TCP every user but OPEN_USER must give a password (scram-sha-256)."""
+"""The tests' PostgreSQL server: one throw-away cluster per test session (initdb, pg_ctl) on a free loopback
+port, a fresh database for each test. Over TCP every user but OPEN_USER must give a password
+(scram-sha-256)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ import pytest
 PASSWORD = "Pl4s@s3cret/77:x"  # the superuser's (plas), with characters a URL must escape
 ESCAPED = "Pl4s%40s3cret%2F77%3Ax"
 OPEN_USER = "plas_open"  # connects from 127.0.0.1 without a password
-# The machine's temp folder, read at import: before tests/conftest.py points the session's at a private one inside
-# pytest's folder (mode 700, which the server's user, nobody, cannot enter).
+# The machine's temp folder, read at import: before tests/conftest.py points the session's at a private one
+# inside pytest's folder (mode 700, which the server's user, nobody, cannot enter).
 SYSTEM_TEMP = tempfile.gettempdir()
 # First match wins: the server's own socket (the fixture's setup) and OPEN_USER are trusted, the rest need it.
 HBA = f"""local all all trust
@@ -37,7 +38,8 @@ class Server:
     """A running cluster; `database(owner)` makes a fresh database and returns its URL (without password)."""
 
     def __init__(self) -> None:
-        # Directly in the machine's temp folder (removed at the end), not in pytest's: the server's user must reach it.
+        # Directly in the machine's temp folder (removed at the end), not in pytest's: the server's user must
+        # reach it.
         self.base = Path(tempfile.mkdtemp(prefix="plas-pg-", dir=SYSTEM_TEMP))
         self.as_user: list[str] = []
         self.port = _free_port()

@@ -1,10 +1,10 @@
-"""Issue 14, class 9: no run directory, however broken, stops an analysis command or `plas-sweep summary`. Real
-runs (docs/reproduction/runs) are copied into a tree and broken for real beside good ones: summary.json of the
-wrong type, with text, booleans or NaN for numbers, empty, truncated, binary, huge, a directory, a link to
-/dev/zero or to nothing, a named pipe; eval.csv binary, with NUL bytes, a directory, a pipe; .hydra files
-garbled; links looping, pointing up the tree or to nothing; nesting deeper than Python's recursion limit. Every
-command finishes, lists each broken directory on a `left out:` line naming the file and what is wrong, and gives
-exactly the numbers of the same tree without them."""
+"""Issue 14, class 9: no run directory, however broken, stops an analysis command or `plas-sweep summary`.
+Real runs (docs/reproduction/runs) are copied into a tree and broken for real beside good ones: summary.json
+of the wrong type, with text, booleans or NaN for numbers, empty, truncated, binary, huge, a directory, a link
+to /dev/zero or to nothing, a named pipe; eval.csv binary, with NUL bytes, a directory, a pipe; .hydra files
+garbled; links looping, pointing up the tree or to nothing; nesting deeper than Python's recursion limit.
+Every command finishes, lists each broken directory on a `left out:` line naming the file and what is wrong,
+and gives exactly the numbers of the same tree without them."""
 
 from __future__ import annotations
 
@@ -81,78 +81,177 @@ def _garbage(n: int) -> bytes:
 
 HEADER = "step,return_mean,return_std,normalized_score,episodes,wall_seconds\n"
 
-# case: (what is done to a copy of a real run, what its `left out:` line says, the row status plas-sweep summary
-# gives it: "unreadable", or "completed" where only a file the sweep table does not read is broken)
+# case: (what is done to a copy of a real run, what its `left out:` line says, the row status plas-sweep
+# summary gives it: "unreadable", or "completed" where only a file the sweep table does not read is broken)
 CASES = {
     "summary list": (_raw("[1, 2]"), "summary.json unreadable: not a JSON object (an array)", "unreadable"),
     "summary string": (_raw('"completed"'), "not a JSON object (a string)", "unreadable"),
     "summary number": (_raw("12.3"), "not a JSON object (a number)", "unreadable"),
     "summary null": (_raw("null"), "not a JSON object (null)", "unreadable"),
-    "score as text": (_rewrite(lambda s: {**s, "final_normalized_score": "12.3"}),
-                      "'final_normalized_score' is a string ('12.3'), not a finite number", "unreadable"),
-    "score abc": (_rewrite(lambda s: {**s, "final_return": "abc"}), "'final_return' is a string ('abc')", "unreadable"),
-    "score bool": (_rewrite(lambda s: {**s, "final_return": True}), "'final_return' is true, not a finite number",
-                   "unreadable"),
-    "score NaN": (_rewrite(lambda s: {**s, "final_normalized_score": float("nan")}),
-                  "'final_normalized_score' is a non-finite number (nan)", "unreadable"),
-    "return Infinity": (_rewrite(lambda s: {**s, "final_return": float("inf")}),
-                        "'final_return' is a non-finite number (inf)", "unreadable"),
-    "provenance text": (_rewrite(lambda s: {**s, "provenance": "git abc"}),
-                        "'provenance' is a string, not an object", "unreadable"),
-    "commit number": (_rewrite(lambda s: {**s, "provenance": {**s["provenance"], "git_commit": 12}}),
-                      "'provenance' 'git_commit' is a number (12), not a string", "unreadable"),
-    "seed float": (_rewrite(lambda s: {**s, "seed": 1.5}), "'seed' is a number (1.5), not a whole number", "unreadable"),
-    "seed text": (_rewrite(lambda s: {**s, "seed": "0"}), "'seed' is a string ('0'), not a whole number", "unreadable"),
-    "digest int": (_rewrite(lambda s: {**s, "settings_digest": 123}), "'settings_digest' is a number (123), not a string",
-                   "unreadable"),
-    "baseline item": (_rewrite(lambda s: {**s, "decoder_baseline": {**s["decoder_baseline"], "returns": [1.0, "x"]}}),
-                      "'decoder_baseline' 'returns' item 2 is a string", "unreadable"),
+    "score as text": (
+        _rewrite(lambda s: {**s, "final_normalized_score": "12.3"}),
+        "'final_normalized_score' is a string ('12.3'), not a finite number",
+        "unreadable",
+    ),
+    "score abc": (
+        _rewrite(lambda s: {**s, "final_return": "abc"}),
+        "'final_return' is a string ('abc')",
+        "unreadable",
+    ),
+    "score bool": (
+        _rewrite(lambda s: {**s, "final_return": True}),
+        "'final_return' is true, not a finite number",
+        "unreadable",
+    ),
+    "score NaN": (
+        _rewrite(lambda s: {**s, "final_normalized_score": float("nan")}),
+        "'final_normalized_score' is a non-finite number (nan)",
+        "unreadable",
+    ),
+    "return Infinity": (
+        _rewrite(lambda s: {**s, "final_return": float("inf")}),
+        "'final_return' is a non-finite number (inf)",
+        "unreadable",
+    ),
+    "provenance text": (
+        _rewrite(lambda s: {**s, "provenance": "git abc"}),
+        "'provenance' is a string, not an object",
+        "unreadable",
+    ),
+    "commit number": (
+        _rewrite(lambda s: {**s, "provenance": {**s["provenance"], "git_commit": 12}}),
+        "'provenance' 'git_commit' is a number (12), not a string",
+        "unreadable",
+    ),
+    "seed float": (
+        _rewrite(lambda s: {**s, "seed": 1.5}),
+        "'seed' is a number (1.5), not a whole number",
+        "unreadable",
+    ),
+    "seed text": (
+        _rewrite(lambda s: {**s, "seed": "0"}),
+        "'seed' is a string ('0'), not a whole number",
+        "unreadable",
+    ),
+    "digest int": (
+        _rewrite(lambda s: {**s, "settings_digest": 123}),
+        "'settings_digest' is a number (123), not a string",
+        "unreadable",
+    ),
+    "baseline item": (
+        _rewrite(lambda s: {**s, "decoder_baseline": {**s["decoder_baseline"], "returns": [1.0, "x"]}}),
+        "'decoder_baseline' 'returns' item 2 is a string",
+        "unreadable",
+    ),
     "no status": (_no_keys("status"), "summary.json unreadable: no 'status'", "unreadable"),
-    "no final numbers": (_no_keys("final_return", "final_normalized_score"), "no 'final_return' in summary.json",
-                         "completed"),
+    "no final numbers": (
+        _no_keys("final_return", "final_normalized_score"),
+        "no 'final_return' in summary.json",
+        "completed",
+    ),
     "summary empty": (_raw(""), "summary.json unreadable: empty file", "unreadable"),
-    "summary truncated": (lambda d: (d / "summary.json").write_text((d / "summary.json").read_text()[:300]),
-                          "not valid JSON", "unreadable"),
+    "summary truncated": (
+        lambda d: (d / "summary.json").write_text((d / "summary.json").read_text()[:300]),
+        "not valid JSON",
+        "unreadable",
+    ),
     "summary binary": (_raw(_garbage(3000)), "not valid JSON", "unreadable"),
     "summary not utf-8": (_raw(b'{"status": "completed\xff\xfe"}'), "not valid JSON", "unreadable"),
     "summary nested deep": (_raw("[" * 100000), "not valid JSON", "unreadable"),
-    "summary huge": (_replace("summary.json", _sparse(60 * 2**20)),
-                     "summary.json unreadable: 62914560 bytes, more than the 4194304", "unreadable"),
-    "summary directory": (_replace("summary.json", lambda p: p.mkdir()), "summary.json unreadable: a directory, not a file",
-                          "unreadable"),
-    "summary to /dev/zero": (_replace("summary.json", _symlink("/dev/zero")), "a character device, not a file",
-                             "unreadable"),
-    "summary to nothing": (_replace("summary.json", _symlink("gone.json")),
-                           "a symbolic link to gone.json, which does not exist", "unreadable"),
-    "summary to a directory": (_replace("summary.json", _symlink(".hydra")), "summary.json unreadable: a directory, not",
-                               "unreadable"),
-    "summary link loop": (_replace("summary.json", _symlink("summary.json")), "a loop of symbolic links", "unreadable"),
-    "summary fifo": (_replace("summary.json", os.mkfifo), "summary.json unreadable: a named pipe (FIFO), not a file",
-                     "unreadable"),
+    "summary huge": (
+        _replace("summary.json", _sparse(60 * 2**20)),
+        "summary.json unreadable: 62914560 bytes, more than the 4194304",
+        "unreadable",
+    ),
+    "summary directory": (
+        _replace("summary.json", lambda p: p.mkdir()),
+        "summary.json unreadable: a directory, not a file",
+        "unreadable",
+    ),
+    "summary to /dev/zero": (
+        _replace("summary.json", _symlink("/dev/zero")),
+        "a character device, not a file",
+        "unreadable",
+    ),
+    "summary to nothing": (
+        _replace("summary.json", _symlink("gone.json")),
+        "a symbolic link to gone.json, which does not exist",
+        "unreadable",
+    ),
+    "summary to a directory": (
+        _replace("summary.json", _symlink(".hydra")),
+        "summary.json unreadable: a directory, not",
+        "unreadable",
+    ),
+    "summary link loop": (
+        _replace("summary.json", _symlink("summary.json")),
+        "a loop of symbolic links",
+        "unreadable",
+    ),
+    "summary fifo": (
+        _replace("summary.json", os.mkfifo),
+        "summary.json unreadable: a named pipe (FIFO), not a file",
+        "unreadable",
+    ),
     "eval binary": (_raw(_garbage(3000), "eval.csv"), "eval.csv unreadable: not UTF-8 text", "completed"),
-    "eval NUL": (_raw(HEADER + "1000,1\0\0,2,3,10,1.0\n", "eval.csv"), "eval.csv unreadable: NUL bytes in it: not text",
-                 "completed"),
-    "eval not utf-8": (_raw(HEADER.encode() + b"1000,1\xff,2,3,10,1.0\n", "eval.csv"),
-                       "eval.csv unreadable: not UTF-8 text (byte", "completed"),
-    "eval directory": (_replace("eval.csv", lambda p: p.mkdir()), "eval.csv unreadable: a directory, not a file",
-                       "completed"),
-    "eval header only": (_raw(HEADER, "eval.csv"), "eval.csv disagrees with summary.json: final_return", "completed"),
-    "eval columns": (_raw("a,b\n1,2\n", "eval.csv"), "eval.csv has no 'step' and 'return_mean' columns", "completed"),
-    "eval fifo": (_replace("eval.csv", os.mkfifo), "eval.csv unreadable: a named pipe (FIFO), not a file", "completed"),
-    "eval huge": (_replace("eval.csv", _sparse(70 * 2**20)), "eval.csv unreadable: 73400320 bytes, more than", "completed"),
-    "eval to nothing": (_replace("eval.csv", _symlink("gone.csv")), "eval.csv unreadable: a symbolic link to gone.csv",
-                        "completed"),
+    "eval NUL": (
+        _raw(HEADER + "1000,1\0\0,2,3,10,1.0\n", "eval.csv"),
+        "eval.csv unreadable: NUL bytes in it: not text",
+        "completed",
+    ),
+    "eval not utf-8": (
+        _raw(HEADER.encode() + b"1000,1\xff,2,3,10,1.0\n", "eval.csv"),
+        "eval.csv unreadable: not UTF-8 text (byte",
+        "completed",
+    ),
+    "eval directory": (
+        _replace("eval.csv", lambda p: p.mkdir()),
+        "eval.csv unreadable: a directory, not a file",
+        "completed",
+    ),
+    "eval header only": (
+        _raw(HEADER, "eval.csv"),
+        "eval.csv disagrees with summary.json: final_return",
+        "completed",
+    ),
+    "eval columns": (
+        _raw("a,b\n1,2\n", "eval.csv"),
+        "eval.csv has no 'step' and 'return_mean' columns",
+        "completed",
+    ),
+    "eval fifo": (
+        _replace("eval.csv", os.mkfifo),
+        "eval.csv unreadable: a named pipe (FIFO), not a file",
+        "completed",
+    ),
+    "eval huge": (
+        _replace("eval.csv", _sparse(70 * 2**20)),
+        "eval.csv unreadable: 73400320 bytes, more than",
+        "completed",
+    ),
+    "eval to nothing": (
+        _replace("eval.csv", _symlink("gone.csv")),
+        "eval.csv unreadable: a symbolic link to gone.csv",
+        "completed",
+    ),
 }
 if os.geteuid() != 0:  # root reads a file whatever its mode says
     CASES["summary unreadable"] = (lambda d: (d / "summary.json").chmod(0), "Permission denied", "unreadable")
 
-# Hydra's records of counted runs garbled: the run still counts (its numbers and identity are in its checksummed
-# summary.json), with a `warning:` line; garbled overrides only change the sweep table's `overrides` cell.
+# Hydra's records of counted runs garbled: the run still counts (its numbers and identity are in its
+# checksummed summary.json), with a `warning:` line; garbled overrides only change the sweep table's
+# `overrides` cell.
 CONFIG = {
-    "config bad yaml": (lambda p: p.write_text("policy: [unclosed\n  : :"), ".hydra/config.yaml: not valid YAML"),
+    "config bad yaml": (
+        lambda p: p.write_text("policy: [unclosed\n  : :"),
+        ".hydra/config.yaml: not valid YAML",
+    ),
     "config binary": (lambda p: p.write_bytes(_garbage(2000)), ".hydra/config.yaml: not UTF-8 text"),
     "config directory": (lambda p: p.mkdir(), ".hydra/config.yaml: a directory, not a file"),
-    "config list": (lambda p: p.write_text("- policy\n- dataset\n"), ".hydra/config.yaml: a YAML list, not a mapping"),
+    "config list": (
+        lambda p: p.write_text("- policy\n- dataset\n"),
+        ".hydra/config.yaml: a YAML list, not a mapping",
+    ),
     "config fifo": (os.mkfifo, ".hydra/config.yaml: a named pipe (FIFO), not a file"),
     "config huge": (_sparse(5 * 2**20), ".hydra/config.yaml: 5242880 bytes, more than"),
 }
@@ -161,10 +260,14 @@ OVERRIDES = {
     "overrides binary": (lambda p: p.write_bytes(_garbage(500)), ".hydra/overrides.yaml: not UTF-8 text"),
     "overrides directory": (lambda p: p.mkdir(), ".hydra/overrides.yaml: a directory, not a file"),
     "overrides fifo": (os.mkfifo, ".hydra/overrides.yaml: a named pipe (FIFO), not a file"),
-    "overrides mapping": (lambda p: p.write_text("seed: 0\n"), ".hydra/overrides.yaml: not a list of overrides"),
+    "overrides mapping": (
+        lambda p: p.write_text("seed: 0\n"),
+        ".hydra/overrides.yaml: not a list of overrides",
+    ),
 }
-# Nesting depth of one broken run. test_the_search_does_not_recurse lowers the recursion limit below it (a tree
-# deeper than the default limit would break pytest's own clean-up of its temporary folders, which recurses).
+# Nesting depth of one broken run. test_the_search_does_not_recurse lowers the recursion limit below it (a
+# tree deeper than the default limit would break pytest's own clean-up of its temporary folders, which
+# recurses).
 DEPTH = 400
 
 
@@ -177,7 +280,8 @@ def _good_runs(root: Path) -> list[Path]:
 
 
 def _build(tmp: Path) -> tuple[Path, Path, dict[str, tuple[Path, str]]]:
-    """(the clean tree, the same tree with broken runs beside the good ones, {case: (its directory, reason)})."""
+    """(the clean tree, the same tree with broken runs beside the good ones, {case: (its directory,
+    reason)})."""
     clean, broken = tmp / "clean", tmp / "broken"
     for root in (clean, broken):
         shutil.copytree(REPRO / "tables", root / "good")  # 12 runs: 2 datasets x Latent / Latent+P x 3 seeds
@@ -189,7 +293,8 @@ def _build(tmp: Path) -> tuple[Path, Path, dict[str, tuple[Path, str]]]:
         shutil.copytree(spares[i % len(spares)], d)
         make(d)
         where[case] = (d, why)
-    # garbled Hydra records of good runs (hopper-medium-expert-b's six: config; hopper-medium-small's: overrides)
+    # garbled Hydra records of good runs (hopper-medium-expert-b's six: config; hopper-medium-small's:
+    # overrides)
     good = _good_runs(broken)
     for d, (case, (make, why)) in zip(good[:6], CONFIG.items(), strict=True):
         (d / ".hydra" / "config.yaml").unlink()
@@ -203,8 +308,10 @@ def _build(tmp: Path) -> tuple[Path, Path, dict[str, tuple[Path, str]]]:
     crashed = broken / "bad" / "crashed"
     (crashed / ".hydra").mkdir(parents=True)
     (crashed / ".hydra" / "config.yaml").write_bytes(b"\xff\xfe" + _garbage(100))
-    where["crashed, config binary"] = (crashed, "no summary.json (the job never started or died before writing); "
-                                                ".hydra/config.yaml: not UTF-8 text")
+    where["crashed, config binary"] = (
+        crashed,
+        "no summary.json (the job never started or died before writing); .hydra/config.yaml: not UTF-8 text",
+    )
     # the tree itself
     tree = broken / "bad" / "tree"
     (tree / "loop").mkdir(parents=True)
@@ -331,7 +438,8 @@ def test_the_good_runs_give_exactly_the_numbers_of_the_clean_tree(trees, results
         else:
             theirs = _normalised(broken_out / name, (clean, broken))
         pd.testing.assert_frame_equal(theirs, _normalised(clean_out / name, (clean, broken)), obj=name,
-                                      check_dtype=False)  # (runs.csv: the broken runs' empty seeds make floats)
+                                      # (runs.csv: the broken runs' empty seeds make floats)
+                                      check_dtype=False)
     for md in clean_out.glob("*.md"):  # the tables as printed (no family, no path in them)
         assert (broken_out / md.name).read_text() == md.read_text(), md.name
 
@@ -348,14 +456,20 @@ def test_a_tree_of_broken_runs_only_exits_2_with_one_line(trees, tmp_path):
 
 def test_a_filter_never_hides_a_run_whose_summary_cannot_be_read(trees, tmp_path):
     """--dataset keeps the runs of one dataset; one whose summary.json cannot be read may be of any, so it is
-    listed whatever the filter (the copies with a readable summary.json are of other datasets: not considered)."""
+    listed whatever the filter (the copies with a readable summary.json are of other datasets: not
+    considered)."""
     _, broken, where = trees
     code, printed, _ = _call(analysis_main, ["tables", str(broken), str(broken / "a_file"), "--out",
                                              str(tmp_path / "out"), "--dataset", "hopper-medium-small-local"])
     assert code == 0
     lines = _left_out(printed)
-    unread = {case: (path, why) for case, (path, why) in where.items() if case not in CONFIG and case not in OVERRIDES
-              and (case not in CASES or CASES[case][2] == "unreadable")}
+    unread = {
+        case: (path, why)
+        for case, (path, why) in where.items()
+        if case not in CONFIG
+        and case not in OVERRIDES
+        and (case not in CASES or CASES[case][2] == "unreadable")
+    }
     assert all(why in _line_of(lines, path) for path, why in unread.values()) and len(lines) == len(unread)
     runs = pd.read_csv(tmp_path / "out" / "runs.csv")
     assert runs.included.sum() == 6 and set(runs[runs.included].dataset) == {"hopper-medium-small-local"}
@@ -392,9 +506,10 @@ def test_sweep_summary_lists_every_broken_job_and_pools_only_the_good_ones(trees
     # the good jobs' rows are the clean tree's, bar the garbled overrides cells
     mine = pd.read_csv(clean / "summary.csv").set_index("job").drop(columns=["overrides"])
     theirs = table.set_index("job").drop(columns=["overrides"]).loc[mine.index]
-    pd.testing.assert_frame_equal(theirs, mine, check_dtype=False)  # (the unreadable rows' empty seeds make floats)
-    # and pooled per configuration: the good ones as in the clean tree (beside them, the copies whose summary.json
-    # is intact: only their eval.csv, which the sweep table does not read, is broken)
+    # (the unreadable rows' empty seeds make floats)
+    pd.testing.assert_frame_equal(theirs, mine, check_dtype=False)
+    # and pooled per configuration: the good ones as in the clean tree (beside them, the copies whose
+    # summary.json is intact: only their eval.csv, which the sweep table does not read, is broken)
     assert "one row per configuration" in printed
     by = ["dataset", "max_latent_action", "epsilon"]
     mine = grouped(pd.read_csv(clean / "summary.csv"), by).set_index(IDENTITY)
@@ -407,7 +522,9 @@ def test_sweep_summary_best_leaves_out_the_runs_whose_config_is_garbled(trees, r
     code, printed, err = results["best", "broken"]
     assert code == 0 and err == ""
     [line] = [x for x in printed.splitlines() if x.startswith("left out of --best: ")]
-    assert line.startswith(f"left out of --best: {len(CONFIG)} runs whose .hydra/config.yaml is missing, unusable")
+    assert line.startswith(
+        f"left out of --best: {len(CONFIG)} runs whose .hydra/config.yaml is missing, unusable"
+    )
     assert all(os.path.relpath(where[case][0], broken) in line for case in CONFIG)
 
 
@@ -448,8 +565,8 @@ def test_a_folder_that_cannot_be_listed_is_reported(tmp_path, monkeypatch):
 
 
 def test_a_summary_that_cannot_be_opened_is_reported(tmp_path, monkeypatch):
-    """(Simulated, as above: `summary.json unreadable` in CASES makes it for real where the tests do not run as
-    root.)"""
+    """(Simulated, as above: `summary.json unreadable` in CASES makes it for real where the tests do not run
+    as root.)"""
     run = tmp_path / "run"
     shutil.copytree(sorted((REPRO / "tables").rglob("summary.json"))[0].parent, run)
     real = os.open

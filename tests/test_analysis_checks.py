@@ -1,7 +1,7 @@
 """A run's numbers come from its summary.json, and an eval.csv that disagrees with it, holds non-finite or
-non-numeric values, or out-of-order or repeated steps is rejected by name on the `left out:` line: a garbage row
-never becomes a result. Commands with no usable run exit 2 with one line; no file of an earlier invocation is
-left beside new results."""
+non-numeric values, or out-of-order or repeated steps is rejected by name on the `left out:` line: a garbage
+row never becomes a result. Commands with no usable run exit 2 with one line; no file of an earlier invocation
+is left beside new results."""
 
 from __future__ import annotations
 
@@ -36,15 +36,24 @@ def _edit(path, change):
 
 # (what is done to a good eval.csv, the reason the run is left out with)
 BROKEN = {
-    "garbage row": (lambda t: t + "99999,1e308,1e308,5e307,2,9.0\n", "step 99999 is beyond the run's policy_steps_done"),
-    "garbage inside": (lambda t: t.replace("\n20,1100.0,", "\n15,1e308,") , "disagrees with summary.json"),
+    "garbage row": (
+        lambda t: t + "99999,1e308,1e308,5e307,2,9.0\n",
+        "step 99999 is beyond the run's policy_steps_done",
+    ),
+    "garbage inside": (lambda t: t.replace("\n20,1100.0,", "\n15,1e308,"), "disagrees with summary.json"),
     "nan": (lambda t: t.replace("1200.0", "nan", 1), "non-finite return_mean"),
     "inf std": (lambda t: t.replace(",1.0,", ",inf,", 1), "non-finite return_std"),
     "text": (lambda t: t.replace("1200.0", "abc", 1), "'return_mean' is not a number ('abc')"),
     "out of order": (lambda t: HEADER + "".join(reversed(t.splitlines(True)[1:])), "steps out of order"),
     "repeated step": (lambda t: t.replace("\n20,", "\n10,"), "step 10 appears twice"),
-    "edited final": (lambda t: t.replace("1200.0", "1300.0"), "final_return 1200 in the summary, 1300 from eval.csv"),
-    "row dropped": (lambda t: "".join(t.splitlines(True)[:-1]), "final_return 1200 in the summary, 1100 from"),
+    "edited final": (
+        lambda t: t.replace("1200.0", "1300.0"),
+        "final_return 1200 in the summary, 1300 from eval.csv",
+    ),
+    "row dropped": (
+        lambda t: "".join(t.splitlines(True)[:-1]),
+        "final_return 1200 in the summary, 1100 from",
+    ),
     "half a step": (lambda t: t.replace("\n20,", "\n20.5,"), "step 20.5 is not a positive whole number"),
     "no columns": (lambda t: "a,b\n1,2\n", "has no 'step' and 'return_mean' columns"),
 }
@@ -131,13 +140,24 @@ def test_no_stale_file_is_left_beside_new_results(tmp_path):
     out = tmp_path / "out"
     assert _run(["sensitivity", str(runs), "--out", str(out), "--dpi", "40"])[0] == 0
     first = {p.name: p.read_bytes() for p in out.iterdir()}
-    assert {"figure6.png", "figure6.pdf", "figure6.svg", "figure6.csv", "figure6_runs.csv", "figure6_caption.txt",
-            "runs.csv", "configurations.csv"} <= set(first)
+    assert {
+        "figure6.png",
+        "figure6.pdf",
+        "figure6.svg",
+        "figure6.csv",
+        "figure6_runs.csv",
+        "figure6_caption.txt",
+        "runs.csv",
+        "configurations.csv",
+    } <= set(first)
     # what an earlier invocation (say, of an older version) left, and a file of the user's own
     (out / "figure6.eps").write_text("old")
     (out / "figure6_old_panel.png").write_text("old")
     (out / "notes.txt").write_text("mine")
-    assert _run(["sensitivity", str(runs), "--out", str(out), "--dpi", "40", "--dataset", "walker2d-random"])[0] == 0
+    assert (
+        _run(["sensitivity", str(runs), "--out", str(out), "--dpi", "40", "--dataset", "walker2d-random"])[0]
+        == 0
+    )
     now = {p.name for p in out.iterdir()}
     assert "figure6.eps" not in now and "figure6_old_panel.png" not in now and "notes.txt" in now
     assert (out / "figure6.csv").read_bytes() != first["figure6.csv"]
@@ -156,15 +176,18 @@ def test_dpi_and_formats(tmp_path):
         out = tmp_path / f"out{dpi}"
         assert _run(["curves", str(runs), "--out", str(out), "--dpi", str(dpi)])[0] == 0
         widths[dpi] = int.from_bytes((out / "curves.png").read_bytes()[16:20], "big")
-        assert (out / "curves.pdf").read_bytes()[:4] == b"%PDF" and b"<svg" in (out / "curves.svg").read_bytes()
+        assert (out / "curves.pdf").read_bytes()[:4] == b"%PDF" and b"<svg" in (
+            out / "curves.svg"
+        ).read_bytes()
     assert widths[120] == pytest.approx(3 * widths[40], rel=0.1)
     code, _, err = _run(["curves", str(runs), "--out", str(tmp_path / "x"), "--dpi", "0"])
     assert code == 2 and "'--dpi'" in err
 
 
 def test_an_edited_row_that_agrees_with_the_summary_is_found_by_the_recorded_digest(tmp_path):
-    """The row checks catch an edited last row; a plausible edit further up is caught by eval_csv_sha256, which a
-    finished run records (a run without it, written before plas recorded it, is checked row by row only)."""
+    """The row checks catch an edited last row; a plausible edit further up is caught by eval_csv_sha256,
+    which a finished run records (a run without it, written before plas recorded it, is checked row by row
+    only)."""
     path = write_run(tmp_path / "runs" / "r", "hopper-medium", 0, [1000.0, 1100.0, 1200.0, 1300.0], last_k=2)
     summary = read_json(path / "summary.json")  # (written by the runner's own summary())
     assert summary["eval_csv_sha256"] == evals_sha256(path / "eval.csv")
@@ -173,7 +196,8 @@ def test_an_edited_row_that_agrees_with_the_summary_is_found_by_the_recorded_dig
     _edit(path, lambda t: t.replace("\n10,1000.0,", "\n10,1050.0,"))
     [run], _ = load_runs([tmp_path / "runs"], Metric("final"))
     assert not run.included and run.reason.endswith(
-        "eval.csv was changed after the run wrote it (its sha256 is not the one summary.json records)"), run.reason
+        "eval.csv was changed after the run wrote it (its sha256 is not the one summary.json records)"
+    ), run.reason
     del summary["eval_csv_sha256"]  # no digest recorded: the edit, agreeing with the summary, passes
     write_json(summary, path / "summary.json")
     [run], _ = load_runs([tmp_path / "runs"], Metric("final"))

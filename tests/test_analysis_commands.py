@@ -25,10 +25,17 @@ def tiny(tmp_path):
     for ds in ("hopper-medium", "walker2d-random"):
         for seed in (0, 1):
             for mla in (0.5, 2.0):
-                write_run(root / f"{ds}-mla{mla}-{seed}", ds, seed, [800 + 100 * seed + 50 * mla, 1000 + 10 * seed],
-                          mla=mla)
+                write_run(
+                    root / f"{ds}-mla{mla}-{seed}",
+                    ds,
+                    seed,
+                    [800 + 100 * seed + 50 * mla, 1000 + 10 * seed],
+                    mla=mla,
+                )
             for eps in (0.05, 0.2):
-                write_run(root / f"{ds}-eps{eps}-{seed}", ds, seed, [900.0 + seed, 1100 + 200 * eps + seed], eps=eps)
+                write_run(
+                    root / f"{ds}-eps{eps}-{seed}", ds, seed, [900.0 + seed, 1100 + 200 * eps + seed], eps=eps
+                )
     write_run(root / "failed", "hopper-medium", 5, [1.0], status="failed", error="x")
     return root
 
@@ -64,7 +71,8 @@ def test_figure_data(tiny, tmp_path):
     d = pd.read_csv(tmp_path / "figure6.csv")
     hm = d[d.dataset == "hopper-medium"].set_index("max_latent_action")
     assert list(hm["n"]) == [2, 2]
-    assert hm.loc[0.5, "mean"] == pytest.approx(normalized_score("hopper-medium", 1005.0))  # finals 1000, 1010
+    # finals 1000, 1010
+    assert hm.loc[0.5, "mean"] == pytest.approx(normalized_score("hopper-medium", 1005.0))
     main(["ablation", str(tiny), "--out", str(tmp_path), "--mla", "2"])
     d = pd.read_csv(tmp_path / "figure7.csv")
     hm = d[d.dataset == "hopper-medium"].set_index("epsilon")
@@ -82,7 +90,9 @@ def test_aggregate_numbers(tiny, tmp_path):
     iqm = a.loc[("IQM", "Latent"), ["estimate", "ci_low", "ci_high"]]
     assert iqm["ci_low"] <= iqm["estimate"] <= iqm["ci_high"]
     # IQM by hand: the trimmed mean (25% each side) of all 4 normalised finals (best mla: 0.5 on both tasks)
-    finals = [normalized_score(ds, r) / 100 for ds in ("hopper-medium", "walker2d-random") for r in (1000, 1010)]
+    finals = [
+        normalized_score(ds, r) / 100 for ds in ("hopper-medium", "walker2d-random") for r in (1000, 1010)
+    ]
     assert iqm["estimate"] == pytest.approx(scipy.stats.trim_mean(finals, 0.25))
     gap = a.loc[("optimality gap", "Latent"), "estimate"]
     assert gap == pytest.approx(np.mean([max(1 - f, 0) for f in finals]))
@@ -110,12 +120,20 @@ def test_bad_options_are_one_line_errors(tiny, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["mmd", "--sigmas", "a,b"])
     capsys.readouterr()
-    for bad in (["--sigmas", "0"], ["--sigmas", "nan"], ["--sigmas", "1,-1"], ["--sigmas", "inf"], ["--points", "0"],
-                ["--points", "1"], ["--points", "100000000000"]):
+    for bad in (
+        ["--sigmas", "0"],
+        ["--sigmas", "nan"],
+        ["--sigmas", "1,-1"],
+        ["--sigmas", "inf"],
+        ["--points", "0"],
+        ["--points", "1"],
+        ["--points", "100000000000"],
+    ):
         assert main(["mmd", "--out", str(tmp_path / "mmd"), *bad]) == 2, bad
     err = capsys.readouterr().err.splitlines()
-    assert err == 4 * ["analysis mmd: error: setting '--sigmas' must be finite numbers > 0 (BEAR's kernel width)"] \
-        + 3 * ["analysis mmd: error: setting '--points' must be between 2 and 10000"]
+    assert err == 4 * [
+        "analysis mmd: error: setting '--sigmas' must be finite numbers > 0 (BEAR's kernel width)"
+    ] + 3 * ["analysis mmd: error: setting '--points' must be between 2 and 10000"]
     assert not (tmp_path / "mmd").exists()
 
 
@@ -148,14 +166,41 @@ def test_nothing_usable_is_one_line_and_exit_2(tmp_path, capsys):
 def test_real_plas_runs(tmp_path, plas_env):
     """Two real tiny runs (Latent and Latent+P) through the app, then every command on them."""
     sweep = tmp_path / "multirun"
-    subprocess.run(PLAS + ["-m", "experiment=debug", "dataset=quickstart", "perturbation.epsilon=0,0.05",
-                           f"hydra.sweep.dir={sweep}"], env=plas_env, check=True, capture_output=True, timeout=600)
+    subprocess.run(
+        PLAS
+        + [
+            "-m",
+            "experiment=debug",
+            "dataset=quickstart",
+            "perturbation.epsilon=0,0.05",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        env=plas_env,
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
     out = tmp_path / "out"
     for command in ("tables", "curves", "ablation", "aggregate"):
-        r = subprocess.run([sys.executable, "-m", "analysis", command, str(sweep), "--out", str(out / command),
-                            "--reps", "100"] if command == "aggregate" else
-                           [sys.executable, "-m", "analysis", command, str(sweep), "--out", str(out / command)],
-                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "analysis",
+                command,
+                str(sweep),
+                "--out",
+                str(out / command),
+                "--reps",
+                "100",
+            ]
+            if command == "aggregate"
+            else [sys.executable, "-m", "analysis", command, str(sweep), "--out", str(out / command)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=tmp_path,
+        )
         assert r.returncode == 0, r.stderr
         assert "2 run directories found, 2 used" in r.stdout
     runs = pd.read_csv(out / "tables" / "runs.csv")

@@ -1,8 +1,8 @@
-"""Every analysis command keeps configurations apart: a tree mixing debug, short, real, duplicated, Optuna-like and
-identity-less runs of one dataset (written by the runner's own Run.summary / RunDirectory, so each setting change
-gives the runner's own settings digest) is never pooled, each (configuration, seed) counts once, and the commands
-say so; "best of N" compares only configurations with the same number of seeds; the decoder baseline shows as
-"BC (ours)" and as a reference line."""
+"""Every analysis command keeps configurations apart: a tree mixing debug, short, real, duplicated,
+Optuna-like and identity-less runs of one dataset (written by the runner's own Run.summary / RunDirectory, so
+each setting change gives the runner's own settings digest) is never pooled, each (configuration, seed) counts
+once, and the commands say so; "best of N" compares only configurations with the same number of seeds; the
+decoder baseline shows as "BC (ours)" and as a reference line."""
 
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ REAL_MLA05 = {0: 1000.0, 1: 1100.0, 2: 1200.0}
 REAL_P = {0: 1800.0, 1: 1900.0, 2: 2000.0}  # Latent+P (epsilon 0.05), 3000 steps
 SHORT = {0: 900.0, 1: 950.0, 2: 1000.0}     # 500 steps, mla 2: the same seeds as the real run
 DEBUG = {0: 300.0, 1: 2500.0}               # 50 steps: two seeds, a lucky one
-TRIALS = [3000.0, 400.0, 500.0, 600.0, 700.0]  # Optuna-like: one seed each, different actor_lr; the first is lucky
+# Optuna-like: one seed each, different actor_lr; the first is lucky
+TRIALS = [3000.0, 400.0, 500.0, 600.0, 700.0]
 
 
 def _real(path: Path, seed: int, final: float, **kw) -> Path:
@@ -40,14 +41,22 @@ def tree(tmp_path_factory) -> Path:
         _real(root / "multirun" / "real" / f"mla2-{seed}", seed, final)
         _real(root / "multirun" / "real" / f"mla0.5-{seed}", seed, REAL_MLA05[seed], mla=0.5)
         _real(root / "multirun" / "real" / f"eps0.05-{seed}", seed, REAL_P[seed], eps=0.05)
-        write_run(root / "multirun" / "short" / str(seed), DS, seed, [SHORT[seed] - 50, SHORT[seed]], every=250,
-                  steps=500, baseline=100.0)
+        write_run(
+            root / "multirun" / "short" / str(seed),
+            DS,
+            seed,
+            [SHORT[seed] - 50, SHORT[seed]],
+            every=250,
+            steps=500,
+            baseline=100.0,
+        )
     for seed, final in DEBUG.items():
         write_run(root / "multirun" / "debug" / str(seed), DS, seed, [final - 10, final], every=25, steps=50,
                   baseline=100.0)
     for i, final in enumerate(TRIALS):
         _real(root / "optuna" / "study" / f"trial_{i}", 0, final, actor_lr=1e-4 * (i + 2))
-    shutil.copytree(root / "multirun" / "real" / "mla2-0", root / "rerun" / "mla2-0")  # the same run found twice
+    # the same run found twice
+    shutil.copytree(root / "multirun" / "real" / "mla2-0", root / "rerun" / "mla2-0")
     write_run(root / "old" / "0", DS, 0, [5000.0], identity=False)  # before runs recorded their identity
     return root
 
@@ -112,7 +121,9 @@ def test_tables_best_of_compares_equal_seed_counts_and_names_the_choice(outputs)
     latent = every[(every.dataset == DS) & (every.setting == "Latent")]
     assert len(latent) == 3 + 1 + 5 and latent.shown.sum() == 1
     assert sorted(latent.n) == [1] * 5 + [2, 3, 3, 3]
-    assert latent.set_index("config").loc["mla=2, 50 steps", "mean"] == pytest.approx(np.mean(list(DEBUG.values())))
+    assert latent.set_index("config").loc["mla=2, 50 steps", "mean"] == pytest.approx(
+        np.mean(list(DEBUG.values()))
+    )
 
 
 def test_tables_show_bc_ours_and_the_data_behaviour(outputs):
@@ -149,7 +160,9 @@ def test_sensitivity_and_ablation_keep_families_apart(outputs):
     assert sorted(line.epsilon) == [0.0, 0.05] and list(line.n) == [3, 3]  # Latent and Latent+P on one line
 
 
-@pytest.mark.parametrize("command,name", [("sensitivity", "figure6"), ("ablation", "figure7"), ("curves", "curves")])
+@pytest.mark.parametrize(
+    "command,name", [("sensitivity", "figure6"), ("ablation", "figure7"), ("curves", "curves")]
+)
 def test_figures_for_an_appendix(outputs, command, name):
     out, _ = outputs[command]
     for fmt in ("png", "pdf", "svg"):

@@ -61,7 +61,9 @@ def _small(**kw):
 
 def test_simulation_equals_the_estimator_on_fresh_draws():
     df = mmd.simulate(_small(repeats=2000))
-    row = df[(df.figure == "figure8") & (df.kernel == "laplacian") & (df.sigma == 20.0) & (df.x == 0.5)].iloc[0]
+    row = df[(df.figure == "figure8") & (df.kernel == "laplacian") & (df.sigma == 20.0) & (df.x == 0.5)].iloc[
+        0
+    ]
     rng = np.random.default_rng(7)
     fresh = mmd.bear_mmd(rng.normal(0, 0.5, (4000, 10)), rng.normal(0, 1, (4000, 10)), "laplacian", 20.0)
     se = math.hypot(row["sem"], fresh.std(ddof=1) / math.sqrt(4000))

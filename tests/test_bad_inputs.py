@@ -1,6 +1,6 @@
-"""Bad inputs, each made for real: HDF5 files in D4RL's layout with one fault each, and bad settings. Every one
-must end in one line naming the file and key (or the setting), before anything is written; through the real
-`plas` command, exit code 2 and no run directory, cache or dataset left behind."""
+"""Bad inputs, each made for real: HDF5 files in D4RL's layout with one fault each, and bad settings. Every
+one must end in one line naming the file and key (or the setting), before anything is written; through the
+real `plas` command, exit code 2 and no run directory, cache or dataset left behind."""
 
 from __future__ import annotations
 
@@ -60,50 +60,115 @@ def _virtual(key, source_file):
 # (name, how the file is damaged, key named in the line, words of the line)
 DATA_FAULTS = [
     ("strings", _replace("observations", np.array([["a"] * 11] * N, dtype="S3")), "observations", "strings"),
-    ("variable-length strings", lambda f: (f.__delitem__("rewards"), f.create_dataset(
-        "rewards", data=np.array(["x"] * N, dtype=object), dtype=h5py.string_dtype())), "rewards", "strings"),
+    (
+        "variable-length strings",
+        lambda f: (
+            f.__delitem__("rewards"),
+            f.create_dataset("rewards", data=np.array(["x"] * N, dtype=object), dtype=h5py.string_dtype()),
+        ),
+        "rewards",
+        "strings",
+    ),
     ("group", _group("observations"), "observations", "is a group"),
     ("group of terminals", _group("terminals"), "terminals", "is a group"),
-    ("complex actions", _replace("actions", (np.ones((N, 3)) + 1j).astype(np.complex64)), "actions", "complex"),
+    (
+        "complex actions",
+        _replace("actions", (np.ones((N, 3)) + 1j).astype(np.complex64)),
+        "actions",
+        "complex",
+    ),
     ("complex rewards", _replace("rewards", np.ones(N) + 1j), "rewards", "complex"),
-    ("compound records", _replace("observations", np.zeros(N, dtype=[("a", "f4"), ("b", "f4")])), "observations",
-     "compound"),
-    ("dangling soft link", lambda f: (f.__delitem__("actions"), f.__setitem__("actions", h5py.SoftLink("/no"))),
-     "actions", "cannot be opened"),
-    ("external link", lambda f: (f.__delitem__("rewards"), f.__setitem__(
-        "rewards", h5py.ExternalLink("/nonexistent.h5", "/r"))), "rewards", "cannot be opened"),
+    (
+        "compound records",
+        _replace("observations", np.zeros(N, dtype=[("a", "f4"), ("b", "f4")])),
+        "observations",
+        "compound",
+    ),
+    (
+        "dangling soft link",
+        lambda f: (f.__delitem__("actions"), f.__setitem__("actions", h5py.SoftLink("/no"))),
+        "actions",
+        "cannot be opened",
+    ),
+    (
+        "external link",
+        lambda f: (
+            f.__delitem__("rewards"),
+            f.__setitem__("rewards", h5py.ExternalLink("/nonexistent.h5", "/r")),
+        ),
+        "rewards",
+        "cannot be opened",
+    ),
     ("NaN observation", _replace("observations", _at(3, np.nan, 0.5, 11)), "observations", "NaN or inf"),
     ("inf action", _replace("actions", _at(3, np.inf, 0.5, 3)), "actions", "NaN or inf"),
     ("NaN reward", _replace("rewards", _at(3, np.nan)), "rewards", "NaN or inf"),
-    ("inf next observation", _replace("next_observations", _at(3, -np.inf, 0.5, 11)), "next_observations",
-     "NaN or inf"),
+    (
+        "inf next observation",
+        _replace("next_observations", _at(3, -np.inf, 0.5, 11)),
+        "next_observations",
+        "NaN or inf",
+    ),
     ("NaN terminal", _replace("terminals", _at(5, np.nan)), "terminals", "NaN or inf"),
     ("inf time-out", _replace("timeouts", _at(5, np.inf)), "timeouts", "NaN or inf"),
     ("terminal of 2", _replace("terminals", _at(5, 2.0)), "terminals", "0/1"),
     ("terminal of -1", _replace("terminals", _at(5, -1).astype(np.int64)), "terminals", "0/1"),
     ("time-out of 0.5", _replace("timeouts", _at(5, 0.5)), "timeouts", "0/1"),
     ("float64 beyond float32", _replace("rewards", _at(5, 1e300)), "rewards", "float32's range"),
-    ("float16 inf", _replace("observations", _at(2, np.inf, 0.5, 11).astype(np.float16)), "observations",
-     "NaN or inf"),
-    ("observation width 0", lambda f: (_replace("observations", np.zeros((N, 0), np.float32))(f),
-                                       _replace("next_observations", np.zeros((N, 0), np.float32))(f)),
-     "observations", "width 0"),
+    (
+        "float16 inf",
+        _replace("observations", _at(2, np.inf, 0.5, 11).astype(np.float16)),
+        "observations",
+        "NaN or inf",
+    ),
+    (
+        "observation width 0",
+        lambda f: (
+            _replace("observations", np.zeros((N, 0), np.float32))(f),
+            _replace("next_observations", np.zeros((N, 0), np.float32))(f),
+        ),
+        "observations",
+        "width 0",
+    ),
     ("action width 0", _replace("actions", np.zeros((N, 0), np.float32)), "actions", "width 0"),
-    ("actions outside the box", _replace("actions", np.full((N, 3), 3.0, np.float32)), "actions",
-     "outside the action box [-1, 1]"),
+    (
+        "actions outside the box",
+        _replace("actions", np.full((N, 3), 3.0, np.float32)),
+        "actions",
+        "outside the action box [-1, 1]",
+    ),
     ("one action just outside", _replace("actions", _at(7, 1.001, 0.2, 3)), "actions", "1 of "),
     ("integer actions of 200", _replace("actions", np.full((N, 3), 200, np.uint8)), "actions", "action box"),
     ("rewards of 1e30", _replace("rewards", np.full(N, 1e30, np.float32)), "rewards", "cannot stay finite"),
-    ("rewards near float32's max", _replace("rewards", np.full(N, 3e38, np.float32)), "rewards",
-     "cannot stay finite"),
-    ("observations of 1e30", _replace("observations", np.full((N, 11), 1e30, np.float32)), "observations",
-     "cannot stay finite"),
-    ("virtual dataset of a missing file", _virtual("rewards", "/nonexistent/source.h5"), "rewards",
-     "virtual dataset whose source /nonexistent/source.h5:r is missing"),
-    ("virtual dataset of a missing array", _virtual("rewards", "."), "rewards", "virtual dataset whose source"),
-    ("dangling link in metadata", lambda f: f.__setitem__("metadata/env_id", h5py.ExternalLink("/nonexistent.h5",
-                                                                                              "/x")),
-     "metadata/env_id", "cannot be read"),
+    (
+        "rewards near float32's max",
+        _replace("rewards", np.full(N, 3e38, np.float32)),
+        "rewards",
+        "cannot stay finite",
+    ),
+    (
+        "observations of 1e30",
+        _replace("observations", np.full((N, 11), 1e30, np.float32)),
+        "observations",
+        "cannot stay finite",
+    ),
+    (
+        "virtual dataset of a missing file",
+        _virtual("rewards", "/nonexistent/source.h5"),
+        "rewards",
+        "virtual dataset whose source /nonexistent/source.h5:r is missing",
+    ),
+    (
+        "virtual dataset of a missing array",
+        _virtual("rewards", "."),
+        "rewards",
+        "virtual dataset whose source",
+    ),
+    (
+        "dangling link in metadata",
+        lambda f: f.__setitem__("metadata/env_id", h5py.ExternalLink("/nonexistent.h5", "/x")),
+        "metadata/env_id",
+        "cannot be read",
+    ),
     ("3-D observations", _replace("observations", np.ones((N, 11, 1), np.float32)), "observations", "2-D"),
     ("scalar rewards", _replace("rewards", np.float32(1.0)), "rewards", "shape"),
 ]
@@ -117,8 +182,17 @@ def corpus_file(tmp_path: Path, name: str, change) -> Path:
 
 
 def data_config(path: Path, *extra: str):
-    return compose(["experiment=debug", "dataset=hopper-medium", f"dataset.path={path}", "dataset.env_id=null",
-                    "dataset.obs_dim=null", "dataset.action_dim=null", *extra])
+    return compose(
+        [
+            "experiment=debug",
+            "dataset=hopper-medium",
+            f"dataset.path={path}",
+            "dataset.env_id=null",
+            "dataset.obs_dim=null",
+            "dataset.action_dim=null",
+            *extra,
+        ]
+    )
 
 
 @pytest.mark.parametrize("name,change,key,words", DATA_FAULTS, ids=[f[0] for f in DATA_FAULTS])
@@ -139,8 +213,12 @@ def test_a_good_file_of_integers_and_booleans_is_read(tmp_path):
 
 
 def test_metadata_that_is_not_utf8_is_read_and_compared_not_a_crash(tmp_path):
-    path = corpus_file(tmp_path, "utf8", lambda f: f.__setitem__("metadata/env_id", np.bytes_(b"Hop\xffper-v5")))
-    with pytest.raises(DatasetError, match=r"was collected in Hop\\xffper-v5, but dataset.env_id is Hopper-v5"):
+    path = corpus_file(
+        tmp_path, "utf8", lambda f: f.__setitem__("metadata/env_id", np.bytes_(b"Hop\xffper-v5"))
+    )
+    with pytest.raises(
+        DatasetError, match=r"was collected in Hop\\xffper-v5, but dataset.env_id is Hopper-v5"
+    ):
         RunInputs(data_config(path, "dataset.env_id=Hopper-v5"))
 
 
@@ -165,7 +243,9 @@ def test_a_virtual_dataset_whose_sources_are_there_is_read(tmp_path):
 
 
 def test_clip_actions_clips_only_when_asked_and_says_how_many(tmp_path, capsys):
-    path = corpus_file(tmp_path, "out", _replace("actions", _at(7, 1.5, 0.2, 3) * np.array([1, -1, 1], np.float32)))
+    path = corpus_file(
+        tmp_path, "out", _replace("actions", _at(7, 1.5, 0.2, 3) * np.array([1, -1, 1], np.float32))
+    )
     with pytest.raises(DatasetError, match="1 of 117 transitions outside the action box"):
         RunInputs(data_config(path))
     data = RunInputs(data_config(path, "dataset.clip_actions=true")).data
@@ -237,16 +317,24 @@ def test_every_float_setting_is_in_the_inf_corpus():
             "dataset.ref_min_score", "dataset.ref_max_score"} <= set(FLOATS)
 
 
-@pytest.mark.parametrize("override,line", [
-    ("dataset.path=${nope}", "setting 'dataset.path' is '${nope}', which cannot be resolved: Interpolation key "
-                             "'nope' not found"),
-    ("cvae_cache_dir=${oc.env:PLAS_TEST_UNSET_VARIABLE}", "setting 'cvae_cache_dir' is "
-                                                          "'${oc.env:PLAS_TEST_UNSET_VARIABLE}', which cannot be"),
-    ("seed=${nope}", "setting 'seed' is '${nope}', which cannot be resolved"),
-    ("policy.tau=${policy.nope}", "setting 'policy.tau' is '${policy.nope}', which cannot be resolved"),
-    ("policy.actor_lr=${cvae.kl_weight}", None),  # a good interpolation resolves
-    ("cvae_cache_dir=???", "setting 'cvae_cache_dir' is missing (set it with cvae_cache_dir=...)"),
-])
+@pytest.mark.parametrize(
+    "override,line",
+    [
+        (
+            "dataset.path=${nope}",
+            "setting 'dataset.path' is '${nope}', which cannot be resolved: Interpolation key "
+            "'nope' not found",
+        ),
+        (
+            "cvae_cache_dir=${oc.env:PLAS_TEST_UNSET_VARIABLE}",
+            "setting 'cvae_cache_dir' is '${oc.env:PLAS_TEST_UNSET_VARIABLE}', which cannot be",
+        ),
+        ("seed=${nope}", "setting 'seed' is '${nope}', which cannot be resolved"),
+        ("policy.tau=${policy.nope}", "setting 'policy.tau' is '${policy.nope}', which cannot be resolved"),
+        ("policy.actor_lr=${cvae.kl_weight}", None),  # a good interpolation resolves
+        ("cvae_cache_dir=???", "setting 'cvae_cache_dir' is missing (set it with cvae_cache_dir=...)"),
+    ],
+)
 def test_interpolation_errors_and_missing_values_are_refused_before_the_run(override, line, monkeypatch):
     monkeypatch.delenv("PLAS_TEST_UNSET_VARIABLE", raising=False)
     check_overrides([override])  # resolved only in the whole config
@@ -288,9 +376,20 @@ def test_an_unwritable_cvae_cache_is_refused_unless_it_holds_the_cvae(tmp_path, 
 
 
 # ---- through the real command ----------------------------------------------------------------------------
-@pytest.mark.parametrize("case", ["NaN terminal", "actions outside the box", "interpolation", "run dir is a file",
-                                  "argparse", "no such config"])
-def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp_path, plas_env, command, case):
+@pytest.mark.parametrize(
+    "case",
+    [
+        "NaN terminal",
+        "actions outside the box",
+        "interpolation",
+        "run dir is a file",
+        "argparse",
+        "no such config",
+    ],
+)
+def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(
+    tmp_path, plas_env, command, case
+):
     """plas's main() in-process, as the console script calls it (test_the_console_script_refuses_... runs the
     real process once)."""
     faults = {f[0]: f for f in DATA_FAULTS}
@@ -299,8 +398,14 @@ def test_the_plas_command_refuses_in_one_line_with_exit_2_and_leaves_nothing(tmp
     data = write_d4rl_file(tmp_path / "good.hdf5", n=N)
     run_dir = tmp_path / "run"
     args, words = {
-        "interpolation": (["cvae_cache_dir=${nope}"], "setting 'cvae_cache_dir' is '${nope}', which cannot be"),
-        "run dir is a file": ([f"hydra.run.dir={afile}/sub"], "cannot write the run directory (hydra.run.dir)"),
+        "interpolation": (
+            ["cvae_cache_dir=${nope}"],
+            "setting 'cvae_cache_dir' is '${nope}', which cannot be",
+        ),
+        "run dir is a file": (
+            [f"hydra.run.dir={afile}/sub"],
+            "cannot write the run directory (hydra.run.dir)",
+        ),
         "argparse": (["--no-such-option"], "unrecognized arguments: --no-such-option"),
         "no such config": (["--config-name=nope"], "Cannot find primary config 'nope'"),  # Hydra's own
     }.get(case, ([], None))
@@ -338,8 +443,8 @@ def test_the_console_script_refuses_in_one_line_with_exit_2_and_leaves_nothing(t
 def test_a_refused_command_removes_the_default_output_folders_it_made_and_keeps_the_ones_there_before(
         tmp_path, plas_env, command, which, before):
     """Hydra makes the default run (or log) directory and every missing folder above it before the job starts
-    (outputs/runs/<dataset>/<time>, outputs/collect/logs/...); a command refused there removes what it made (one
-    helper, plas.cli.composing.remove_made_folders, for both commands)."""
+    (outputs/runs/<dataset>/<time>, outputs/collect/logs/...); a command refused there removes what it made
+    (one helper, plas.cli.composing.remove_made_folders, for both commands)."""
     main, args = {"plas": (train_main, ["experiment=debug", "dataset.path=/nonexistent.hdf5"]),
                   "plas-collect": (collect_main, ["env=nope"])}[which]
     for name in before:
@@ -370,7 +475,10 @@ def test_plas_sweep_refuses_bad_sweeps_overrides_and_options_in_one_line(tmp_pat
         (["list", "figure6", "foo=1"], "unknown setting 'foo'"),
         (["cost", "figure6", "--steps", "-1"], "--steps must be at least 1, got -1"),
         (["cost", "figure6", "--repeats", "0"], "--repeats must be at least 1, got 0"),
-        (["batched", "figure6", "--out", afile], f"--out {afile}: cannot be written ({afile} is not a directory)"),
+        (
+            ["batched", "figure6", "--out", afile],
+            f"--out {afile}: cannot be written ({afile} is not a directory)",
+        ),
     ]:
         line = _refusal(capsys, sweep_main, argv)
         assert line.startswith("plas-sweep: error: ") and words in line, (argv, line)
@@ -384,5 +492,7 @@ def test_plas_batched_refuses_an_out_that_cannot_be_written_before_training(tmp_
         line = _refusal(capsys, batched_main, ["--members", "seed=0,1", "--out", out, "experiment=debug",
                                        "dataset=hopper-medium", f"dataset.path={data}", "dataset.env_id=null",
                                        f"cvae_cache_dir={tmp_path / 'cache'}"])
-        assert line == f"plas-batched: error: --out {out}: cannot be written ({afile} is not a directory)", line
+        assert line == f"plas-batched: error: --out {out}: cannot be written ({afile} is not a directory)", (
+            line
+        )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "d.hdf5"]

@@ -28,9 +28,24 @@ LIMIT = 40  # episode limit of the tiny collections: short enough that episodes 
 KEYS = {"observations": (np.float32, 11), "actions": (np.float32, 3), "rewards": (np.float32, None),
         "terminals": (np.bool_, None), "timeouts": (np.bool_, None), "next_observations": (np.float32, 11),
         "infos/qpos": (np.float64, 6), "infos/qvel": (np.float64, 6)}
-META = ("env_id", "env_version", "level", "size", "agent", "agent_training_steps", "behaviour_eval_return_mean",
-        "behaviour_return_mean", "behaviour_normalized_score", "seed", "versions", "policy_file",
-        "max_episode_steps", "episodes", "ref_min_score", "ref_max_score")
+META = (
+    "env_id",
+    "env_version",
+    "level",
+    "size",
+    "agent",
+    "agent_training_steps",
+    "behaviour_eval_return_mean",
+    "behaviour_return_mean",
+    "behaviour_normalized_score",
+    "seed",
+    "versions",
+    "policy_file",
+    "max_episode_steps",
+    "episodes",
+    "ref_min_score",
+    "ref_max_score",
+)
 
 
 def tiny(tmp, **extra):
@@ -200,7 +215,9 @@ def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
     cfg = compose(["dataset=quickstart", f"data_dir={tmp_path}"]).dataset
     OmegaConf.set_struct(cfg, False)  # plas-collect settings the quickstart file does not name
     gen = cfg.generate.collect
-    OmegaConf.update(gen, "agent", {"net_arch": [16, 16], "learning_starts": 50, "batch_size": 32}, merge=True)
+    OmegaConf.update(
+        gen, "agent", {"net_arch": [16, 16], "learning_starts": 50, "batch_size": 32}, merge=True
+    )
     OmegaConf.update(gen, "medium", {"max_steps": 200}, merge=True)
     OmegaConf.update(gen, "eval", {"every": 100, "episodes": 1}, merge=True)
     gen.progress = False
@@ -310,8 +327,12 @@ def test_hydra_config_composes_and_random_level(tmp_path):
 
 
 def test_console_script_bad_env_is_one_line(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "plas.cli.collect", "env=nowhere", f"work_dir={tmp_path / 'w'}"],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "plas.cli.collect", "env=nowhere", f"work_dir={tmp_path / 'w'}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "unknown env 'nowhere'" in bad.stderr
 
@@ -319,8 +340,8 @@ def test_console_script_bad_env_is_one_line(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
 def test_killed_collection_leaves_no_file_and_resumes(tmp_path, sig):
-    """SIGKILL (no chance to clean up) or SIGTERM (a Slurm pre-emption: one line, exit code 143) in the middle of
-    SAC training, then the same command again."""
+    """SIGKILL (no chance to clean up) or SIGTERM (a Slurm pre-emption: one line, exit code 143) in the middle
+    of SAC training, then the same command again."""
     import os
     import signal
     import time
@@ -346,8 +367,10 @@ def test_killed_collection_leaves_no_file_and_resumes(tmp_path, sig):
     if sig == "SIGTERM":
         err = proc.stderr.read()
         assert code == 143 and "Traceback" not in err, err[-2000:]
-        assert err.strip().splitlines()[-1] == ("plas-collect: interrupted by SIGTERM; run the same command again to "
-                                                "resume from the last checkpoint")
+        assert err.strip().splitlines()[-1] == (
+            "plas-collect: interrupted by SIGTERM; run the same command again to "
+            "resume from the last checkpoint"
+        )
     killed_at = json.loads(state_file.read_text())["steps"]
     assert not out.exists() and 0 < killed_at < 3000
     again = subprocess.run(args, capture_output=True, text=True, timeout=600)

@@ -18,9 +18,16 @@ from plas.data.d4rl_write import write_d4rl_hdf5
 
 def tiny(tmp, **extra):
     """A random-level collection of 200 transitions (no SAC) into tmp/x.hdf5, its work folder tmp/work."""
-    settings = {"env": "hopper", "level": "random", "size": "small", "progress": False, "out": str(tmp / "x.hdf5"),
-                "work_dir": str(tmp / "work"), "max_episode_steps": 40,
-                "sizes": {"small": {"random": 200, "medium": 200, "expert": 200}}}
+    settings = {
+        "env": "hopper",
+        "level": "random",
+        "size": "small",
+        "progress": False,
+        "out": str(tmp / "x.hdf5"),
+        "work_dir": str(tmp / "work"),
+        "max_episode_steps": 40,
+        "sizes": {"small": {"random": 200, "medium": 200, "expert": 200}},
+    }
     return load_config(OmegaConf.merge(settings, extra))
 
 
@@ -32,8 +39,13 @@ def refused(cfg) -> str:
 
 
 def complete_file(path, env_id="Hopper-v5", level="random", size="small"):
-    arrays = {"observations": np.zeros((4, 11), np.float32), "actions": np.zeros((4, 3), np.float32),
-              "rewards": np.zeros(4, np.float32), "terminals": np.zeros(4, bool), "timeouts": np.zeros(4, bool)}
+    arrays = {
+        "observations": np.zeros((4, 11), np.float32),
+        "actions": np.zeros((4, 3), np.float32),
+        "rewards": np.zeros(4, np.float32),
+        "terminals": np.zeros(4, bool),
+        "timeouts": np.zeros(4, bool),
+    }
     return write_d4rl_hdf5(path, arrays, {"env_id": env_id, "level": level, "size": size})
 
 
@@ -45,8 +57,10 @@ def read_only_dir(tmp_path):
 
 def test_out_that_is_a_directory(tmp_path):
     (tmp_path / "x.hdf5").mkdir()
-    assert refused(tiny(tmp_path)) == f"setting 'out' ({tmp_path / 'x.hdf5'}) is a directory; name the .hdf5 " \
-                                      "file to write"
+    assert (
+        refused(tiny(tmp_path)) == f"setting 'out' ({tmp_path / 'x.hdf5'}) is a directory; name the .hdf5 "
+        "file to write"
+    )
     assert not (tmp_path / "work").exists()
 
 
@@ -69,8 +83,10 @@ def test_an_existing_file_is_never_overwritten(tmp_path):
     out.unlink()
     complete_file(out, env_id="Walker2d-v5", level="medium")
     line = refused(tiny(tmp_path))
-    assert "already holds another collection (env_id Walker2d-v5, level medium; this one has env_id Hopper-v5, " \
-           "level random)" in line, line
+    assert (
+        "already holds another collection (env_id Walker2d-v5, level medium; this one has env_id Hopper-v5, "
+        "level random)" in line
+    ), line
     complete_file(out)  # the same collection, complete: nothing to do
     assert collect(tiny(tmp_path)) == out and not (tmp_path / "work").exists()
 
@@ -103,27 +119,50 @@ def test_a_small_file_system_is_refused_for_real(tmp_path):
         assert list(mnt.iterdir()) == []
 
 
-@pytest.mark.parametrize("override,line", [
-    ({"seed": 2**32 - 1}, "setting 'seed' must be at most 4293967295"),
-    ({"seed": -1}, "setting 'seed' must be a non-negative integer, got -1"),
-    ({"seed": 1.5}, "setting 'seed' must be a non-negative integer, got 1.5"),
-    ({"agent": {"learning_rate": float("inf")}}, "setting 'agent.learning_rate' must be a finite number > 0"),
-    ({"agent": {"gamma": float("nan")}}, "setting 'agent.gamma' must be a finite number in [0, 1], got nan"),
-    ({"agent": {"tau": 2}}, "setting 'agent.tau' must be a finite number in (0, 1], got 2"),
-    ({"agent": {"net_arch": []}}, "setting 'agent.net_arch' must be a non-empty list of positive integers"),
-    ({"agent": {"net_arch": [64, True]}}, "setting 'agent.net_arch' must be a non-empty list"),
-    ({"agent": {"device": "tpu"}}, "setting 'agent.device' must be auto, cpu or cuda, got 'tpu'"),
-    ({"agent": {"torch_threads": 0}}, "setting 'agent.torch_threads' must be a positive integer, got 0"),
-    ({"agent": {"batch_size": True}}, "setting 'agent.batch_size' must be a positive integer, got True"),
-    ({"medium": {"fraction": float("inf")}}, "setting 'medium.fraction' must be a finite number in (0, 1]"),
-    ({"expert": {"target_return": float("-inf")}}, "setting 'expert.target_return' must be null or a finite number, "
-                                                    "got -inf"),
-    ({"progress": 1}, "setting 'progress' must be true or false, got 1"),
-    ({"agent": {"lr": 1e-3}}, "unknown setting 'agent.lr' (conf/collect.yaml lists every setting)"),
-    ({"agent": {"learning_rat": 1e-3}}, "unknown setting 'agent.learning_rat' (did you mean 'agent.learning_rate'?)"),
-    ({"sede": 1}, "unknown setting 'sede' (did you mean 'seed'?)"),
-    ({"envs": {"hopper": {"env_id": "NoSuchEnv-v0"}}}, "setting 'envs.hopper.env_id': cannot make env 'NoSuchEnv"),
-])
+@pytest.mark.parametrize(
+    "override,line",
+    [
+        ({"seed": 2**32 - 1}, "setting 'seed' must be at most 4293967295"),
+        ({"seed": -1}, "setting 'seed' must be a non-negative integer, got -1"),
+        ({"seed": 1.5}, "setting 'seed' must be a non-negative integer, got 1.5"),
+        (
+            {"agent": {"learning_rate": float("inf")}},
+            "setting 'agent.learning_rate' must be a finite number > 0",
+        ),
+        (
+            {"agent": {"gamma": float("nan")}},
+            "setting 'agent.gamma' must be a finite number in [0, 1], got nan",
+        ),
+        ({"agent": {"tau": 2}}, "setting 'agent.tau' must be a finite number in (0, 1], got 2"),
+        (
+            {"agent": {"net_arch": []}},
+            "setting 'agent.net_arch' must be a non-empty list of positive integers",
+        ),
+        ({"agent": {"net_arch": [64, True]}}, "setting 'agent.net_arch' must be a non-empty list"),
+        ({"agent": {"device": "tpu"}}, "setting 'agent.device' must be auto, cpu or cuda, got 'tpu'"),
+        ({"agent": {"torch_threads": 0}}, "setting 'agent.torch_threads' must be a positive integer, got 0"),
+        ({"agent": {"batch_size": True}}, "setting 'agent.batch_size' must be a positive integer, got True"),
+        (
+            {"medium": {"fraction": float("inf")}},
+            "setting 'medium.fraction' must be a finite number in (0, 1]",
+        ),
+        (
+            {"expert": {"target_return": float("-inf")}},
+            "setting 'expert.target_return' must be null or a finite number, got -inf",
+        ),
+        ({"progress": 1}, "setting 'progress' must be true or false, got 1"),
+        ({"agent": {"lr": 1e-3}}, "unknown setting 'agent.lr' (conf/collect.yaml lists every setting)"),
+        (
+            {"agent": {"learning_rat": 1e-3}},
+            "unknown setting 'agent.learning_rat' (did you mean 'agent.learning_rate'?)",
+        ),
+        ({"sede": 1}, "unknown setting 'sede' (did you mean 'seed'?)"),
+        (
+            {"envs": {"hopper": {"env_id": "NoSuchEnv-v0"}}},
+            "setting 'envs.hopper.env_id': cannot make env 'NoSuchEnv",
+        ),
+    ],
+)
 def test_bad_settings_are_one_line(tmp_path, override, line):
     assert refused(tiny(tmp_path, **override)).startswith(line)
     assert not (tmp_path / "work").exists() and not (tmp_path / "x.hdf5").exists()

@@ -70,10 +70,14 @@ def pickled(obj) -> dict:
 
 def test_a_checkpoint_loads_to_the_agent_sac_load_gives(model_zip):
     ours, theirs = load_sac(model_zip, ENV, STEPS, AGENT), SAC.load(model_zip, device="cpu")
-    for (name, a), (_, b) in zip(ours.policy.state_dict().items(), theirs.policy.state_dict().items(), strict=True):
+    for (name, a), (_, b) in zip(
+        ours.policy.state_dict().items(), theirs.policy.state_dict().items(), strict=True
+    ):
         assert torch.equal(a, b), name
     obs = np.random.default_rng(0).normal(size=(5, 11)).astype(np.float32)
-    np.testing.assert_array_equal(ours.predict(obs, deterministic=True)[0], theirs.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(
+        ours.predict(obs, deterministic=True)[0], theirs.predict(obs, deterministic=True)[0]
+    )
     assert ours.observation_space == theirs.observation_space and ours.action_space == theirs.action_space
     assert ours.train_freq == theirs.train_freq and ours.lr_schedule(1.0) == theirs.lr_schedule(1.0)
     # and with an env, as a resumed run loads it: it goes on training
@@ -104,11 +108,15 @@ def test_pickled_attributes_that_would_run_code_are_never_unpickled(model_zip, t
 
 def test_any_other_pickled_attribute_is_refused_unread_in_one_line(model_zip, tmp_path):
     marker = tmp_path / "ran"
-    bad = rewrite(model_zip, tmp_path / "model-40.zip", lambda d: d.update(extra_hook=pickled(Marker(marker))))
+    bad = rewrite(
+        model_zip, tmp_path / "model-40.zip", lambda d: d.update(extra_hook=pickled(Marker(marker)))
+    )
     with pytest.raises(CollectError) as e:
         load_sac(bad, ENV, STEPS, AGENT)
-    assert str(e.value) == (f"{bad}: holds pickled extra_hook, which plas does not rebuild; refused unread (loading "
-                            "it would run code it names); delete it to train again")
+    assert str(e.value) == (
+        f"{bad}: holds pickled extra_hook, which plas does not rebuild; refused unread (loading "
+        "it would run code it names); delete it to train again"
+    )
     assert not marker.exists()
 
 

@@ -161,7 +161,9 @@ def _ds(**kw):
 def test_sources_are_concatenated_per_source(tmp_path):
     a = write_d4rl_file(tmp_path / "a.hdf5", n=100, episode_len=50, seed=1)
     b = write_d4rl_file(tmp_path / "b.hdf5", n=150, episode_len=50, seed=2)
-    ds = _ds(name="hopper-medium-expert-b", sources=[{"name": "m", "path": str(a)}, {"name": "e", "path": str(b)}])
+    ds = _ds(
+        name="hopper-medium-expert-b", sources=[{"name": "m", "path": str(a)}, {"name": "e", "path": str(b)}]
+    )
     t, files = load_transitions(ds)
     ta = qlearning_transitions(read_hdf5(a), 1000)
     tb = qlearning_transitions(read_hdf5(b), 1000)

@@ -18,7 +18,9 @@ from plas.cli.train import main as train_main
 def run_plas(args, env, check=True):
     proc = subprocess.run(PLAS + list(args), env=env, capture_output=True, text=True, timeout=300)
     if check and proc.returncode != 0:
-        raise AssertionError(f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+        raise AssertionError(
+            f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+        )
     return proc
 
 
@@ -89,7 +91,10 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, p
     assert s["status"] == "completed" and s["policy_steps_done"] == 100
     # the same random streams: the resumed run is the uninterrupted one, to the bit
     def evals(d):
-        return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in csv.DictReader(open(d / "eval.csv"))]
+        return [
+            {k: v for k, v in row.items() if k != "wall_seconds"}
+            for row in csv.DictReader(open(d / "eval.csv"))
+        ]
 
     assert evals(run) == evals(full) and len(evals(run)) == 2
     mine, theirs = (torch.load(d / "checkpoints" / "final_policy.pt") for d in (run, full))
@@ -104,15 +109,25 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, p
     assert "already completed" in again.stdout
 
 
-@pytest.mark.parametrize("args,message", [
-    (["dataset=hopper-medium", "dataset.path=/nonexistent/file.hdf5"], "file not found: /nonexistent/file.hdf5"),
-    (["dataset=hopper-medium", "policy.max_latent_action=-1"], "'policy.max_latent_action' must be > 0"),
-    (["dataset=walker2d-medium", "DATA"], "has obs size 11, but dataset.obs_dim is 17"),
-    (["dataset=walker2d-medium", "DATA", "dataset.obs_dim=null", "dataset.action_dim=null"],
-     "but env 'Walker2d-v5' has 17/6"),
-    (["dataset=hopper-medium", "DATA", "device=cpu", "cvae.cuda_graph=true"],
-     "setting 'cvae.cuda_graph' is true but the run is on cpu (CUDA graphs need device=cuda)"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (
+            ["dataset=hopper-medium", "dataset.path=/nonexistent/file.hdf5"],
+            "file not found: /nonexistent/file.hdf5",
+        ),
+        (["dataset=hopper-medium", "policy.max_latent_action=-1"], "'policy.max_latent_action' must be > 0"),
+        (["dataset=walker2d-medium", "DATA"], "has obs size 11, but dataset.obs_dim is 17"),
+        (
+            ["dataset=walker2d-medium", "DATA", "dataset.obs_dim=null", "dataset.action_dim=null"],
+            "but env 'Walker2d-v5' has 17/6",
+        ),
+        (
+            ["dataset=hopper-medium", "DATA", "device=cpu", "cvae.cuda_graph=true"],
+            "setting 'cvae.cuda_graph' is true but the run is on cpu (CUDA graphs need device=cuda)",
+        ),
+    ],
+)
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, command, args, message):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=100)
     args = [f"dataset.path={data}" if a == "DATA" else a for a in args]
@@ -126,7 +141,9 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, command, a
 
 
 def test_unknown_dataset_is_refused(plas_env, tmp_path, command):
-    done = command(train_main, "dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}", env=outputs(plas_env))
+    done = command(
+        train_main, "dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}", env=outputs(plas_env)
+    )
     assert done.code not in (0, None) and "hopper-nonsense" in done.err
 
 
@@ -179,7 +196,9 @@ def test_help_lists_the_groups_the_main_settings_and_every_command(command):
     out = done.out
     assert "experiment: debug, original-code, quickstart, robot" in out and "sweep: figure6" in out
     assert "policy.max_latent_action" in out and "plas -sc install=bash" in out
-    scripts = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())["project"]["scripts"]
+    scripts = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())["project"][
+        "scripts"
+    ]
     for name in scripts:
         assert f"  {name} " in out or name == "plas", name
 
@@ -188,14 +207,28 @@ def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env, comma
     home = tmp_path / "home"
     data = write_d4rl_file(home / "data" / "hopper_tiny.hdf5", n=400, episode_len=100)
     run = tmp_path / "run"
-    bare = command(train_main, "experiment=debug", "dataset=hopper-medium", "dataset.path=~/data/hopper_tiny.hdf5",
-                   cwd=tmp_path, env={**outputs(plas_env), "HOME": home})
+    bare = command(
+        train_main,
+        "experiment=debug",
+        "dataset=hopper-medium",
+        "dataset.path=~/data/hopper_tiny.hdf5",
+        cwd=tmp_path,
+        env={**outputs(plas_env), "HOME": home},
+    )
     assert bare.code == 2 and bare.err_lines == [
         "plas: error: cannot parse override 'dataset.path=~/data/hopper_tiny.hdf5': ~ must be quoted: "
         "'dataset.path=\"~/data/hopper_tiny.hdf5\"' (or write $HOME/...)"]
-    done = command(train_main, "experiment=debug", "dataset=hopper-medium", 'dataset.path="~/data/hopper_tiny.hdf5"',
-                   "eval.episodes=0", 'cvae_cache_dir="~/cache"', f"hydra.run.dir={run}", cwd=tmp_path,
-                   env={**outputs(plas_env), "HOME": home})
+    done = command(
+        train_main,
+        "experiment=debug",
+        "dataset=hopper-medium",
+        'dataset.path="~/data/hopper_tiny.hdf5"',
+        "eval.episodes=0",
+        'cvae_cache_dir="~/cache"',
+        f"hydra.run.dir={run}",
+        cwd=tmp_path,
+        env={**outputs(plas_env), "HOME": home},
+    )
     assert done.code in (0, None), done.err[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["dataset_files"] == [str(data)]

@@ -1,9 +1,9 @@
 """Damaged files and another run's files. Policy checkpoints, cached and partial CVAEs, summary.json and
-train_log rows written by a real tiny run, then emptied, truncated, overwritten with garbage or bit-flipped: each
-is detected and never used; the run resumes from the last good state or trains again, with a line saying what was
-discarded, and ends with the result of a run that was never damaged (to the bit). A checkpoint of another run
-(other settings, seed or data), or one that does not say whose it is, is refused in one line before anything is
-written."""
+train_log rows written by a real tiny run, then emptied, truncated, overwritten with garbage or bit-flipped:
+each is detected and never used; the run resumes from the last good state or trains again, with a line saying
+what was discarded, and ends with the result of a run that was never damaged (to the bit). A checkpoint of
+another run (other settings, seed or data), or one that does not say whose it is, is refused in one line
+before anything is written."""
 
 from __future__ import annotations
 
@@ -136,7 +136,9 @@ def test_a_damaged_checkpoint_falls_back_on_the_previous_one(made, tmp_path, cap
     damage(stopped / "checkpoints" / "policy.pt", kind)
     summary = run(settings(data, tmp_path / "cache"), stopped)
     out = capsys.readouterr().out
-    assert f"{stopped / 'checkpoints' / 'policy.pt'}: " in out and "discarded (kept as policy.pt.damaged)" in out
+    assert (
+        f"{stopped / 'checkpoints' / 'policy.pt'}: " in out and "discarded (kept as policy.pt.damaged)" in out
+    )
     assert "policy phase: resuming from step 10" in out and "policy.previous.pt" in out
     assert summary["status"] == "completed" and same_policy(stopped, root / "done")
 
@@ -174,8 +176,9 @@ def test_a_damaged_cached_cvae_is_trained_again_and_the_next_run_reuses_it(made,
 
 
 @pytest.mark.parametrize("kind,resumed_at", [("truncated", 10), ("empty", 10), ("both", None)])
-def test_a_damaged_partial_cvae_resumes_from_the_previous_one_or_trains_from_the_start(made, tmp_path, capsys, kind,
-                                                                                       resumed_at):
+def test_a_damaged_partial_cvae_resumes_from_the_previous_one_or_trains_from_the_start(
+    made, tmp_path, capsys, kind, resumed_at
+):
     root, data = made
     copy(made, tmp_path, "partial_cache")
     cache = tmp_path / "partial_cache"
@@ -202,20 +205,32 @@ def test_a_damaged_summary_is_not_trusted_and_the_run_is_finished_from_its_check
         read_json(done / "summary.json")
     summary = run(settings(data, tmp_path / "cache"), done)
     out = capsys.readouterr().out
-    assert "summary.json: checksum mismatch" in out and "not trusted" in out and "resuming from step 40" in out
-    assert summary["status"] == "completed" and summary["seed"] == 0 and read_json(done / "summary.json")["seed"] == 0
+    assert (
+        "summary.json: checksum mismatch" in out and "not trusted" in out and "resuming from step 40" in out
+    )
+    assert (
+        summary["status"] == "completed"
+        and summary["seed"] == 0
+        and read_json(done / "summary.json")["seed"] == 0
+    )
     assert same_policy(done, root / "done")
 
 
 @pytest.mark.parametrize("kind", ["bit-flip", "missing"])
-def test_a_completed_run_whose_policy_file_is_damaged_is_finished_again_not_skipped(made, tmp_path, capsys, kind):
+def test_a_completed_run_whose_policy_file_is_damaged_is_finished_again_not_skipped(
+    made, tmp_path, capsys, kind
+):
     root, data = made
     copy(made, tmp_path, "done", "cache")
     policy = tmp_path / "done" / "policy.pt"
     damage(policy, kind) if kind != "missing" else policy.unlink()
     summary = run(settings(data, tmp_path / "cache"), tmp_path / "done")
     out = capsys.readouterr().out
-    assert f"{policy}: " in out and "finished again from its checkpoint" in out and "already completed" not in out
+    assert (
+        f"{policy}: " in out
+        and "finished again from its checkpoint" in out
+        and "already completed" not in out
+    )
     assert summary["status"] == "completed" and load_torch(policy)[1]  # rewritten, with its checksum
     assert load_torch(policy)[0].keys() == load_torch(root / "done" / "policy.pt")[0].keys()
     assert same_policy(tmp_path / "done", root / "done")
@@ -232,7 +247,8 @@ def test_damaged_train_log_rows_are_discarded_on_resume(made, tmp_path, capsys):
     summary = run(settings(data, tmp_path / "cache"), tmp_path / "stopped")
     assert f"{log}: discarded 2 damaged rows" in capsys.readouterr().out
     assert summary["status"] == "completed"
-    assert policy_rows(tmp_path / "stopped") == policy_rows(root / "done")[1:]  # all but the damaged row, once each
+    # all but the damaged row, once each
+    assert policy_rows(tmp_path / "stopped") == policy_rows(root / "done")[1:]
 
 
 # ---- the wrong run's files -------------------------------------------------------------------------------

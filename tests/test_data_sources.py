@@ -40,7 +40,9 @@ def dataset_cfg(tmp_path, *overrides):
 
 def collect_out(tmp_path, env, level, size):
     """The file `plas-collect env=ENV level=LEVEL size=SIZE` writes (its own naming, conf/collect.yaml)."""
-    return Plan(load_config({"env": env, "level": level, "size": size, "data_dir": str(tmp_path / "data")})).out
+    return Plan(
+        load_config({"env": env, "level": level, "size": size, "data_dir": str(tmp_path / "data")})
+    ).out
 
 
 def test_the_layout():
@@ -51,11 +53,14 @@ def test_the_layout():
 
 @pytest.mark.parametrize("source", SOURCES)
 def test_every_dataset_composes_with_every_source(hydra_ready, tmp_path, source):
-    """Each pair composes; the local pairs plas-collect makes are exactly the 33 former files, with their names;
-    every other local pair is refused, before any file is looked for, with one line naming the pair."""
+    """Each pair composes; the local pairs plas-collect makes are exactly the 33 former files, with their
+    names; every other local pair is refused, before any file is looked for, with one line naming the pair."""
     names = []
     for dataset in DATASETS:
-        extra = {"minari": ["dataset.minari_id=mujoco/hopper/medium-v0"], "my-robot-task": ["dataset.path=/x.hdf5"]}
+        extra = {
+            "minari": ["dataset.minari_id=mujoco/hopper/medium-v0"],
+            "my-robot-task": ["dataset.path=/x.hdf5"],
+        }
         ds = dataset_cfg(tmp_path, f"dataset={dataset}", f"source={source}", *extra.get(dataset, []))
         OmegaConf.resolve(ds)
         assert ds.source == source
@@ -75,7 +80,9 @@ def test_every_dataset_composes_with_every_source(hydra_ready, tmp_path, source)
         names.append(ds.name)
         assert ds.name == dataset + {"local": "-local", "local-small": "-small-local"}[source]
     if source != "d4rl":
-        assert sorted(names) == [n for n in OLD_LOCAL if n.endswith("-small-local") == (source == "local-small")]
+        assert sorted(names) == [
+            n for n in OLD_LOCAL if n.endswith("-small-local") == (source == "local-small")
+        ]
 
 
 @pytest.mark.parametrize("env", ENVS)
@@ -97,7 +104,10 @@ def test_a_local_source_reads_the_files_plas_collect_writes(hydra_ready, tmp_pat
     assert files == [str(collect_out(tmp_path, env, lv, size)) for lv in ("medium", "expert")]
     assert cfg.dataset.name == f"{env}-medium-expert-b{'-small' if size == 'small' else ''}-local"
     d4rl = compose([f"dataset={env}-medium-expert-b"])
-    assert (cfg.cvae.hidden, cfg.policy.max_latent_action) == (d4rl.cvae.hidden, d4rl.policy.max_latent_action)
+    assert (cfg.cvae.hidden, cfg.policy.max_latent_action) == (
+        d4rl.cvae.hidden,
+        d4rl.policy.max_latent_action,
+    )
 
 
 def test_a_missing_local_file_names_the_plas_collect_command(hydra_ready, tmp_path):
@@ -107,7 +117,9 @@ def test_a_missing_local_file_names_the_plas_collect_command(hydra_ready, tmp_pa
     msg = str(err.value)
     assert "\n" not in msg and str(tmp_path / "data" / "hopper-medium-small.hdf5") in msg
     assert f"plas-collect env=hopper level=medium size=small data_dir={tmp_path / 'data'}`" in msg
-    ds = dataset_cfg(tmp_path, "dataset=walker2d-medium-replay", "source=local", "dataset.path=/nowhere/x.hdf5")
+    ds = dataset_cfg(
+        tmp_path, "dataset=walker2d-medium-replay", "source=local", "dataset.path=/nowhere/x.hdf5"
+    )
     with pytest.raises(DatasetError, match="file not found: /nowhere/x.hdf5"):
         source_files(ds)  # a file of one's own, named by dataset.path, is read as it is
 
@@ -118,7 +130,9 @@ def test_a_missing_local_file_names_the_plas_collect_command(hydra_ready, tmp_pa
     ("door-human", "local-small", "plas-collect makes the"),
     ("quickstart", "local", "dataset 'hopper-quickstart-replay-20k' has no source=local"),
 ])
-def test_pairs_plas_collect_does_not_make_are_refused_with_one_line(hydra_ready, tmp_path, dataset, source, words):
+def test_pairs_plas_collect_does_not_make_are_refused_with_one_line(
+    hydra_ready, tmp_path, dataset, source, words
+):
     ds = dataset_cfg(tmp_path, f"dataset={dataset}", f"source={source}")
     with pytest.raises(DatasetError) as err:
         load_transitions(ds)
@@ -140,8 +154,8 @@ def test_old_spellings_give_the_new_one(hydra_ready, tmp_path):
 
 
 def test_plas_records_the_local_name(tmp_path, plas_env, command):
-    """End to end (plas's main() in-process): a run on plas-collect's (small) file writes the former -local name
-    in summary.json and under it in the run directory's path."""
+    """End to end (plas's main() in-process): a run on plas-collect's (small) file writes the former -local
+    name in summary.json and under it in the run directory's path."""
     write_d4rl_file(collect_out(tmp_path, "hopper", "medium", "small"), n=300)
     run = tmp_path / "run"
     done = command(train_main, "experiment=debug", "dataset=hopper-medium", "source=local-small",

@@ -86,12 +86,14 @@ def _poison(tensor: torch.Tensor, value: float = float("nan")) -> None:
      "actor optimiser exp_avg of policy.actor.net.0.weight"),
 ])
 def test_nan_in_the_policy_phase_state_is_named_at_the_next_check(impl, where, name):
-    """Put in right after update 20, found by the check of step 20 (log.every 10) before it spreads: the tensor
-    named is the one poisoned."""
+    """Put in right after update 20, found by the check of step 20 (log.every 10) before it spreads: the
+    tensor named is the one poisoned."""
     ct, pt = trainers(impl)
     with pytest.raises(Diverged) as e:
         run_until(pt, "policy", lambda t: _poison(where(ct, t)), at=20, steps=30)
-    assert str(e.value).startswith(f"policy phase diverged at step 20: {name} holds NaN or inf values"), str(e.value)
+    assert str(e.value).startswith(f"policy phase diverged at step 20: {name} holds NaN or inf values"), str(
+        e.value
+    )
 
 
 @pytest.mark.parametrize("impl", ["fast", "reference"])
@@ -99,8 +101,12 @@ def test_inf_in_the_cvae_and_its_optimiser_is_named(impl):
     ct = cvae_only(impl)
     with pytest.raises(Diverged, match=r"^cvae phase diverged at step 10: cvae optimiser exp_avg of "
                                        r"cvae.decoder.0.weight holds NaN or inf"):
-        run_until(ct, "cvae", lambda t: _poison(t.optim.state[t.cvae.decoder[0].weight]["exp_avg"], float("inf")),
-                  at=10)
+        run_until(
+            ct,
+            "cvae",
+            lambda t: _poison(t.optim.state[t.cvae.decoder[0].weight]["exp_avg"], float("inf")),
+            at=10,
+        )
     ct = cvae_only(impl)
     with pytest.raises(Diverged, match=r"^cvae phase diverged at step 20: cvae.log_std.bias holds"):
         run_until(ct, "cvae", lambda t: _poison(t.cvae.log_std.bias), at=20)
@@ -108,7 +114,9 @@ def test_inf_in_the_cvae_and_its_optimiser_is_named(impl):
 
 def test_nan_put_in_between_checks_stops_the_run_at_the_next_check():
     _, pt = trainers()
-    with pytest.raises(Diverged, match=r"^policy phase diverged at step 20: \S+ holds NaN or inf values \(losses: "):
+    with pytest.raises(
+        Diverged, match=r"^policy phase diverged at step 20: \S+ holds NaN or inf values \(losses: "
+    ):
         run_until(pt, "policy", lambda t: _poison(t.critic.weights[0]), at=13, steps=30)
 
 
@@ -148,7 +156,8 @@ def test_a_batched_member_is_checked_on_its_own_slice_of_the_stacked_state():
                      "critic optimiser exp_avg_sq of critic.weights.0",
                      "actor optimiser exp_avg of policy.perturbation.net.0.weight"}
     assert names == set(a.named_tensors()) | {n for n in names if " optimiser " in n}
-    stacked.critic_optim.state[stacked.critic_params[0]]["exp_avg_sq"][3].view(-1)[0] = float("nan")  # member 1
+    # member 1
+    stacked.critic_optim.state[stacked.critic_params[0]]["exp_avg_sq"][3].view(-1)[0] = float("nan")
     assert first_nonfinite(stacked.member_tensors(0)) is None
     assert first_nonfinite(stacked.member_tensors(1)) == "critic optimiser exp_avg_sq of critic.weights.0"
 
@@ -158,12 +167,27 @@ def test_a_diverging_run_exits_3_with_the_step_and_tensor_named(tmp_path, plas_e
     divergence through the `plas` command."""
     data = write_d4rl_file(tmp_path / "d.hdf5", n=200)
     run_dir = tmp_path / "run"
-    proc = subprocess.run([*PLAS, "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
-                           "eval.episodes=0", "cvae.steps=10", "policy.critic_lr=1e38", f"hydra.run.dir={run_dir}"],
-                          env=plas_env, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            *PLAS,
+            "experiment=debug",
+            "dataset=hopper-medium",
+            f"dataset.path={data}",
+            "eval.episodes=0",
+            "cvae.steps=10",
+            "policy.critic_lr=1e38",
+            f"hydra.run.dir={run_dir}",
+        ],
+        env=plas_env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 3, proc.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "diverged" and summary["policy_steps_done"] == 0
-    assert summary["error"].startswith("policy phase diverged at step 10: ") and " holds NaN or inf values" in \
-        summary["error"], summary["error"]
+    assert (
+        summary["error"].startswith("policy phase diverged at step 10: ")
+        and " holds NaN or inf values" in summary["error"]
+    ), summary["error"]
     assert f"plas: {summary['error']}" in proc.stderr

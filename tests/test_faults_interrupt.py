@@ -51,7 +51,9 @@ def test_sigterm_in_the_cvae_phase_then_ctrl_c_in_the_policy_phase_resume_exactl
     cache = tmp_path / "cvae_cache"
     # no hydra.run.dir: the clock names the run directory, so the resume line must name it
     job = Job([*STEPS, f"dataset.path={data}"], env, tmp_path / "1", cwd=tmp_path)
-    job.wait_for(lambda: only_dir(tmp_path, "outputs/runs/hopper-medium/*/train_log.jsonl"), "the run directory")
+    job.wait_for(
+        lambda: only_dir(tmp_path, "outputs/runs/hopper-medium/*/train_log.jsonl"), "the run directory"
+    )
     run_dir = only_dir(tmp_path, "outputs/runs/hopper-medium/*")
     job.wait_for_step(run_dir, "cvae", 50)
     assert job.kill(signal.SIGTERM) == 143
@@ -72,7 +74,10 @@ def test_sigterm_in_the_cvae_phase_then_ctrl_c_in_the_policy_phase_resume_exactl
     assert_no_traceback(job)
     assert f"CVAE phase: resuming from step {step} ({partial})" in job.stdout
     line = last_line(job)
-    assert line.startswith("plas: interrupted by SIGINT after policy step ") and line.count("hydra.run.dir=") == 1
+    assert (
+        line.startswith("plas: interrupted by SIGINT after policy step ")
+        and line.count("hydra.run.dir=") == 1
+    )
     step = int(line.split("after policy step ")[1].split()[0])
     assert summary(run_dir)["status"] == "interrupted" and summary(run_dir)["policy_steps_done"] == step
     assert torch.load(run_dir / "checkpoints" / "policy.pt", weights_only=False)["step"] == step
@@ -84,7 +89,8 @@ def test_sigterm_in_the_cvae_phase_then_ctrl_c_in_the_policy_phase_resume_exactl
     assert not list(cache.glob("*.partial.pt"))
 
 
-@pytest.mark.parametrize("phase", [pytest.param("cvae", marks=pytest.mark.slow), "policy"])  # (one phase by default)
+# (one phase by default)
+@pytest.mark.parametrize("phase", [pytest.param("cvae", marks=pytest.mark.slow), "policy"])
 def test_sigkill_before_the_first_checkpoint_and_killed_writes_leave_nothing_on_the_next_start(
         tmp_path, tmp_path_factory, plas_env, phase):
     """The kill leaves the log's rows of the phase after the last checkpoint (here: no checkpoint at all), and
@@ -117,9 +123,15 @@ def test_sigkill_before_the_first_checkpoint_and_killed_writes_leave_nothing_on_
     if phase == "cvae":
         assert_same_run(run_dir, reference / "run")
     else:  # the CVAE came from the cache: the policy phase's rows equal the uninterrupted run's
-        assert [r for r in log_rows(run_dir)] == [r for r in log_rows(reference / "run") if r["phase"] == "policy"]
+        assert [r for r in log_rows(run_dir)] == [
+            r for r in log_rows(reference / "run") if r["phase"] == "policy"
+        ]
     # umask 077: the files are the user's only
-    for path in (run_dir / "summary.json", run_dir / "checkpoints" / "final_policy.pt", run_dir / "train_log.jsonl"):
+    for path in (
+        run_dir / "summary.json",
+        run_dir / "checkpoints" / "final_policy.pt",
+        run_dir / "train_log.jsonl",
+    ):
         assert path.stat().st_mode & 0o077 == 0, path
 
 
@@ -148,8 +160,10 @@ def test_sigterm_stops_plas_batched_and_the_same_command_trains_the_members_agai
     assert job.kill(signal.SIGTERM) == 143
     assert_no_traceback(job)
     line = last_line(job)
-    assert line.startswith("plas-batched: interrupted by SIGTERM after policy step ") and \
-        "(the policy phase starts again); to resume, run the same command: plas-batched --members" in line, line
+    assert (
+        line.startswith("plas-batched: interrupted by SIGTERM after policy step ")
+        and "(the policy phase starts again); to resume, run the same command: plas-batched --members" in line
+    ), line
     assert [summary(out / k)["status"] for k in "01"] == ["interrupted", "interrupted"]
     job = run(resume_command(job.stderr)[1:], env, tmp_path / "2", program=BATCHED)
     assert job.proc.returncode == 0, job.stderr[-3000:]
@@ -160,7 +174,8 @@ def test_sigterm_stops_plas_batched_and_the_same_command_trains_the_members_agai
         assert summary(out / k)["status"] == "completed"
 
 
-# ---- in-process: the training loop and the handler -------------------------------------------------------------
+# ---- in-process: the training loop and the handler
+# -------------------------------------------------------------
 def loop(updates, steps=100, checkpoint_every=50):
     saved = []
 
@@ -195,7 +210,9 @@ def test_a_second_signal_stops_at_once_and_the_run_resumes_from_its_last_checkpo
     assert (e.step, e.resume_step, saved, e.exit_code) == (60, 50, [50], 143)
     assert e.where() == "interrupted by SIGTERM after cvae step 60 (resumes from step 50)"
     e, saved = loop([nothing, twice])
-    assert e.where() == "interrupted by SIGTERM after cvae step 1 (the cvae phase starts again)" and saved == []
+    assert (
+        e.where() == "interrupted by SIGTERM after cvae step 1 (the cvae phase starts again)" and saved == []
+    )
 
 
 def test_outside_the_loop_a_signal_stops_at_once_then_one_more_is_ignored_and_the_handlers_are_restored():
@@ -205,7 +222,8 @@ def test_outside_the_loop_a_signal_stops_at_once_then_one_more_is_ignored_and_th
             os.kill(os.getpid(), signal.SIGTERM)
             for _ in range(1000):
                 pass
-        os.kill(os.getpid(), signal.SIGTERM)  # while the run writes its status: ignored (a third would end it)
+        # while the run writes its status: ignored (a third would end it)
+        os.kill(os.getpid(), signal.SIGTERM)
         for _ in range(1000):
             pass
         assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
@@ -223,7 +241,9 @@ def test_the_resume_line_pins_the_run_directory_only_where_the_command_did_not()
 
 
 def test_the_first_row_a_phase_logs_replaces_what_an_interrupted_attempt_logged_from_there(tmp_path):
-    rows = [{"phase": "cvae", "step": s} for s in (10, 20, 30)] + [{"phase": "policy", "step": s} for s in (10, 20)]
+    rows = [{"phase": "cvae", "step": s} for s in (10, 20, 30)] + [
+        {"phase": "policy", "step": s} for s in (10, 20)
+    ]
     (tmp_path / "train_log.jsonl").write_text("".join(f'{{"phase": "{r["phase"]}", "step": {r["step"]}}}\n'
                                                       for r in rows) + '{"phase": "pol')
     (tmp_path / ".eval.csv.abc.tmp").write_text("half")
@@ -237,9 +257,9 @@ def test_the_first_row_a_phase_logs_replaces_what_an_interrupted_attempt_logged_
     assert log_rows(tmp_path)[-2]["loss"] == 1.0
 
 
-# The console script `plas` as installed (import plas.cli.train, call main()), with its argv[0], but saying when
-# plas.cli (the first package it imports, which installs the one-line Ctrl-C hook) is imported: the test waits
-# for that file, not for a fixed time that races the interpreter's start.
+# The console script `plas` as installed (import plas.cli.train, call main()), with its argv[0], but saying
+# when plas.cli (the first package it imports, which installs the one-line Ctrl-C hook) is imported: the test
+# waits for that file, not for a fixed time that races the interpreter's start.
 IMPORTING = """import pathlib, sys
 sys.argv[0] = "plas"
 import plas.cli
@@ -249,11 +269,17 @@ sys.exit(main())
 """
 
 
-def test_ctrl_c_while_the_command_still_imports_is_one_line_and_leaves_nothing(tmp_path, tmp_path_factory, plas_env):
+def test_ctrl_c_while_the_command_still_imports_is_one_line_and_leaves_nothing(
+    tmp_path, tmp_path_factory, plas_env
+):
     # torch, Hydra and Gymnasium take seconds to import, before any handler of the command is installed
     run_dir, importing = tmp_path / "run", tmp_path / "importing"
-    job = Job([str(importing), *STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={run_dir}"],
-              fault_env(plas_env), tmp_path / "out", program=[sys.executable, "-c", IMPORTING])
+    job = Job(
+        [str(importing), *STEPS, f"dataset.path={fault_data(tmp_path_factory)}", f"hydra.run.dir={run_dir}"],
+        fault_env(plas_env),
+        tmp_path / "out",
+        program=[sys.executable, "-c", IMPORTING],
+    )
     job.wait_for(importing.exists, "the command importing its packages")
     job.proc.send_signal(signal.SIGINT)
     assert job.wait() in (-signal.SIGINT, 130)  # (130 where the signal came after the command's handler)
@@ -280,7 +306,10 @@ def test_sighup_from_a_closed_terminal_stops_the_run_checkpointed_and_the_same_c
     assert proc.wait(timeout=120) == 128 + signal.SIGHUP
     s = summary(run_dir)
     assert s["status"] == "interrupted" and s["error"].startswith("interrupted by SIGHUP after policy step ")
-    assert torch.load(run_dir / "checkpoints" / "policy.pt", weights_only=False)["step"] == s["policy_steps_done"]
+    assert (
+        torch.load(run_dir / "checkpoints" / "policy.pt", weights_only=False)["step"]
+        == s["policy_steps_done"]
+    )
     job = run(args, env, tmp_path / "2")
     assert job.proc.returncode == 0, job.stderr[-3000:]
     assert_same_run(run_dir, reference / "run")

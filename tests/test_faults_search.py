@@ -1,7 +1,7 @@
-"""Issue 14, class 8 (sweeps and searches): a storage URL whose driver is missing, a seeded search continued, the
-default pruners' warm-up, an Optuna search stopped by SIGINT / SIGTERM for real and continued, and the trial
-directories in trials.csv. The search loop itself (plas.sweeps.search.Search) runs here with a stand-in launcher
-whose trials end at once; the signals go to the real `plas -m` command."""
+"""Issue 14, class 8 (sweeps and searches): a storage URL whose driver is missing, a seeded search continued,
+the default pruners' warm-up, an Optuna search stopped by SIGINT / SIGTERM for real and continued, and the
+trial directories in trials.csv. The search loop itself (plas.sweeps.search.Search) runs here with a stand-in
+launcher whose trials end at once; the signals go to the real `plas -m` command."""
 
 from __future__ import annotations
 
@@ -47,8 +47,10 @@ def test_a_storage_url_whose_driver_is_missing_names_the_setting_and_the_pip_pac
     check_driver("postgresql+psycopg2://plas@127.0.0.1:5432/optuna")
     with pytest.raises(SearchError) as e:
         check_driver("postgresql+pg8000://plas:s3cret@127.0.0.1:5432/optuna")
-    assert str(e.value) == ("setting 'hydra.sweeper.storage' (postgresql+pg8000://plas:***@127.0.0.1:5432/optuna): "
-                            "its driver 'pg8000' (module 'pg8000') is not installed: pip install 'pg8000'")
+    assert str(e.value) == (
+        "setting 'hydra.sweeper.storage' (postgresql+pg8000://plas:***@127.0.0.1:5432/optuna): "
+        "its driver 'pg8000' (module 'pg8000') is not installed: pip install 'pg8000'"
+    )
     with pytest.raises(SearchError, match="its driver 'pymysql' .* pip install 'PyMySQL'"):
         make_storage("mysql+pymysql://plas@127.0.0.1:1/optuna")  # (a trial's side)
     with pytest.raises(SearchError, match="SQLAlchemy knows no database 'postgres'"):
@@ -64,8 +66,9 @@ def test_the_command_refuses_a_missing_driver_in_one_line_with_exit_2_and_writes
                    env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
     assert done.code == 2, done.err[-3000:]
     assert done.err_lines == [
-        "plas: error: setting 'hydra.sweeper.storage' (mysql+pymysql://plas:***@127.0.0.1:1/optuna): its driver "
-        "'pymysql' (module 'pymysql') is not installed: pip install 'PyMySQL'"]
+        "plas: error: setting 'hydra.sweeper.storage' (mysql+pymysql://plas:***@127.0.0.1:1/optuna): "
+        "its driver 'pymysql' (module 'pymysql') is not installed: pip install 'PyMySQL'"
+    ]
     assert not sweep.exists()
 
 
@@ -99,11 +102,23 @@ class Launcher:
 
 
 def sweeper(root: Path, launcher: Launcher, **settings) -> SimpleNamespace:
-    """What the plugin hands the search loop: its settings (as Hydra instantiates them) and the sweep's config."""
-    values = {"study_name": "s", "storage": None, "direction": "maximize", "objective": "final_normalized_score",
-              "n_trials": 3, "n_jobs": 1, "params": {MLA: "interval(0.25, 3.0)"},
-              "sampler": {"name": "random", "seed": 0}, "pruner": {"name": "nop"}, "heartbeat_interval": None,
-              "grace_period": None, "max_retries": 2, **settings}
+    """What the plugin hands the search loop: its settings (as Hydra instantiates them) and the sweep's
+    config."""
+    values = {
+        "study_name": "s",
+        "storage": None,
+        "direction": "maximize",
+        "objective": "final_normalized_score",
+        "n_trials": 3,
+        "n_jobs": 1,
+        "params": {MLA: "interval(0.25, 3.0)"},
+        "sampler": {"name": "random", "seed": 0},
+        "pruner": {"name": "nop"},
+        "heartbeat_interval": None,
+        "grace_period": None,
+        "max_retries": 2,
+        **settings,
+    }
     values = {k: OmegaConf.create(v) if isinstance(v, dict) else v for k, v in values.items()}
     config = OmegaConf.create({"hydra": {"sweep": {"dir": str(root)}, "job": {"config_name": "config"},
                                          "overrides": {"hydra": []}}})
@@ -132,10 +147,14 @@ def trials_csv(root: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("sampler", [{"name": "random", "seed": 0},
-                                     {"name": "tpe", "seed": 0, "n_startup_trials": 10}], ids=["random", "tpe"])
-def test_a_seeded_search_continued_draws_new_values_and_the_same_command_the_same_ones(tmp_path, sampler,
-                                                                                     fast_identity):
+@pytest.mark.parametrize(
+    "sampler",
+    [{"name": "random", "seed": 0}, {"name": "tpe", "seed": 0, "n_startup_trials": 10}],
+    ids=["random", "tpe"],
+)
+def test_a_seeded_search_continued_draws_new_values_and_the_same_command_the_same_ones(
+    tmp_path, sampler, fast_identity
+):
     def three_then_six(root: Path) -> list[float]:
         for n in (3, 6):  # the same command twice, the second with a larger budget
             search(root, n_trials=n, sampler=sampler)
@@ -158,17 +177,24 @@ def test_an_interrupted_trial_is_requeued_and_run_again_in_its_directory(tmp_pat
     assert (e.value.run_dir, e.value.dir_key) == (root, "hydra.sweep.dir")  # (set by the job for a real one)
     interrupted, queued = load(root).trials
     assert interrupted.state == TrialState.FAIL and not counts_towards_budget(interrupted)
-    assert interrupted.user_attrs[INTERRUPTED_ATTR] == "interrupted by SIGINT after policy step 30 (checkpointed)"
+    assert (
+        interrupted.user_attrs[INTERRUPTED_ATTR]
+        == "interrupted by SIGINT after policy step 30 (checkpointed)"
+    )
     assert queued.state == TrialState.WAITING and queued.params == interrupted.params
-    assert [(r["number"], r["dir"], r["state"]) for r in trials_csv(root)] == [("0", "trial-0000", "FAIL"),
-                                                                                ("1", "trial-0000", "WAITING")]
+    assert [(r["number"], r["dir"], r["state"]) for r in trials_csv(root)] == [
+        ("0", "trial-0000", "FAIL"),
+        ("1", "trial-0000", "WAITING"),
+    ]
     # the same command again: the queued trial runs first, in trial-0000 (it resumes its checkpoint there)
     launcher = search(root, n_trials=2)
     assert launcher.jobs[0]["hydra.sweep.subdir"] == "trial-0000" and float(launcher.jobs[0][MLA]) == \
         interrupted.params[MLA]
     trials = load(root).trials
     assert [t.state for t in trials] == [TrialState.FAIL, TrialState.COMPLETE, TrialState.COMPLETE]
-    assert INTERRUPTED_ATTR not in trials[1].user_attrs and trials[1].user_attrs[DIR_ATTR] == str(root / "trial-0000")
+    assert INTERRUPTED_ATTR not in trials[1].user_attrs and trials[1].user_attrs[DIR_ATTR] == str(
+        root / "trial-0000"
+    )
     assert [r["dir"] for r in trials_csv(root)] == ["trial-0000", "trial-0000", "trial-0002"]
 
 
@@ -200,7 +226,9 @@ def damage_db(root: Path, how: str) -> None:
 
 
 @pytest.mark.parametrize("how", ["garbage", "directory", "truncated"])
-def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_once(tmp_path, how, fast_identity):
+def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_once(
+    tmp_path, how, fast_identity
+):
     root = tmp_path / "search"
     damage_db(root, how)
     start = time.monotonic()
@@ -208,12 +236,18 @@ def test_an_optuna_db_that_is_garbage_truncated_or_a_directory_is_one_line_at_on
         search(root, n_trials=1)
     assert time.monotonic() - start < 5  # (no retries: the file stays what it is)
     line = str(e.value)
-    assert line.startswith(f"setting 'hydra.sweeper.storage' (sqlite:///{root / 'optuna.db'}): cannot use the "
-                           "study's database: ") and "\n" not in line, line
+    assert (
+        line.startswith(
+            f"setting 'hydra.sweeper.storage' (sqlite:///{root / 'optuna.db'}): cannot use the "
+            "study's database: "
+        )
+        and "\n" not in line
+    ), line
 
 
 def test_two_sweepers_starting_together_on_a_fresh_sqlite_study_retry_the_table_race(tmp_path, monkeypatch):
-    """The loser of the race to create Optuna's tables (UNIQUE constraint failed: alembic_version) tries again."""
+    """The loser of the race to create Optuna's tables (UNIQUE constraint failed: alembic_version) tries
+    again."""
     real, calls = optuna.storages.RDBStorage, []
 
     def racing(*args, **kwargs):
@@ -233,7 +267,9 @@ def test_two_sweepers_starting_together_on_a_fresh_sqlite_study_retry_the_table_
 def test_a_search_parameter_that_holds_no_value_is_one_line_naming_it(tmp_path, sweep, fast_identity):
     with pytest.raises(SearchError) as e:
         search(tmp_path / "search", params={MLA: sweep})
-    assert str(e.value).startswith(f"search parameter '{MLA}': '{MLA}={sweep}' holds no value to search ("), e.value
+    assert str(e.value).startswith(f"search parameter '{MLA}': '{MLA}={sweep}' holds no value to search ("), (
+        e.value
+    )
     assert not (tmp_path / "search").exists()
 
 
@@ -274,7 +310,12 @@ def first_pruned_evaluation(node: dict) -> int | None:
 
 def test_the_default_pruners_judge_no_trial_before_its_warm_up_evaluations():
     median = composed_pruner("median")  # the default, as `plas -m +sweep=optuna-mla` composes it
-    assert median == {"name": "median", "n_startup_trials": 5, "n_warmup_steps": WARMUP_EVALS, "interval_steps": 1}
+    assert median == {
+        "name": "median",
+        "n_startup_trials": 5,
+        "n_warmup_steps": WARMUP_EVALS,
+        "interval_steps": 1,
+    }
     assert compose(["+sweep=optuna-mla"], return_hydra_config=True).hydra.sweeper.pruner.name == "median"
     assert WARMUP_EVALS == 5
     for name in ("median", "percentile", "threshold", "hyperband", "successive_halving"):
@@ -296,10 +337,24 @@ def test_the_default_pruners_judge_no_trial_before_its_warm_up_evaluations():
 def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path, plas_env, sig):
     data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5", n=300)
     sweep = tmp_path / "search"
-    args = ["-m", "+sweep=optuna-mla", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
-            "seed=0", "eval.episodes=1", "cvae.steps=100", "policy.steps=600", "eval.every=200", "log.every=10",
-            "checkpoint.every=200", "hydra/sweeper/pruner=none", "hydra.sweeper.n_trials=1",
-            "hydra.sweeper.sampler.seed=0", f"hydra.sweep.dir={sweep}"]
+    args = [
+        "-m",
+        "+sweep=optuna-mla",
+        "experiment=debug",
+        "dataset=hopper-medium",
+        f"dataset.path={data}",
+        "seed=0",
+        "eval.episodes=1",
+        "cvae.steps=100",
+        "policy.steps=600",
+        "eval.every=200",
+        "log.every=10",
+        "checkpoint.every=200",
+        "hydra/sweeper/pruner=none",
+        "hydra.sweeper.n_trials=1",
+        "hydra.sweeper.sampler.seed=0",
+        f"hydra.sweep.dir={sweep}",
+    ]
     env = fault_env(plas_env)
     job = Job(args, env, tmp_path / "out1")
     run_dir = sweep / "trial-0000"
@@ -307,8 +362,12 @@ def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path
     assert job.kill(sig) == 128 + sig
     assert_no_traceback(job)
     last = job.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"plas: interrupted by {signal.Signals(sig).name} after policy step "), job.stderr[-3000:]
-    assert "; trial 0 re-queued as trial 1 (it resumes in trial-0000); to resume, run the same command: " in last
+    assert last.startswith(f"plas: interrupted by {signal.Signals(sig).name} after policy step "), job.stderr[
+        -3000:
+    ]
+    assert (
+        "; trial 0 re-queued as trial 1 (it resumes in trial-0000); to resume, run the same command: " in last
+    )
     assert summary(run_dir)["status"] == "interrupted"
     storage = f"sqlite:///{sweep / 'optuna.db'}"
     [name] = optuna.get_all_study_names(storage)
@@ -316,7 +375,10 @@ def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path
     assert interrupted.state == TrialState.FAIL and interrupted.user_attrs[INTERRUPTED_ATTR].startswith(
         f"interrupted by {signal.Signals(sig).name} after policy step ")
     assert queued.state == TrialState.WAITING and queued.params == interrupted.params
-    assert [(r["dir"], r["state"]) for r in trials_csv(sweep)] == [("trial-0000", "FAIL"), ("trial-0000", "WAITING")]
+    assert [(r["dir"], r["state"]) for r in trials_csv(sweep)] == [
+        ("trial-0000", "FAIL"),
+        ("trial-0000", "WAITING"),
+    ]
 
     again = Job(resume_command(job.stderr)[len(PLAS):], env, tmp_path / "out2")
     assert again.wait() == 0, again.stderr[-3000:]
@@ -330,18 +392,32 @@ def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path
     assert len(keys) == len(set(keys)) and ("policy", 600) in keys  # resumed: no step trained twice
     assert "resum" in (run_dir / "console.log").read_text().lower()
     assert not (sweep / "trial-0001").exists()
-    assert [(r["dir"], r["state"]) for r in trials_csv(sweep)] == [("trial-0000", "FAIL"), ("trial-0000", "COMPLETE")]
+    assert [(r["dir"], r["state"]) for r in trials_csv(sweep)] == [
+        ("trial-0000", "FAIL"),
+        ("trial-0000", "COMPLETE"),
+    ]
 
 
 # ---- plas-sweep with odd arguments ------------------------------------------------------------------------
-@pytest.mark.parametrize("argv, line", [
-    (["list", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
-    (["list", "figure6", "nokey=1"], "plas-sweep: error: unknown setting 'nokey'"),
-    (["list", "figure6", "dataset=nope"], "plas-sweep: error: unknown dataset 'nope'"),
-    (["batched", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
-    (["batched", "figure6", "dataset=="], "plas-sweep: error: cannot parse override 'dataset=='"),
-    (["cost", "figure6", "seed=x=y"], "plas-sweep: error: cannot parse override 'seed=x=y'"),
-], ids=["unknown-sweep", "unknown-key", "unknown-option", "batched-unknown-sweep", "bad-syntax", "cost-bad-syntax"])
+@pytest.mark.parametrize(
+    "argv, line",
+    [
+        (["list", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
+        (["list", "figure6", "nokey=1"], "plas-sweep: error: unknown setting 'nokey'"),
+        (["list", "figure6", "dataset=nope"], "plas-sweep: error: unknown dataset 'nope'"),
+        (["batched", "nosuch"], "plas-sweep: error: In 'config': Could not find 'sweep/nosuch'"),
+        (["batched", "figure6", "dataset=="], "plas-sweep: error: cannot parse override 'dataset=='"),
+        (["cost", "figure6", "seed=x=y"], "plas-sweep: error: cannot parse override 'seed=x=y'"),
+    ],
+    ids=[
+        "unknown-sweep",
+        "unknown-key",
+        "unknown-option",
+        "batched-unknown-sweep",
+        "bad-syntax",
+        "cost-bad-syntax",
+    ],
+)
 def test_plas_sweep_refuses_an_unknown_sweep_key_or_option_in_one_line_before_printing(argv, line, capsys):
     with pytest.raises(SystemExit) as e:
         sweep_command(argv)

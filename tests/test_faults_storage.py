@@ -44,7 +44,8 @@ def files_under(folder) -> list:
 def test_a_full_disk_under_the_run_directory_is_one_line_and_the_same_command_then_resumes(
         tmp_path, tmp_path_factory, plas_env):
     data, reference, env = fault_data(tmp_path_factory), reference_run(tmp_path_factory), fault_env(plas_env)
-    with tmpfs(tmp_path / "small", "64k") as fs:  # room for the logs, not for the policy's checkpoint (100 kB)
+    # room for the logs, not for the policy's checkpoint (100 kB)
+    with tmpfs(tmp_path / "small", "64k") as fs:
         run_dir = fs / "run"
         args = [*STEPS, f"dataset.path={data}", f"hydra.run.dir={run_dir}"]
         job = run(args, env, tmp_path / "1")
@@ -63,7 +64,8 @@ def test_a_full_disk_under_the_run_directory_is_one_line_and_the_same_command_th
 @pytest.mark.slow  # a real run under RLIMIT_FSIZE; the failed-write test below stays in the default run
 def test_a_file_size_limit_while_caching_the_cvae_leaves_no_partial_file_and_the_next_run_trains_it(
         tmp_path, tmp_path_factory, plas_env):
-    """RLIMIT_FSIZE below the CVAE's checkpoint (60 kB): its first save fails with EFBIG, as on a full disk."""
+    """RLIMIT_FSIZE below the CVAE's checkpoint (60 kB): its first save fails with EFBIG, as on a full
+    disk."""
     data, reference, env = fault_data(tmp_path_factory), reference_run(tmp_path_factory), fault_env(plas_env)
     run_dir, cache = tmp_path / "run", tmp_path / "cvae_cache"
     args = [*STEPS, f"dataset.path={data}", f"hydra.run.dir={run_dir}"]
@@ -74,7 +76,8 @@ def test_a_file_size_limit_while_caching_the_cvae_leaves_no_partial_file_and_the
     lock = next(cache.glob("cvae-*.lock"))
     partial = cache / lock.name.replace(".lock", ".partial.pt")
     assert error_line(job) == f"plas: error: {partial}: File too large{RESUME_HINT}"
-    assert [p.name for p in files_under(cache)] == [lock.name]  # no partial, no cached CVAE, no temporary file
+    # no partial, no cached CVAE, no temporary file
+    assert [p.name for p in files_under(cache)] == [lock.name]
     assert summary(run_dir)["status"] == "failed"
     job = run(args, env, tmp_path / "2")
     assert job.proc.returncode == 0, job.stderr[-3000:]
@@ -90,7 +93,10 @@ def test_a_file_size_limit_while_hydra_writes_the_run_record_is_one_line_naming_
               preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000)))
     assert job.proc.returncode == 2
     assert_no_traceback(job)
-    assert error_line(job) == f"plas: error: cannot write the run directory (hydra.run.dir): {run_dir}: File too large"
+    assert (
+        error_line(job)
+        == f"plas: error: cannot write the run directory (hydra.run.dir): {run_dir}: File too large"
+    )
     assert not (tmp_path / "outputs").exists()  # not the half-written record, nor the folders made for it
 
 
@@ -133,18 +139,24 @@ def test_a_read_only_cache_holding_the_cvae_is_used_and_a_read_only_place_is_one
         assert_no_traceback(job)
         if remove != lock.with_suffix(".pt"):
             assert job.proc.returncode == 0, (case, job.stderr[-3000:])
-            assert "reusing cached CVAE" in job.stdout and summary(tmp_path / case)["cvae_reused"] is True, case
+            assert "reusing cached CVAE" in job.stdout and summary(tmp_path / case)["cvae_reused"] is True, (
+                case
+            )
         else:  # refused before the run writes anything
             assert job.proc.returncode == 2
-            assert error_line(job) == (f"plas: error: setting 'cvae_cache_dir' ({cache}): {cache} is not writable, "
-                                       "and it does not hold this run's CVAE")
+            assert error_line(job) == (
+                f"plas: error: setting 'cvae_cache_dir' ({cache}): {cache} is not writable, "
+                "and it does not hold this run's CVAE"
+            )
             assert not (tmp_path / case).exists()
     before = files_under(fs)
     job = run([*args, f"hydra.run.dir={fs / 'runs' / 'r1'}"], env, tmp_path / "out" / "run-dir")
     assert job.proc.returncode == 2
     why = "Read-only file system" if can_mount() else "Permission denied"
     line = error_line(job)
-    assert line.startswith("plas: error: cannot write the run directory (hydra.run.dir): ") and line.endswith(why)
+    assert line.startswith("plas: error: cannot write the run directory (hydra.run.dir): ") and line.endswith(
+        why
+    )
     assert files_under(fs) == before
 
 
@@ -154,7 +166,9 @@ def test_files_honour_the_umask_so_that_a_group_shares_a_cache(tmp_path, tmp_pat
     made = files_under(reference / "run") + files_under(reference / "cache")
     names = {p.name for p in made}
     assert {"summary.json", "train_log.jsonl", "policy.pt", "final_policy.pt", "config.yaml"} <= names
-    assert any(n.endswith(".lock") for n in names) and any(n.startswith("cvae-") and n.endswith(".pt") for n in names)
+    assert any(n.endswith(".lock") for n in names) and any(
+        n.startswith("cvae-") and n.endswith(".pt") for n in names
+    )
     assert [p for p in made if p.stat().st_mode & 0o777 != 0o664] == []
     old = os.umask(0o027)
     try:
@@ -164,7 +178,8 @@ def test_files_honour_the_umask_so_that_a_group_shares_a_cache(tmp_path, tmp_pat
     assert (tmp_path / "x.bin").stat().st_mode & 0o777 == 0o640
 
 
-@pytest.mark.slow  # waits out a real lock timeout; tests/test_wrong_run.py's lock test stays in the default run
+# waits out a real lock timeout; tests/test_wrong_run.py's lock test stays in the default run
+@pytest.mark.slow
 def test_waiting_for_another_jobs_cvae_lock_is_said_with_a_timeout_and_ctrl_c_stops_it(
         tmp_path, tmp_path_factory, plas_env):
     data, reference = fault_data(tmp_path_factory), reference_run(tmp_path_factory)
@@ -175,20 +190,30 @@ def test_waiting_for_another_jobs_cvae_lock_is_said_with_a_timeout_and_ctrl_c_st
     lock = next(cache.glob("cvae-*.lock"))
     with open(lock) as held:
         fcntl.flock(held.fileno(), fcntl.LOCK_EX)  # another job training that CVAE
-        job = run([*args, "cvae_lock_timeout=1.5", f"hydra.run.dir={tmp_path / 'a'}"], env, tmp_path / "a-out")
+        job = run(
+            [*args, "cvae_lock_timeout=1.5", f"hydra.run.dir={tmp_path / 'a'}"], env, tmp_path / "a-out"
+        )
         assert job.proc.returncode == 2
         assert_no_traceback(job)
-        assert (f"[plas] CVAE phase: another job holds {lock} (it is training this CVAE); waiting at most 1.5 s "
-                "(setting cvae_lock_timeout)") in job.stdout
-        assert error_line(job) == (f"plas: error: {lock}: still held by another job after 1.5 s (it is training "
-                                   "this CVAE; raise setting cvae_lock_timeout, or null to wait as long as it takes)")
+        assert (
+            f"[plas] CVAE phase: another job holds {lock} (it is training this CVAE); waiting at most 1.5 s "
+            "(setting cvae_lock_timeout)"
+        ) in job.stdout
+        assert error_line(job) == (
+            f"plas: error: {lock}: still held by another job after 1.5 s (it is training "
+            "this CVAE; raise setting cvae_lock_timeout, or null to wait as long as it takes)"
+        )
 
         waiting = "waiting as long as it takes"
         job = Job([*args, f"hydra.run.dir={tmp_path / 'b'}"], env, tmp_path / "b-out")
         job.wait_for(lambda: waiting in job.stdout, "the waiting line")
         assert job.kill(signal.SIGINT) == 130
         assert_no_traceback(job)
-        assert job.stderr.strip().splitlines()[-1].startswith("plas: interrupted by SIGINT; to resume, run the same")
+        assert (
+            job.stderr.strip()
+            .splitlines()[-1]
+            .startswith("plas: interrupted by SIGINT; to resume, run the same")
+        )
         assert summary(tmp_path / "b")["status"] == "interrupted"
 
         job = Job([*args, f"hydra.run.dir={tmp_path / 'c'}"], env, tmp_path / "c-out")

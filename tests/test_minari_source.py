@@ -1,5 +1,6 @@
-"""Minari -> transitions: fixed episodes, a dataset made in the test with minari.DataCollector, reference returns
-from metadata, a missing id (one line), and the Hydra spelling `dataset=minari dataset.minari_id=...`."""
+"""Minari -> transitions: fixed episodes, a dataset made in the test with minari.DataCollector, reference
+returns from metadata, a missing id (one line), and the Hydra spelling `dataset=minari
+dataset.minari_id=...`."""
 
 from __future__ import annotations
 
@@ -22,9 +23,14 @@ BOX = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
 
 
 def episode(obs, actions, rewards, terminations, truncations, eid=0):
-    return SimpleNamespace(id=eid, observations=np.asarray(obs, dtype=np.float64), actions=np.asarray(actions),
-                           rewards=np.asarray(rewards), terminations=np.asarray(terminations),
-                           truncations=np.asarray(truncations))
+    return SimpleNamespace(
+        id=eid,
+        observations=np.asarray(obs, dtype=np.float64),
+        actions=np.asarray(actions),
+        rewards=np.asarray(rewards),
+        terminations=np.asarray(terminations),
+        truncations=np.asarray(truncations),
+    )
 
 
 # episode A: 3 steps, ends in a real terminal; episode B: 2 steps, ends in a time-out.
@@ -51,15 +57,24 @@ def test_qlearning_drops_the_last_step_of_a_timed_out_episode_only():
 
 
 def test_dict_observations_are_flattened_in_the_space_key_order():
-    space = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (2,)), "desired_goal": gym.spaces.Box(-1, 1, (1,))})
+    space = gym.spaces.Dict(
+        {"observation": gym.spaces.Box(-1, 1, (2,)), "desired_goal": gym.spaces.Box(-1, 1, (1,))}
+    )
     assert list(space.spaces) == ["desired_goal", "observation"]  # Gymnasium sorts a plain dict's keys
-    ep = SimpleNamespace(id=0, observations={"observation": np.array([[1, 2], [3, 4]]), "desired_goal": np.array([[9], [8]])},
-                         actions=np.zeros((1, 1)), rewards=np.zeros(1), terminations=np.array([True]),
-                         truncations=np.array([False]))
+    ep = SimpleNamespace(
+        id=0,
+        observations={"observation": np.array([[1, 2], [3, 4]]), "desired_goal": np.array([[9], [8]])},
+        actions=np.zeros((1, 1)),
+        rewards=np.zeros(1),
+        terminations=np.array([True]),
+        truncations=np.array([False]),
+    )
     t = episodes_to_transitions([ep], space, "qlearning", "test")
     np.testing.assert_array_equal(t.observations, [[9, 1, 2]])
     np.testing.assert_array_equal(t.next_observations, [[8, 3, 4]])
-    np.testing.assert_array_equal(t.observations[0], gym.spaces.flatten(space, {k: v[0] for k, v in ep.observations.items()}))
+    np.testing.assert_array_equal(
+        t.observations[0], gym.spaces.flatten(space, {k: v[0] for k, v in ep.observations.items()})
+    )
 
 
 def test_an_episode_without_n_plus_1_observations_is_one_clear_line():
@@ -100,7 +115,9 @@ def test_a_datacollector_dataset_loads_to_the_right_transitions(tmp_path, monkey
         for e in episodes:
             n = len(e.actions) if (mode == "next_observations" or e.terminations[-1]) else len(e.actions) - 1
             np.testing.assert_array_equal(data.observations[i:i + n], e.observations[:n].astype(np.float32))
-            np.testing.assert_array_equal(data.next_observations[i:i + n], e.observations[1:n + 1].astype(np.float32))
+            np.testing.assert_array_equal(
+                data.next_observations[i : i + n], e.observations[1 : n + 1].astype(np.float32)
+            )
             np.testing.assert_array_equal(data.actions[i:i + n], e.actions[:n])
             np.testing.assert_array_equal(data.rewards[i:i + n], e.rewards[:n].astype(np.float32))
             np.testing.assert_array_equal(data.terminals[i:i + n], e.terminations[:n].astype(np.float32))
@@ -122,13 +139,17 @@ def test_sources_can_mix_minari_datasets_and_keep_episode_boundaries(tmp_path, m
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     a = make_random_dataset("test/a-v0", "Hopper-v5", episodes=2, max_episode_steps=10, seed=0)
     b = make_random_dataset("test/b-v0", "Hopper-v5", episodes=2, max_episode_steps=10, seed=5)
-    cfg = compose_minari(["dataset.minari_id=null", "dataset.env_id=Hopper-v5", "dataset.transitions=next_observations"])
+    cfg = compose_minari(
+        ["dataset.minari_id=null", "dataset.env_id=Hopper-v5", "dataset.transitions=next_observations"]
+    )
     cfg.dataset.sources = OmegaConf.create([{"name": "a", "minari_id": "test/a-v0", "path": None},
                                             {"name": "b", "minari_id": "test/b-v0", "path": None}])
     data, files = load_transitions(cfg.dataset)
     assert len(files) == 2 and len(data) == a.total_steps + b.total_steps
     first_b = next(iter(b.iterate_episodes()))
-    np.testing.assert_array_equal(data.observations[a.total_steps], first_b.observations[0].astype(np.float32))
+    np.testing.assert_array_equal(
+        data.observations[a.total_steps], first_b.observations[0].astype(np.float32)
+    )
 
 
 def outputs(plas_env: dict) -> dict:
@@ -137,8 +158,13 @@ def outputs(plas_env: dict) -> dict:
 
 def test_a_missing_minari_id_fails_with_one_clear_line(tmp_path, plas_env, command):
     run_dir = tmp_path / "run"
-    done = command(train_main, "dataset=minari", "dataset.minari_id=D4RL/nothing/here-v0", f"hydra.run.dir={run_dir}",
-                   env={"MINARI_DATASETS_PATH": tmp_path / "minari", **outputs(plas_env)})
+    done = command(
+        train_main,
+        "dataset=minari",
+        "dataset.minari_id=D4RL/nothing/here-v0",
+        f"hydra.run.dir={run_dir}",
+        env={"MINARI_DATASETS_PATH": tmp_path / "minari", **outputs(plas_env)},
+    )
     assert done.code == 2
     lines = [x for x in done.err.splitlines() if x.strip()]
     assert len(lines) == 1, done.err
@@ -153,12 +179,30 @@ def test_plas_trains_on_a_local_minari_dataset_by_its_id(tmp_path, plas_env, mon
     made = make_random_dataset("mujoco/hopper/medium-v0", "Hopper-v5", episodes=3, max_episode_steps=20)
     expected = sum(len(e.actions) - (not e.terminations[-1]) for e in made.iterate_episodes())  # qlearning
     run_dir = tmp_path / "run"
-    done = command(train_main, "dataset=minari", "dataset.minari_id=mujoco/hopper/medium-v0", "experiment=debug",
-                   "cvae.steps=4", "policy.steps=4", "eval.every=4", "eval.episodes=1", "eval.last_k=1",
-                   "checkpoint.every=4", "log.every=2", f"hydra.run.dir={run_dir}", env=outputs(plas_env))
+    done = command(
+        train_main,
+        "dataset=minari",
+        "dataset.minari_id=mujoco/hopper/medium-v0",
+        "experiment=debug",
+        "cvae.steps=4",
+        "policy.steps=4",
+        "eval.every=4",
+        "eval.episodes=1",
+        "eval.last_k=1",
+        "checkpoint.every=4",
+        "log.every=2",
+        f"hydra.run.dir={run_dir}",
+        env=outputs(plas_env),
+    )
     assert done.code in (0, None), done.err[-2000:]
-    assert "reference returns (-20.272305, 3234.3) from the D4RL reference returns of hopper-medium" in done.out
+    assert (
+        "reference returns (-20.272305, 3234.3) from the D4RL reference returns of hopper-medium" in done.out
+    )
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["transitions"] == expected and s["dataset_files"] == [str(tmp_path / "minari/mujoco/hopper/medium-v0")]
+    assert s["transitions"] == expected and s["dataset_files"] == [
+        str(tmp_path / "minari/mujoco/hopper/medium-v0")
+    ]
     assert s["status"] == "completed" and s["env_id"] == "minari:mujoco/hopper/medium-v0"
-    assert s["final_normalized_score"] == pytest.approx(100 * (s["final_return"] + 20.272305) / (3234.3 + 20.272305))
+    assert s["final_normalized_score"] == pytest.approx(
+        100 * (s["final_return"] + 20.272305) / (3234.3 + 20.272305)
+    )

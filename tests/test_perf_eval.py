@@ -9,7 +9,9 @@ from plas.envs.evaluator import EVAL_SEED_OFFSET, Evaluator, inference_threads, 
 
 def test_batched_evaluation_equals_one_episode_after_another():
     torch.manual_seed(0)
-    net = torch.nn.Sequential(torch.nn.Linear(11, 16), torch.nn.Tanh(), torch.nn.Linear(16, 3), torch.nn.Tanh())
+    net = torch.nn.Sequential(
+        torch.nn.Linear(11, 16), torch.nn.Tanh(), torch.nn.Linear(16, 3), torch.nn.Tanh()
+    )
     ev = Evaluator("Hopper-v5", 3, seed=4, device=torch.device("cpu"), max_episode_steps=40)
     batched = ev(net)
     ev.close()
@@ -20,7 +22,9 @@ def test_batched_evaluation_equals_one_episode_after_another():
             obs, _ = env.reset(seed=4 + EVAL_SEED_OFFSET + i)
             total, done = 0.0, False
             while not done:
-                obs, r, term, trunc, _ = env.step(net(torch.as_tensor(obs, dtype=torch.float32)[None])[0].numpy())
+                obs, r, term, trunc, _ = env.step(
+                    net(torch.as_tensor(obs, dtype=torch.float32)[None])[0].numpy()
+                )
                 total += r
                 done = term or trunc
             alone.append(total)

@@ -1,6 +1,6 @@
-"""Using what was trained: a tiny real run's policy.pt loaded with plas.load_policy, evaluated by plas-eval with the
-run's own returns, recorded to MP4s that decode to every frame, exported to modules that run without plas; the
-refusals (another env's spaces, a file with pickled objects); the run's console.log."""
+"""Using what was trained: a tiny real run's policy.pt loaded with plas.load_policy, evaluated by plas-eval
+with the run's own returns, recorded to MP4s that decode to every frame, exported to modules that run without
+plas; the refusals (another env's spaces, a file with pickled objects); the run's console.log."""
 
 from __future__ import annotations
 
@@ -87,7 +87,10 @@ def test_load_policy_acts_on_one_observation_or_a_batch_without_touching_the_rng
     assert policy.act(obs[2]).shape == (3,)
     np.testing.assert_allclose(policy.act(obs[2]), batch[2], rtol=0, atol=1e-6)  # another kernel for one row
     assert np.array_equal(same.act(obs), batch)
-    assert policy.info["settings_digest"] == json.loads((run_dir / "summary.json").read_text())["settings_digest"]
+    assert (
+        policy.info["settings_digest"]
+        == json.loads((run_dir / "summary.json").read_text())["settings_digest"]
+    )
     with pytest.raises(ValueError, match="observations of size 10, the policy takes 11"):
         policy.act(np.zeros(10))
 
@@ -97,9 +100,12 @@ def test_plas_eval_gives_the_runs_final_evaluation(run_dir, tmp_path, capsys):
     assert out.returncode == 0, out.stderr
     report = json.loads((tmp_path / "eval.json").read_text())
     row = final_eval_row(run_dir)
-    # the same Evaluator, episodes and reset seeds as the run's last evaluation: the same numbers, not close ones
+    # the same Evaluator, episodes and reset seeds as the run's last evaluation: the same numbers, not close
+    # ones
     assert (report["episodes"], report["seed"]) == (3, 0) and len(report["returns"]) == 3
-    assert report["return_mean"] == float(row["return_mean"]) and report["return_std"] == float(row["return_std"])
+    assert report["return_mean"] == float(row["return_mean"]) and report["return_std"] == float(
+        row["return_std"]
+    )
     assert report["normalized_score_mean"] == pytest.approx(float(row["normalized_score"]), rel=1e-12)
     assert "(the same)" in out.stdout and "normalised score" in out.stdout
     # another seed: other episodes
@@ -144,7 +150,9 @@ obs = np.load("obs.npy")
 def test_exported_modules_run_without_plas(run_dir, tmp_path, capsys):
     exports = [tmp_path / "policy.ts", tmp_path / "policy.onnx"]
     have_onnx = all(_importable(m) for m in ("onnx", "onnxscript", "onnxruntime"))
-    code, out, err = eval_main(capsys, run_dir, *[a for f in exports[:1 + have_onnx] for a in ("--export", f)])
+    code, out, err = eval_main(
+        capsys, run_dir, *[a for f in exports[: 1 + have_onnx] for a in ("--export", f)]
+    )
     assert code == 0, err
     assert "TorchScript" in out and "differs from act() by at most 0)" in out
     policy = plas.load_policy(run_dir)
@@ -164,8 +172,14 @@ assert not [m for m in sys.modules if m.split(".")[0] == "plas"]
     roots = {str(Path(__import__(m).__file__).parents[1]) for m in ("numpy", "torch")
              + (("onnxruntime",) if have_onnx else ())}
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": os.pathsep.join(roots)}
-    child = subprocess.run([sys.executable, "-c", script] + (["onnx"] if have_onnx else []), cwd=tmp_path, env=env,
-                           capture_output=True, text=True, timeout=120)
+    child = subprocess.run(
+        [sys.executable, "-c", script] + (["onnx"] if have_onnx else []),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert child.returncode == 0, child.stderr[-3000:]
     expected = policy.act(obs)
     np.testing.assert_allclose(np.load(tmp_path / "ts.npy"), expected, rtol=0, atol=1e-6)
@@ -186,8 +200,9 @@ def test_an_env_with_other_spaces_is_refused_in_one_line(run_dir, capsys):
     code, out, err = eval_main(capsys, run_dir, "--env-id", "Walker2d-v5")
     assert code == 2 and out == ""
     assert err.strip().splitlines() == [
-        f"plas-eval: error: env 'Walker2d-v5' has obs/action sizes 17/6 with actions in [-1, 1], but the policy "
-        f"({run_dir / 'policy.pt'}) takes 11/3 with actions in [-1, 1]"]
+        "plas-eval: error: env 'Walker2d-v5' has obs/action sizes 17/6 with actions in [-1, 1], "
+        f"but the policy ({run_dir / 'policy.pt'}) takes 11/3 with actions in [-1, 1]"
+    ]
     code, _, err = eval_main(capsys, run_dir, "--env-id", "NoSuchEnv-v0")
     # (an unknown id makes plas look among gymnasium-robotics' envs, whose import may print a notice first)
     errors = [line for line in err.splitlines() if "error" in line]
@@ -197,13 +212,18 @@ def test_an_env_with_other_spaces_is_refused_in_one_line(run_dir, capsys):
     assert code == 2 and err.startswith("plas-eval: error: --export writes files and evaluates nothing")
 
 
-def test_output_paths_that_cannot_be_written_are_refused_in_one_line_before_evaluating(run_dir, tmp_path, capsys):
+def test_output_paths_that_cannot_be_written_are_refused_in_one_line_before_evaluating(
+    run_dir, tmp_path, capsys
+):
     afile = tmp_path / "afile"
     afile.write_text("x")
     (tmp_path / "adir").mkdir()
     for args, words in [
         (["--video", afile], f"--video {afile}: not a directory"),
-        (["--video", afile / "sub"], f"--video {afile / 'sub'}: cannot be written ({afile} is not a directory)"),
+        (
+            ["--video", afile / "sub"],
+            f"--video {afile / 'sub'}: cannot be written ({afile} is not a directory)",
+        ),
         (["--json", tmp_path / "adir"], f"--json {tmp_path / 'adir'}: is a directory"),
         (["--json", afile / "r.json"], f"cannot be written ({afile} is not a directory)"),
         (["--export", tmp_path / "adir"], "is a directory"),
@@ -214,7 +234,9 @@ def test_output_paths_that_cannot_be_written_are_refused_in_one_line_before_eval
         code, out, err = eval_main(capsys, run_dir, *args)
         assert code == 2 and "per episode" not in out and len(err.strip().splitlines()) == 1, (args, err)
         assert err.startswith("plas-eval: error: ") and words in err, (args, err)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"] and not any((tmp_path / "adir").iterdir())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"] and not any(
+        (tmp_path / "adir").iterdir()
+    )
 
 
 class Marker:
@@ -276,8 +298,8 @@ def test_console_file_keeps_the_last_state_of_a_redrawn_line(tmp_path):
 
 
 def test_a_latent_plus_p_policy_round_trips_and_acts_on_dict_observations(tmp_path):
-    """Without a run: a policy with a perturbation layer saved and loaded acts as the network it came from, and
-    dict observations are flattened in the recorded layout's order."""
+    """Without a run: a policy with a perturbation layer saved and loaded acts as the network it came from,
+    and dict observations are flattened in the recorded layout's order."""
     torch.manual_seed(0)
     cvae = CVAE(5, 2, 4, [16, 16], max_action=2.0)
     actor = LatentActor(5, 4, [8], max_latent_action=0.5)

@@ -15,7 +15,13 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
         committed = sorted(p.name for p in (STUDY / "analysis" / part).iterdir())
         assert committed == sorted(p.name for p in (tmp_path / part).iterdir())
         for name in committed:
-            assert (tmp_path / part / name).read_bytes() == (STUDY / "analysis" / part / name).read_bytes(), name
+            assert (tmp_path / part / name).read_bytes() == (STUDY / "analysis" / part / name).read_bytes(), (
+                name
+            )
     rows = (STUDY / "analysis" / "tables" / "table3.md").read_text()
-    for dataset in ("hopper-medium-small-local", "hopper-medium-replay-local", "hopper-medium-expert-b-small-local"):
+    for dataset in (
+        "hopper-medium-small-local",
+        "hopper-medium-replay-local",
+        "hopper-medium-expert-b-small-local",
+    ):
         assert dataset in rows

@@ -1,5 +1,6 @@
 """The Tables 4-5 domains: eval envs and the one flattening of dict observations, every config's env, refused
-mismatched files, and each domain end to end on a Minari dataset made in the test with minari.DataCollector."""
+mismatched files, and each domain end to end on a Minari dataset made in the test with
+minari.DataCollector."""
 
 from __future__ import annotations
 
@@ -28,8 +29,18 @@ TABLE_4 = ["maze2d-umaze", "maze2d-medium", "maze2d-large", "antmaze-umaze", "an
            "antmaze-medium-play", "antmaze-medium-diverse", "antmaze-large-play", "antmaze-large-diverse"] + [
     f"{e}-{lv}" for lv in ("human", "cloned", "expert") for e in ("pen", "hammer", "door", "relocate")] + [
     "kitchen-complete", "kitchen-partial", "kitchen-mixed"]
-D4RL_LIMITS = {"maze2d-umaze": 300, "maze2d-medium": 600, "maze2d-large": 800, "antmaze-umaze": 700,
-               "antmaze-umaze-diverse": 700, "pen": 100, "hammer": 200, "door": 200, "relocate": 200, "kitchen": 280}
+D4RL_LIMITS = {
+    "maze2d-umaze": 300,
+    "maze2d-medium": 600,
+    "maze2d-large": 800,
+    "antmaze-umaze": 700,
+    "antmaze-umaze-diverse": 700,
+    "pen": 100,
+    "hammer": 200,
+    "door": 200,
+    "relocate": 200,
+    "kitchen": 280,
+}
 UNDER_1M = {"pen-human", "hammer-human", "door-human", "relocate-human", "pen-cloned", "pen-expert",
             "kitchen-complete", "kitchen-partial", "kitchen-mixed"}
 
@@ -54,7 +65,9 @@ def test_every_table_4_config_composes_with_its_env_limits_and_cvae_size():
             dims[ds.env_id] = (*env_dims(env), env.spec.max_episode_steps)
             env.close()
         obs_dim, act_dim, max_action, steps = dims[ds.env_id]
-        assert (obs_dim, act_dim, max_action, steps) == (ds.obs_dim, ds.action_dim, ds.max_action, limit), name
+        assert (obs_dim, act_dim, max_action, steps) == (ds.obs_dim, ds.action_dim, ds.max_action, limit), (
+            name
+        )
         # only Adroit's D4RL files share their env's observation layout; the others are refused
         assert (ds.hdf5_mismatch is None) == name.startswith(("pen", "hammer", "door", "relocate")), name
 
@@ -66,10 +79,17 @@ def test_the_env_and_the_data_flatten_dict_observations_the_same_way(env_id):
     o_raw, _ = raw.reset(seed=4)
     o_flat, _ = flat.reset(seed=4)
     assert flat.observation_space.shape == o_flat.shape
-    if isinstance(raw.observation_space, gym.spaces.Dict):  # the data's path (plas.data.minari) on the same dict
+    # the data's path (plas.data.minari) on the same dict
+    if isinstance(raw.observation_space, gym.spaces.Dict):
         assert o_flat.dtype == np.float32
-        batch = {k: (np.asarray(v)[None] if not isinstance(v, dict) else {kk: np.asarray(vv)[None] for kk, vv in v.items()})
-                 for k, v in o_raw.items()}
+        batch = {
+            k: (
+                np.asarray(v)[None]
+                if not isinstance(v, dict)
+                else {kk: np.asarray(vv)[None] for kk, vv in v.items()}
+            )
+            for k, v in o_raw.items()
+        }
         np.testing.assert_array_equal(flatten_batch(raw.observation_space, batch)[0], o_flat)
         # ... which is Gymnasium's own flattening of the space
         np.testing.assert_allclose(gym.spaces.flatten(raw.observation_space, o_raw), o_flat, rtol=1e-6)
@@ -95,9 +115,13 @@ def test_franka_kitchen_builds_and_reads_joints_right_with_this_mujoco():
     model, data = env.unwrapped.robot_env.model, env.unwrapped.robot_env.data
     for jid in range(model.njnt):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, jid)
-        width = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}.get(int(model.jnt_type[jid]), 1)
+        width = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}.get(
+            int(model.jnt_type[jid]), 1
+        )
         start = model.jnt_qposadr[jid]
-        np.testing.assert_array_equal(mujoco_utils.get_joint_qpos(model, data, name), data.qpos[start:start + width])
+        np.testing.assert_array_equal(
+            mujoco_utils.get_joint_qpos(model, data, name), data.qpos[start : start + width]
+        )
     mujoco_utils.set_joint_qpos(model, data, "robot:panda0_joint2", 0.25)  # a hinge
     mujoco_utils.set_joint_qvel(model, data, "robot:panda0_joint2", -0.5)
     assert data.qpos[model.jnt_qposadr[1]] == 0.25 and data.qvel[model.jnt_dofadr[1]] == -0.5
@@ -118,10 +142,15 @@ def test_mismatched_hdf5_files_are_refused_and_adroit_ones_accepted(tmp_path):
 
 def test_a_minari_dataset_from_another_env_layout_is_refused(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    # AntMaze v5's observation has contact forces (105-d): not the v4 layout (27-d) of Minari's D4RL antmaze data
+    # AntMaze v5's observation has contact forces (105-d): not the v4 layout (27-d) of Minari's D4RL antmaze
+    # data
     make_random_dataset("D4RL/antmaze/umaze-v1", "AntMaze_UMaze-v5", episodes=1, max_episode_steps=3)
     ds = compose_cfg(["dataset=antmaze-umaze"]).dataset
-    with pytest.raises(DatasetError, match=r"has observation layout .*'observation', \(105,\).* env 'plas/AntMaze_UMaze_D4RL-v4' has .*'observation', \(27,\)"):
+    with pytest.raises(
+        DatasetError,
+        match=r"has observation layout .*'observation', \(105,\).* "
+        r"env 'plas/AntMaze_UMaze_D4RL-v4' has .*'observation', \(27,\)",
+    ):
         load_transitions(ds)
 
 
@@ -134,7 +163,9 @@ DOMAINS = [  # dataset config, env the data is collected in, Minari metadata ref
 
 
 @pytest.mark.parametrize("name,env_id,meta_refs,d4rl_refs", DOMAINS, ids=[d[0] for d in DOMAINS])
-def test_each_domain_trains_and_evaluates_end_to_end(tmp_path, monkeypatch, name, env_id, meta_refs, d4rl_refs):
+def test_each_domain_trains_and_evaluates_end_to_end(
+    tmp_path, monkeypatch, name, env_id, meta_refs, d4rl_refs
+):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps=12, eval_episodes=1, train_steps=4)
 
@@ -144,17 +175,32 @@ def test_each_domain_trains_and_evaluates_end_to_end(tmp_path, monkeypatch, name
 def test_each_domain_with_d4rl_episode_limits(tmp_path, monkeypatch, name, env_id, meta_refs, d4rl_refs):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     limit = compose_cfg([f"dataset={name}"]).dataset.max_episode_steps
-    run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps=limit, eval_episodes=2, train_steps=50)
+    run_domain(
+        tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps=limit, eval_episodes=2, train_steps=50
+    )
 
 
 def run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps, eval_episodes, train_steps):
     steps = episode_steps
     extra = {"ref_min_score": meta_refs[0], "ref_max_score": meta_refs[1]} if meta_refs else {}
-    cfg = compose_cfg([f"dataset={name}", "experiment=debug", f"cvae.steps={train_steps}",
-                       f"policy.steps={train_steps}", f"eval.every={train_steps}", f"eval.episodes={eval_episodes}",
-                       "eval.last_k=1", "log.every=2", f"checkpoint.every={train_steps}",
-                       f"dataset.max_episode_steps={steps}", f"cvae_cache_dir={tmp_path / 'cache'}"])
-    made = make_random_dataset(cfg.dataset.minari_id, env_id, episodes=2, max_episode_steps=steps, seed=11, **extra)
+    cfg = compose_cfg(
+        [
+            f"dataset={name}",
+            "experiment=debug",
+            f"cvae.steps={train_steps}",
+            f"policy.steps={train_steps}",
+            f"eval.every={train_steps}",
+            f"eval.episodes={eval_episodes}",
+            "eval.last_k=1",
+            "log.every=2",
+            f"checkpoint.every={train_steps}",
+            f"dataset.max_episode_steps={steps}",
+            f"cvae_cache_dir={tmp_path / 'cache'}",
+        ]
+    )
+    made = make_random_dataset(
+        cfg.dataset.minari_id, env_id, episodes=2, max_episode_steps=steps, seed=11, **extra
+    )
     episodes = list(made.iterate_episodes())
 
     # data and env flatten the same way: the dataset's first observation is the env's reset with the same seed
@@ -165,7 +211,8 @@ def run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps, eval
 
     summary = run(cfg, tmp_path / "run")
     on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert {k: v for k, v in on_disk.items() if k != "sha256"} == summary  # the file also carries its checksum
+    # the file also carries its checksum
+    assert {k: v for k, v in on_disk.items() if k != "sha256"} == summary
     rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
     assert len(rows) == 1 and int(rows[0]["episodes"]) == eval_episodes
     lo, hi = meta_refs or d4rl_refs
@@ -173,15 +220,19 @@ def run_domain(tmp_path, name, env_id, meta_refs, d4rl_refs, episode_steps, eval
     assert summary["status"] == "completed" and summary["dataset"] == name
     assert summary["env_id"] == cfg.dataset.env_id and summary["transitions"] == expect_transitions
     assert summary["dataset_files"] == [str(Path(tmp_path / "minari" / cfg.dataset.minari_id))]
-    assert summary["policy_steps_done"] == train_steps and summary["final_return"] == pytest.approx(float(rows[0]["return_mean"]))
-    assert summary["final_normalized_score"] == pytest.approx(100 * (summary["final_return"] - lo) / (hi - lo))
+    assert summary["policy_steps_done"] == train_steps and summary["final_return"] == pytest.approx(
+        float(rows[0]["return_mean"])
+    )
+    assert summary["final_normalized_score"] == pytest.approx(
+        100 * (summary["final_return"] - lo) / (hi - lo)
+    )
     if name.startswith(("antmaze", "kitchen")):  # success counts
         assert summary["final_return"] == int(summary["final_return"]) and 0 <= summary["final_return"] <= 4
 
 
 def test_d4rl_layout_written_by_h5py_is_what_the_refusal_names(tmp_path):
-    """The refusal is by config, not by guessing: a maze2d file of the env's own 8-d layout is still refused, and
-    dataset.hdf5_mismatch=null (for a file you made in this env yourself) lets it through."""
+    """The refusal is by config, not by guessing: a maze2d file of the env's own 8-d layout is still refused,
+    and dataset.hdf5_mismatch=null (for a file you made in this env yourself) lets it through."""
     path = tmp_path / "own.hdf5"
     write_d4rl_file(path, n=60, obs_dim=8, act_dim=2, episode_len=30)
     with h5py.File(path) as f:
@@ -199,7 +250,9 @@ def test_plas_registered_envs_are_d4rl_tasks():
         spec = gym.spec(env_id)
         assert spec.entry_point == gym.spec(base).entry_point and spec.max_episode_steps == steps
     kitchen = gym.make("plas/FrankaKitchen_MicrowaveKettleBottomBurnerLight-v1").unwrapped
-    assert sorted(kitchen.tasks_to_complete) == sorted(["microwave", "kettle", "bottom burner", "light switch"])
+    assert sorted(kitchen.tasks_to_complete) == sorted(
+        ["microwave", "kettle", "bottom burner", "light switch"]
+    )
     ant = gym.make("plas/AntMaze_UMaze_D4RL-v4").unwrapped
     ant.reset(seed=0)
     assert ant.continuing_task is False  # an episode ends at the goal: its return is a success (0 or 1)
@@ -207,8 +260,8 @@ def test_plas_registered_envs_are_d4rl_tasks():
 
 @pytest.mark.parametrize("env_id", ["plas/PointMaze_UMaze_D4RL-v3", "plas/AntMaze_UMaze_D4RL-v4"])
 def test_a_maze_env_leaves_no_model_file_in_the_system_temp_folder(env_id):
-    """gymnasium-robotics writes the maze's XML to <temp>/ant_maze<time>.xml and keeps it; plas.envs.make removes it
-    once MuJoCo has read it, and the env still runs."""
+    """gymnasium-robotics writes the maze's XML to <temp>/ant_maze<time>.xml and keeps it; plas.envs.make
+    removes it once MuJoCo has read it, and the env still runs."""
     temp = Path(tempfile.gettempdir())
     before = set(temp.glob("ant_maze*.xml"))
     env = make(env_id)

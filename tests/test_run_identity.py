@@ -1,5 +1,5 @@
-"""Run identity and provenance (settings digest, data fingerprint, CVAE key, code and packages) and the decoder
-baseline that every run records in summary.json."""
+"""Run identity and provenance (settings digest, data fingerprint, CVAE key, code and packages) and the
+decoder baseline that every run records in summary.json."""
 
 import hashlib
 import json
@@ -33,8 +33,17 @@ def test_digest_ignores_the_seed_and_output_only_settings():
 
 def test_digest_changes_with_every_setting_of_the_result():
     base = digest()
-    changed = ["policy.steps=50", "cvae.steps=50", "policy.max_latent_action=0.5", "perturbation.epsilon=0.05",
-               "eval.episodes=3", "policy.lmbda=0.75", "network=small", "experiment=debug", "cvae.lr=0.001"]
+    changed = [
+        "policy.steps=50",
+        "cvae.steps=50",
+        "policy.max_latent_action=0.5",
+        "perturbation.epsilon=0.05",
+        "eval.episodes=3",
+        "policy.lmbda=0.75",
+        "network=small",
+        "experiment=debug",
+        "cvae.lr=0.001",
+    ]
     digests = {digest(c) for c in changed}
     assert base not in digests and len(digests) == len(changed)
     assert settings_digest(compose(["dataset=hopper-medium-replay"])) != base
@@ -44,7 +53,9 @@ def test_digest_can_leave_out_a_sweeps_axes():
     a = compose(["dataset=hopper-medium", "seed=0", "policy.max_latent_action=1"])
     b = compose(["dataset=hopper-medium", "seed=2", "policy.max_latent_action=3"])
     assert settings_digest(a) != settings_digest(b)
-    assert settings_digest(a, ["policy.max_latent_action"]) == settings_digest(b, ["policy.max_latent_action"])
+    assert settings_digest(a, ["policy.max_latent_action"]) == settings_digest(
+        b, ["policy.max_latent_action"]
+    )
 
 
 def test_decoder_policy_is_the_decoder_at_the_prior_mean():
@@ -91,7 +102,8 @@ def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, 
     assert base["return_mean"] == pytest.approx(np.mean(base["returns"]))
     lo, hi = -20.272305, 3234.3
     assert base["normalized_score"] == pytest.approx(100 * (base["return_mean"] - lo) / (hi - lo))
-    assert read_json(tmp_path / "a" / "decoder_baseline.json") == base  # (read_json checks and drops its checksum)
+    # (read_json checks and drops its checksum)
+    assert read_json(tmp_path / "a" / "decoder_baseline.json") == base
     assert "decoder baseline (z = 0):" in out and "policy, final evaluation:" in out
 
     # Another seed: another identity; the same settings and data: the same configuration.
@@ -113,7 +125,8 @@ def test_the_git_provenance_never_writes_the_checkouts_index(tmp_path, monkeypat
     (tmp_path / "a.txt").write_text("a")
     git("add", "a.txt")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "a")
-    os.utime(tmp_path / "a.txt", (1, 1))  # its stat data no longer match the index: a refresh would rewrite it
+    # its stat data no longer match the index: a refresh would rewrite it
+    os.utime(tmp_path / "a.txt", (1, 1))
     index = (tmp_path / ".git" / "index").read_bytes()
     monkeypatch.setattr(provenance, "SOURCE_DIR", tmp_path)
     assert provenance._git("status", "--porcelain", "--untracked-files=no") == ""

@@ -1,10 +1,10 @@
 """Security: opening a file never runs its code, and no secret lands in a run's outputs.
 
-A policy checkpoint, a cached CVAE and a partial CVAE crafted so that unpickling them would create a marker file
-(with plas's checksum, as anyone can compute it, and without) are refused in one line naming the file, and the
-marker never appears. A small Optuna search against a real PostgreSQL server that requires a password, given in
-the storage URL: the trials reach the study, and the password is in no file under the sweep directory, no log
-and no console line."""
+A policy checkpoint, a cached CVAE and a partial CVAE crafted so that unpickling them would create a marker
+file (with plas's checksum, as anyone can compute it, and without) are refused in one line naming the file,
+and the marker never appears. A small Optuna search against a real PostgreSQL server that requires a password,
+given in the storage URL: the trials reach the study, and the password is in no file under the sweep
+directory, no log and no console line."""
 
 from __future__ import annotations
 
@@ -79,7 +79,8 @@ def test_a_file_whose_unpickling_runs_code_is_refused_in_one_line(setup, tmp_pat
     message = str(e.value)
     assert "\n" not in message and message.startswith(f"{path}: ") and "refused" in message
     assert not marker.exists()
-    assert not (run_dir / "summary.json").exists() and path.is_file()  # nothing written; the file is left as it is
+    # nothing written; the file is left as it is
+    assert not (run_dir / "summary.json").exists() and path.is_file()
 
 
 def test_the_crafted_file_would_run_code_if_loaded_unsafely(tmp_path):
@@ -123,10 +124,14 @@ def test_storage_urls_are_masked_and_passwords_travel_apart():
     assert connection_url(bare) == bare  # without the variable: libpq's own means (PGPASSWORD, ~/.pgpass)
 
 
-def test_a_search_with_a_password_in_the_storage_url_writes_it_nowhere(tmp_path, plas_env, postgres_with_password):
+def test_a_search_with_a_password_in_the_storage_url_writes_it_nowhere(
+    tmp_path, plas_env, postgres_with_password
+):
     bare = postgres_with_password
     url = bare.replace("plas@", f"plas:{ESCAPED}@")
-    env = {k: v for k, v in plas_env.items() if k not in ("PGPASSWORD", "PGPASSFILE", "PGSERVICE", PASSWORD_ENV)}
+    env = {
+        k: v for k, v in plas_env.items() if k not in ("PGPASSWORD", "PGPASSFILE", "PGSERVICE", PASSWORD_ENV)
+    }
     env["PGPASSFILE"] = str(tmp_path / "no-pgpass")  # (not the user's ~/.pgpass)
     with pytest.raises(Exception, match="password"):  # the server does require the password
         optuna.storages.RDBStorage(bare).get_all_studies()

@@ -51,18 +51,24 @@ def test_each_appendix_sweep_lists_its_full_grid(name, n, axes):
 def test_narrowing_from_the_command_line():
     jobs = settings(expand_sweep("figure6", ["dataset=hopper-medium,walker2d-medium", "seed=0"]))
     assert len(jobs) == 8
-    assert {j["dataset"] for j in jobs} == {"hopper-medium", "walker2d-medium"} and {j["seed"] for j in jobs} == {"0"}
+    assert {j["dataset"] for j in jobs} == {"hopper-medium", "walker2d-medium"} and {
+        j["seed"] for j in jobs
+    } == {"0"}
     assert len(expand_sweep("tables2-3", ["perturbation=eps0.05"])) == 39
 
 
 def test_resolved_settings_follow_the_dataset_defaults_and_the_sweep_axis():
-    # Tables 2-3 keep each dataset's max latent action (0.5 for hopper-medium-replay) and CVAE size; Figure 6's
-    # axis overrides the dataset file's default.
+    # Tables 2-3 keep each dataset's max latent action (0.5 for hopper-medium-replay) and CVAE size; Figure
+    # 6's axis overrides the dataset file's default.
     t23 = resolve_jobs("tables2-3", expand_sweep("tables2-3", ["dataset=hopper-medium-replay,walker2d-medium",
                                                                "seed=1"]))
     got = {(r["dataset"], r["epsilon"]): (r["max_latent_action"], r["cvae_hidden"]) for r in t23}
-    assert got == {("hopper-medium-replay", 0.0): (0.5, [128, 128]), ("hopper-medium-replay", 0.05): (0.5, [128, 128]),
-                   ("walker2d-medium", 0.0): (2.0, [750, 750]), ("walker2d-medium", 0.05): (2.0, [750, 750])}
+    assert got == {
+        ("hopper-medium-replay", 0.0): (0.5, [128, 128]),
+        ("hopper-medium-replay", 0.05): (0.5, [128, 128]),
+        ("walker2d-medium", 0.0): (2.0, [750, 750]),
+        ("walker2d-medium", 0.05): (2.0, [750, 750]),
+    }
     f6 = resolve_jobs("figure6", expand_sweep("figure6", ["dataset=hopper-medium-replay", "seed=0"]))
     assert sorted(r["max_latent_action"] for r in f6) == [0.5, 1.0, 2.0, 3.0]
     f7 = resolve_jobs("figure7", expand_sweep("figure7", ["dataset=halfcheetah-medium-expert", "seed=2"]))
@@ -79,9 +85,17 @@ def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env, command):
 
     out = tmp_path / "jobs.json"
     sweep_dir = tmp_path / "sweep"
-    r = command(main, "-m", "+sweep=figure6", "hydra/launcher=list", "dataset=hopper-medium-replay,walker2d-medium",
-                "seed=0", f"hydra.sweep.dir={sweep_dir}", f"hydra.launcher.json={out}",
-                env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    r = command(
+        main,
+        "-m",
+        "+sweep=figure6",
+        "hydra/launcher=list",
+        "dataset=hopper-medium-replay,walker2d-medium",
+        "seed=0",
+        f"hydra.sweep.dir={sweep_dir}",
+        f"hydra.launcher.json={out}",
+        env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")},
+    )
     assert r.code in (0, None), r.err[-3000:]
     assert "8 jobs (0 already completed), 2 distinct CVAEs" in r.out
     rows = json.loads(out.read_text())
@@ -89,8 +103,11 @@ def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env, command):
     assert {(x["dataset"], x["max_latent_action"]) for x in rows} == {
         (d, m) for d in ("hopper-medium-replay", "walker2d-medium") for m in (0.5, 1.0, 2.0, 3.0)}
     # deterministic run directories named by the job's settings, so a re-launch finds its own jobs
-    assert {Path(x["run_dir"]).relative_to(sweep_dir).as_posix() for x in rows if x["dataset"] == "walker2d-medium"} == {
-        f"walker2d-medium/max_latent_action=mla{m}/seed=0" for m in ("0.5", "1", "2", "3")}
+    assert {
+        Path(x["run_dir"]).relative_to(sweep_dir).as_posix()
+        for x in rows
+        if x["dataset"] == "walker2d-medium"
+    } == {f"walker2d-medium/max_latent_action=mla{m}/seed=0" for m in ("0.5", "1", "2", "3")}
     assert not sweep_dir.exists()  # nothing written, nothing trained
     assert not (tmp_path / "cvae_cache").exists()
 
@@ -104,6 +121,9 @@ def test_plugins_are_discovered_from_the_editable_install():
             "print(names(Sweeper), names(Launcher), names(SearchPathPlugin), list(hydra_plugins.__path__))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/", timeout=120)
     assert r.returncode == 0, r.stderr
-    assert "PlasOptunaSweeper" in r.stdout and "ListLauncher" in r.stdout and "PlasSweepsSearchPath" in r.stdout
+    assert (
+        "PlasOptunaSweeper" in r.stdout and "ListLauncher" in r.stdout and "PlasSweepsSearchPath" in r.stdout
+    )
     assert "JoblibLauncher" in r.stdout and "LocalLauncher" in r.stdout  # the launchers of the `sweeps` extra
-    assert not (REPO / "hydra_plugins" / "__init__.py").exists()  # a namespace package shared with other plugins
+    # a namespace package shared with other plugins
+    assert not (REPO / "hydra_plugins" / "__init__.py").exists()

@@ -33,7 +33,8 @@ def test_axes_and_fixed_overrides_as_the_sweeper_merges_them():
     params = {"dataset": "a,b", "max_latent_action": "mla1,mla2", "seed": "0,1,2", "policy.actor_lr": "1e-4"}
     axes, fixed = sweep_axes(params, ["+sweep=figure6", "dataset=a", "experiment=debug", "policy.steps=5,10",
                                       "hydra/launcher=list", "hydra.sweep.dir=x"])
-    assert axes == ["dataset", "max_latent_action", "seed", "policy.steps"]  # narrowed 'dataset=a' is still one
+    # narrowed 'dataset=a' is still one
+    assert axes == ["dataset", "max_latent_action", "seed", "policy.steps"]
     assert fixed == ["policy.actor_lr=1e-4", "+sweep=figure6", "experiment=debug"]  # a plain param is fixed
 
 
@@ -47,9 +48,13 @@ def test_the_tree_is_the_same_for_the_same_settings_and_another_for_other_settin
 
         real = digest()
         assert str(hc.sweep.dir) == f"outputs/sweeps/figure6/{real}" and len(real) == 16
-        # narrowing or widening the sweep's own axes keeps the tree (a narrowed run's jobs are the full sweep's)
+        # narrowing or widening the sweep's own axes keeps the tree (a narrowed run's jobs are the full
+        # sweep's)
         assert digest("dataset=walker2d-medium", "seed=1") == real
-        assert digest("dataset=hopper-medium-replay,walker2d-medium", "seed=0,1,2,3", "max_latent_action=mla1") == real
+        assert (
+            digest("dataset=hopper-medium-replay,walker2d-medium", "seed=0,1,2,3", "max_latent_action=mla1")
+            == real
+        )
         # anything else that changes results gets its own tree; where results go and which implementation runs
         # do not
         assert len({real, digest("experiment=debug"), digest("policy.steps=50")}) == 3
@@ -58,16 +63,29 @@ def test_the_tree_is_the_same_for_the_same_settings_and_another_for_other_settin
 
 def test_an_optuna_study_name_and_directory_carry_the_settings():
     def sweeper(*extra):
-        hc = compose(["+sweep=optuna-mla", "dataset=hopper-medium", "seed=0", *extra], return_hydra_config=True).hydra
+        hc = compose(
+            ["+sweep=optuna-mla", "dataset=hopper-medium", "seed=0", *extra], return_hydra_config=True
+        ).hydra
         return str(hc.sweeper.study_name), str(hc.sweep.dir)
 
     with config_context():
         (real, real_dir), (debug, debug_dir) = sweeper(), sweeper("experiment=debug")
         assert real.startswith("mla-hopper-medium-seed0-") and debug.startswith("mla-hopper-medium-seed0-")
-        assert real != debug and real_dir == f"outputs/optuna/{real}" and debug_dir == f"outputs/optuna/{debug}"
+        assert (
+            real != debug and real_dir == f"outputs/optuna/{real}" and debug_dir == f"outputs/optuna/{debug}"
+        )
         # the searched key is an axis: another search space is the same settings (refused by the space check)
-        assert real.endswith(sweep_digest({"policy.max_latent_action": "interval(0.25, 3.0)"}, [
-            "+sweep=optuna-mla", "dataset=hopper-medium", "seed=0", "policy.max_latent_action=choice(0.5,1)"]))
+        assert real.endswith(
+            sweep_digest(
+                {"policy.max_latent_action": "interval(0.25, 3.0)"},
+                [
+                    "+sweep=optuna-mla",
+                    "dataset=hopper-medium",
+                    "seed=0",
+                    "policy.max_latent_action=choice(0.5,1)",
+                ],
+            )
+        )
 
 
 def test_a_study_is_continued_only_with_its_own_settings_and_objective(tmp_path):
@@ -79,9 +97,13 @@ def test_a_study_is_continued_only_with_its_own_settings_and_objective(tmp_path)
     study.tell(study.ask(), 1.0)
     check_study_identity(study, dict(mine), "s", url)  # the same command continues it
     debug = {**mine, IDENTITY_ATTRS[0]: "bbbbbbbbbbbbbbbb"}
-    with pytest.raises(SearchError, match="plas_settings_digest aaaaaaaaaaaaaaaa.*plas_settings_digest bbbbbbbbbbbbbbbb"):
+    with pytest.raises(
+        SearchError, match="plas_settings_digest aaaaaaaaaaaaaaaa.*plas_settings_digest bbbbbbbbbbbbbbbb"
+    ):
         check_study_identity(study, debug, "s", url)
-    with pytest.raises(SearchError, match="plas_objective final_normalized_score.*plas_objective final_return"):
+    with pytest.raises(
+        SearchError, match="plas_objective final_normalized_score.*plas_objective final_return"
+    ):
         check_study_identity(study, {**mine, IDENTITY_ATTRS[1]: "final_return"}, "s", url)
     # a study made before studies recorded it, with trials: its settings are unknown, so it is not continued
     old = optuna.create_study(study_name="old", storage=make_storage(url))
@@ -107,7 +129,10 @@ def test_the_study_reports_its_best_configuration_not_its_best_trial(tmp_path):
 
 def test_a_job_directory_holding_a_run_of_other_settings_is_refused(tmp_path):
     with config_context():
-        real, debug = compose(["dataset=hopper-medium"]), compose(["dataset=hopper-medium", "experiment=debug"])
+        real, debug = (
+            compose(["dataset=hopper-medium"]),
+            compose(["dataset=hopper-medium", "experiment=debug"]),
+        )
     d = tmp_path / "job"
     check_same_settings(real, d)  # nothing there yet
     RunDirectory(d).write_summary({"settings_digest": settings_digest(debug), "status": "completed"})
@@ -125,8 +150,8 @@ def run(cmd: list[str], cwd: Path, env: dict) -> subprocess.CompletedProcess:
 
 def list_jobs(command, tmp_path: Path, env: dict, *overrides: str) -> tuple:
     """`plas -m +sweep=figure6 OVERRIDES hydra/launcher=list` (plas's main() in-process, in tmp_path): Hydra
-    composes the sweep and each job as a real multirun does (BasicSweeper, load_sweep_config), and the launcher
-    lists each job's directory."""
+    composes the sweep and each job as a real multirun does (BasicSweeper, load_sweep_config), and the
+    launcher lists each job's directory."""
     out = tmp_path / "jobs.json"
     done = command(train_main, "-m", "+sweep=figure6", *overrides, "hydra/launcher=list",
                    f"hydra.launcher.json={out}", cwd=tmp_path,
@@ -136,8 +161,9 @@ def list_jobs(command, tmp_path: Path, env: dict, *overrides: str) -> tuple:
 
 
 def test_hydra_resolves_the_tree_once_per_sweep_with_its_non_swept_overrides(tmp_path, plas_env, command):
-    # two datasets whose files set different defaults (hopper-medium-replay: small CVAE, mla 0.5) and two seeds:
-    # every job's directory is in the one tree of the sweep's non-swept overrides, not of its own settings
+    # two datasets whose files set different defaults (hopper-medium-replay: small CVAE, mla 0.5) and two
+    # seeds: every job's directory is in the one tree of the sweep's non-swept overrides, not of its own
+    # settings
     fixed = ["experiment=debug", "eval.episodes=1"]
     r, jobs = list_jobs(command, tmp_path, plas_env, *fixed, "dataset=hopper-medium,hopper-medium-replay",
                         "seed=0,1", "max_latent_action=mla1")
@@ -164,7 +190,9 @@ def test_a_debug_multirun_lands_in_its_own_tree_and_a_rerun_skips_its_jobs(tmp_p
         f"{tree}/{d}/eval.episodes=1/experiment=debug/max_latent_action=mla1/seed=0"
         for d in ("hopper-medium", "hopper-medium-replay")]
     summaries = [json.loads(p.read_text()) for p in runs]
-    assert len({s["settings_digest"] for s in summaries}) == 2 and all(s["status"] == "completed" for s in summaries)
+    assert len({s["settings_digest"] for s in summaries}) == 2 and all(
+        s["status"] == "completed" for s in summaries
+    )
     # Hydra's .hydra/config.yaml gives each run's own settings digest (what `plas-sweep summary --best` uses)
     assert [settings_digest(OmegaConf.load(p.parent / ".hydra" / "config.yaml")) for p in runs] == [
         s["settings_digest"] for s in summaries]

@@ -1,5 +1,5 @@
-"""Tiny real multiruns of an appendix sweep through Hydra's launchers: parallel jobs (joblib) share one CVAE, a
-failing job keeps the others' results, the summary table, re-launching skips completed jobs and resumes
+"""Tiny real multiruns of an appendix sweep through Hydra's launchers: parallel jobs (joblib) share one CVAE,
+a failing job keeps the others' results, the summary table, re-launching skips completed jobs and resumes
 interrupted ones; the same sweep through submitit's local executor (the Slurm path)."""
 
 from __future__ import annotations
@@ -17,12 +17,25 @@ from plas.files import read_json, write_json
 
 def tiny_sweep(tmp_path: Path, *extra: str) -> list[str]:
     data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5")
-    return [*PLAS, "-m", "+sweep=figure6", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
-            "seed=0", "eval.episodes=1", f"hydra.sweep.dir={tmp_path / 'sweep'}", *extra]
+    return [
+        *PLAS,
+        "-m",
+        "+sweep=figure6",
+        "experiment=debug",
+        "dataset=hopper-medium",
+        f"dataset.path={data}",
+        "seed=0",
+        "eval.episodes=1",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        *extra,
+    ]
 
 
 def summaries(sweep_dir: Path) -> dict[str, dict]:
-    return {p.parent.relative_to(sweep_dir).as_posix(): json.loads(p.read_text()) for p in sweep_dir.rglob("summary.json")}
+    return {
+        p.parent.relative_to(sweep_dir).as_posix(): json.loads(p.read_text())
+        for p in sweep_dir.rglob("summary.json")
+    }
 
 
 def table(sweep_dir: Path) -> list[dict]:
@@ -31,7 +44,9 @@ def table(sweep_dir: Path) -> list[dict]:
 
 
 @pytest.mark.slow  # a parallel sweep of several jobs (about 40 s on 2 cores)
-def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_or_resumes(tmp_path, plas_env):
+def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_or_resumes(
+    tmp_path, plas_env
+):
     # 4 jobs on one (dataset, seed), 3 at a time; the max latent action -1 is refused before training.
     cmd = tiny_sweep(tmp_path, "max_latent_action=mla2", "policy.max_latent_action=0.5,1.0,2.0,-1.0",
                      "hydra/launcher=joblib", "hydra.launcher.n_jobs=3")
@@ -62,14 +77,21 @@ def test_joblib_jobs_share_one_cvae_a_failure_keeps_the_rest_and_relaunch_skips_
 
     [gap] = sweep_gaps([sweep])
     assert gap.expected == 4 and not gap.note
-    assert [o for job in gap.missing for o in job if o.startswith("policy.")] == ["policy.max_latent_action=-1.0"]
+    assert [o for job in gap.missing for o in job if o.startswith("policy.")] == [
+        "policy.max_latent_action=-1.0"
+    ]
 
     # An interrupted job (summary says running, checkpoint kept) resumes; completed ones are skipped.
     interrupted = next(p for p in sweep.rglob("summary.json") if "policy.max_latent_action=1.0" in str(p))
     s = read_json(interrupted)
     write_json({**s, "status": "running"}, interrupted)
-    r2 = subprocess.run(tiny_sweep(tmp_path, "max_latent_action=mla2", "policy.max_latent_action=0.5,1.0,2.0"),
-                        env=plas_env, capture_output=True, text=True, timeout=600)
+    r2 = subprocess.run(
+        tiny_sweep(tmp_path, "max_latent_action=mla2", "policy.max_latent_action=0.5,1.0,2.0"),
+        env=plas_env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r2.returncode == 0, r2.stderr[-3000:]
     assert r2.stdout.count("already completed; skipping") == 2
     assert "policy phase: resuming from step 50" in r2.stdout
@@ -95,10 +117,19 @@ def test_submitit_local_runs_the_sweep(tmp_path, plas_env):
 
 @pytest.mark.slow
 def test_full_listing_of_every_appendix_sweep_through_the_list_launcher(tmp_path, plas_env):
-    for name, n, cvaes in (("figure6", 144, 36), ("figure7", 216, 36), ("tables2-3", 78, 39), ("tables4-5", 216, 72)):
-        r = subprocess.run([*PLAS, "-m", f"+sweep={name}", "hydra/launcher=list",
-                            f"hydra.sweep.dir={tmp_path / name}"], env=plas_env, capture_output=True, text=True,
-                           timeout=600)
+    for name, n, cvaes in (
+        ("figure6", 144, 36),
+        ("figure7", 216, 36),
+        ("tables2-3", 78, 39),
+        ("tables4-5", 216, 72),
+    ):
+        r = subprocess.run(
+            [*PLAS, "-m", f"+sweep={name}", "hydra/launcher=list", f"hydra.sweep.dir={tmp_path / name}"],
+            env=plas_env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert r.returncode == 0, r.stderr[-2000:]
         assert f"{n} jobs (0 already completed), {cvaes} distinct CVAEs" in r.stdout
 

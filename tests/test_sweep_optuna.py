@@ -1,5 +1,5 @@
-"""The Optuna sweeper (`hydra/sweeper=plas_optuna`): the search space from Hydra's syntax, the job-side hook that
-reports evaluations and prunes, and real searches on SQLite: pruning, a failing trial, resume."""
+"""The Optuna sweeper (`hydra/sweeper=plas_optuna`): the search space from Hydra's syntax, the job-side hook
+that reports evaluations and prunes, and real searches on SQLite: pruning, a failing trial, resume."""
 
 from __future__ import annotations
 
@@ -37,9 +37,15 @@ from plas.train.loop import Pruned
 
 
 def test_search_space_from_hydra_sweep_syntax():
-    space, fixed = search_space({"policy.max_latent_action": "interval(0.25, 3.0)", "policy.actor_lr": "1e-4"},
-                                ["policy.critic_lr=tag(log, interval(1e-5, 1e-2))", "seed=3",
-                                 "policy.batch_size=range(64, 257, 64)", "perturbation=eps0,eps0.05"])
+    space, fixed = search_space(
+        {"policy.max_latent_action": "interval(0.25, 3.0)", "policy.actor_lr": "1e-4"},
+        [
+            "policy.critic_lr=tag(log, interval(1e-5, 1e-2))",
+            "seed=3",
+            "policy.batch_size=range(64, 257, 64)",
+            "perturbation=eps0,eps0.05",
+        ],
+    )
     assert space["policy.max_latent_action"] == FloatDistribution(0.25, 3.0)
     assert space["policy.critic_lr"] == FloatDistribution(1e-5, 1e-2, log=True)
     assert space["policy.batch_size"] == CategoricalDistribution([64, 128, 192, 256])
@@ -49,7 +55,9 @@ def test_search_space_from_hydra_sweep_syntax():
     space, _ = search_space({"policy.max_latent_action": "interval(0.25, 3.0)"},
                             ["policy.max_latent_action=choice(0.5,1,2,3)"])
     assert space == {"policy.max_latent_action": CategoricalDistribution([0.5, 1, 2, 3])}
-    assert search_space({}, ["cvae.steps=tag(int, interval(10, 20))"])[0]["cvae.steps"] == IntDistribution(10, 20)
+    assert search_space({}, ["cvae.steps=tag(int, interval(10, 20))"])[0]["cvae.steps"] == IntDistribution(
+        10, 20
+    )
     with pytest.raises(SearchError, match="nothing to search"):
         search_space({}, ["seed=0"])
 
@@ -96,8 +104,18 @@ def search_cmd(tmp_path: Path, *extra: str) -> list[str]:
     data = tmp_path / "data" / "hopper.hdf5"
     if not data.is_file():
         write_d4rl_file(data)
-    return [*PLAS, "-m", "+sweep=optuna-mla", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
-            "seed=0", "eval.episodes=1", f"hydra.sweep.dir={tmp_path / 'search'}", *extra]
+    return [
+        *PLAS,
+        "-m",
+        "+sweep=optuna-mla",
+        "experiment=debug",
+        "dataset=hopper-medium",
+        f"dataset.path={data}",
+        "seed=0",
+        "eval.episodes=1",
+        f"hydra.sweep.dir={tmp_path / 'search'}",
+        *extra,
+    ]
 
 
 def load(tmp_path: Path) -> optuna.Study:
@@ -115,9 +133,12 @@ def search_identity(tmp_path: Path) -> tuple[str, dict]:
     return name, {IDENTITY_ATTRS[0]: digest, IDENTITY_ATTRS[1]: "final_normalized_score"}
 
 
-def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.Study, optuna.trial.FrozenTrial]:
-    # Grid over two values: 0.5 runs and is pruned at its first evaluation (threshold far above any score, judged
-    # from evaluation 1 on: no warm-up); -1.0 is an invalid setting: that trial fails, and the search goes on.
+def prune_and_fail(
+    tmp_path: Path, plas_env: dict
+) -> tuple[list[str], optuna.Study, optuna.trial.FrozenTrial]:
+    # Grid over two values: 0.5 runs and is pruned at its first evaluation (threshold far above any score,
+    # judged from evaluation 1 on: no warm-up); -1.0 is an invalid setting: that trial fails, and the search
+    # goes on.
     cmd = search_cmd(tmp_path, "hydra/sweeper/sampler=grid", "policy.max_latent_action=choice(0.5,-1.0)",
                      "hydra/sweeper/pruner=threshold", "hydra.sweeper.pruner.lower=1e6",
                      "hydra.sweeper.pruner.n_warmup_steps=1", "hydra.sweeper.n_trials=2")
@@ -138,19 +159,27 @@ def prune_and_fail(tmp_path: Path, plas_env: dict) -> tuple[list[str], optuna.St
     return cmd, study, pruned
 
 
-# Slow: the job hook's pruning is tested in-process below; tests/test_faults_search.py keeps a real search in the
-# default run
+# Slow: the job hook's pruning is tested in-process below; tests/test_faults_search.py keeps a real search in
+# the default run
 @pytest.mark.slow
 def test_sqlite_search_really_prunes_and_records_a_failed_trial_and_goes_on(tmp_path, plas_env):
     _, study, _ = prune_and_fail(tmp_path, plas_env)
     name, identity = search_identity(tmp_path)
     assert study.study_name == name and study.user_attrs == identity
-    assert {t.user_attrs.get(CONFIGURATION_ATTR) is not None for t in study.trials} == {True, False}  # pruned: its run; refused: none
+    # pruned: its run; refused: none
+    assert {t.user_attrs.get(CONFIGURATION_ATTR) is not None for t in study.trials} == {True, False}
     # A search with other settings under the same study name (here given explicitly) is refused in one line
     # naming both digests, and adds no trial.
-    r = subprocess.run(search_cmd(tmp_path, "policy.steps=40", f"hydra.sweeper.study_name={name}"), env=plas_env,
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode != 0 and f"plas_settings_digest {identity[IDENTITY_ATTRS[0]]}" in r.stderr, r.stderr[-3000:]
+    r = subprocess.run(
+        search_cmd(tmp_path, "policy.steps=40", f"hydra.sweeper.study_name={name}"),
+        env=plas_env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode != 0 and f"plas_settings_digest {identity[IDENTITY_ATTRS[0]]}" in r.stderr, r.stderr[
+        -3000:
+    ]
     assert "its trials are not added to that study" in r.stderr and len(load(tmp_path).trials) == 2
 
 
@@ -182,8 +211,11 @@ def test_a_dead_workers_trial_goes_stale_and_is_rerun_in_its_own_directory(tmp_p
     (tmp_path / "search").mkdir()
     url = f"sqlite:///{tmp_path / 'search' / 'optuna.db'}"
     name, identity = search_identity(tmp_path)
-    study = optuna.create_study(study_name=name, direction="maximize",
-                                storage=make_storage(url, heartbeat_interval=1, grace_period=2, max_retries=2))
+    study = optuna.create_study(
+        study_name=name,
+        direction="maximize",
+        storage=make_storage(url, heartbeat_interval=1, grace_period=2, max_retries=2),
+    )
     for k, v in identity.items():  # as the worker recorded it when it created the study
         study.set_user_attr(k, v)
     dead = study.ask()  # a worker asked this trial, heartbeat once, then died
@@ -195,15 +227,18 @@ def test_a_dead_workers_trial_goes_stale_and_is_rerun_in_its_own_directory(tmp_p
     assert r.returncode == 0, r.stderr[-3000:]
     trials = load(tmp_path).trials
     assert [t.state for t in trials] == [TrialState.FAIL, TrialState.COMPLETE]
-    assert ERROR_ATTR not in trials[0].user_attrs  # failed by the heartbeat check, so it did not use the budget
+    # failed by the heartbeat check, so it did not use the budget
+    assert ERROR_ATTR not in trials[0].user_attrs
     assert trials[1].params["policy.max_latent_action"] == value  # the same trial again ...
-    run = json.loads((tmp_path / "search" / "trial-0000" / "summary.json").read_text())  # ... in its directory
+    # ... in its directory
+    run = json.loads((tmp_path / "search" / "trial-0000" / "summary.json").read_text())
     assert run["status"] == "completed" and run["max_latent_action"] == pytest.approx(value)
     assert not (tmp_path / "search" / "trial-0001").exists()
-    # trials.csv names each trial's directory: the re-run's is the original's (which, asked here by hand and not
-    # by a sweeper, recorded none)
-    assert [line.split(",")[:2] for line in (tmp_path / "search" / "trials.csv").read_text().splitlines()] == [
-        ["number", "dir"], ["0", ""], ["1", "trial-0000"]]
+    # trials.csv names each trial's directory: the re-run's is the original's (which, asked here by hand and
+    # not by a sweeper, recorded none)
+    assert [
+        line.split(",")[:2] for line in (tmp_path / "search" / "trials.csv").read_text().splitlines()
+    ] == [["number", "dir"], ["0", ""], ["1", "trial-0000"]]
 
 
 @pytest.mark.slow
@@ -237,17 +272,37 @@ def test_optuna_dashboard_serves_a_real_searchs_study_on_loopback(tmp_path, plas
             pytest.fail("optuna-dashboard is not installed but PLAS_REQUIRE_EXTRAS=1 (the sweeps extra)")
         pytest.skip("optuna-dashboard is not installed (the sweeps extra: pip install -e '.[sweeps]')")
     # A grid over eval.every: 25 evaluates twice and is pruned at its second evaluation (a threshold no score
-    # reaches, after 2 warm-up evaluations); 50 evaluates once, inside the warm-up, and completes with its score.
-    cmd = search_cmd(tmp_path, "hydra/sweeper/sampler=grid", "policy.max_latent_action=1.0", "eval.every=choice(25,50)",
-                     "hydra/sweeper/pruner=threshold", "hydra.sweeper.pruner.lower=1e6",
-                     "hydra.sweeper.pruner.n_warmup_steps=2", "hydra.sweeper.n_trials=2")
+    # reaches, after 2 warm-up evaluations); 50 evaluates once, inside the warm-up, and completes with its
+    # score.
+    cmd = search_cmd(
+        tmp_path,
+        "hydra/sweeper/sampler=grid",
+        "policy.max_latent_action=1.0",
+        "eval.every=choice(25,50)",
+        "hydra/sweeper/pruner=threshold",
+        "hydra.sweeper.pruner.lower=1e6",
+        "hydra.sweeper.pruner.n_warmup_steps=2",
+        "hydra.sweeper.n_trials=2",
+    )
     r = subprocess.run(cmd, env=plas_env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     study = load(tmp_path)
     port = free_port()
-    server = subprocess.Popen([dashboard, f"sqlite:///{tmp_path / 'search' / 'optuna.db'}", "--host", "127.0.0.1",
-                               "--port", str(port), "--quiet"], env=plas_env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)
+    server = subprocess.Popen(
+        [
+            dashboard,
+            f"sqlite:///{tmp_path / 'search' / 'optuna.db'}",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--quiet",
+        ],
+        env=plas_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 180

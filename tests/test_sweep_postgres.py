@@ -1,6 +1,7 @@
-"""Several Optuna workers on one study, against a real PostgreSQL server (the session's, tests/postgres_helpers.py;
-through postgresql+psycopg2://, while the password test in tests/test_security.py uses the plain postgresql:// URL
-the docs show) and on one SQLite file: shared trials, a failing trial, resume. Both slow (minutes here)."""
+"""Several Optuna workers on one study, against a real PostgreSQL server (the session's,
+tests/postgres_helpers.py; through postgresql+psycopg2://, while the password test in tests/test_security.py
+uses the plain postgresql:// URL the docs show) and on one SQLite file: shared trials, a failing trial,
+resume. Both slow (minutes here)."""
 
 from __future__ import annotations
 
@@ -15,9 +16,9 @@ from optuna.trial import TrialState
 from plas.sweeps.search import ERROR_ATTR, counts_towards_budget
 
 GRID = (0.5, 1.0, 2.0, -1.0)  # -1.0 is an invalid max latent action: that trial fails
-# The first pass asks for 3 of the 4 grid points. A worker that starts first can take the failing trial (it ends
-# at once) and one valid trial before it asks again, and each valid trial trains 400 policy steps: so the other
-# worker, started at the same moment, always gets a trial even when a loaded machine starts it late.
+# The first pass asks for 3 of the 4 grid points. A worker that starts first can take the failing trial (it
+# ends at once) and one valid trial before it asks again, and each valid trial trains 400 policy steps: so the
+# other worker, started at the same moment, always gets a trial even when a loaded machine starts it late.
 
 
 def worker_cmd(tmp_path: Path, worker: str, storage: str, n_trials: int) -> list[str]:
@@ -25,10 +26,25 @@ def worker_cmd(tmp_path: Path, worker: str, storage: str, n_trials: int) -> list
     if not data.is_file():
         write_d4rl_file(data)
     # each worker has its own sweep directory, as on separate machines; only the study is shared
-    return [*PLAS, "-m", "+sweep=optuna-mla", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
-            "seed=0", "eval.episodes=1", "policy.steps=400", "eval.every=200", f"hydra.sweep.dir={tmp_path / worker}", f"hydra.sweeper.storage={storage}",
-            "hydra/sweeper/sampler=grid", f"policy.max_latent_action=choice({','.join(map(str, GRID))})",
-            "hydra/sweeper/pruner=none", "hydra.sweeper.heartbeat_interval=2", f"hydra.sweeper.n_trials={n_trials}"]
+    return [
+        *PLAS,
+        "-m",
+        "+sweep=optuna-mla",
+        "experiment=debug",
+        "dataset=hopper-medium",
+        f"dataset.path={data}",
+        "seed=0",
+        "eval.episodes=1",
+        "policy.steps=400",
+        "eval.every=200",
+        f"hydra.sweep.dir={tmp_path / worker}",
+        f"hydra.sweeper.storage={storage}",
+        "hydra/sweeper/sampler=grid",
+        f"policy.max_latent_action=choice({','.join(map(str, GRID))})",
+        "hydra/sweeper/pruner=none",
+        "hydra.sweeper.heartbeat_interval=2",
+        f"hydra.sweeper.n_trials={n_trials}",
+    ]
 
 
 def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> None:
@@ -36,7 +52,8 @@ def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> Non
                               stderr=subprocess.STDOUT, text=True) for w in ("a", "b")]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], "\n".join(o[-2000:] for o in outs)
-    [name] = optuna.get_all_study_names(storage)  # both workers' study: its name ends with their settings digest
+    # both workers' study: its name ends with their settings digest
+    [name] = optuna.get_all_study_names(storage)
     study = optuna.load_study(study_name=name, storage=storage)
     trials = study.get_trials()
     # the two workers together ran the study's budget (one more at most, when both asked at the same moment)
@@ -61,8 +78,11 @@ def two_workers_then_resume(tmp_path: Path, plas_env: dict, storage: str) -> Non
             assert t.value is not None and len(t.intermediate_values) == 2
 
 
-@pytest.mark.slow  # (1-4 min here) tests/test_security.py's password search keeps a real PostgreSQL search in the default run
-def test_two_workers_on_one_postgresql_study_with_a_failing_trial_and_resume(tmp_path, plas_env, postgres_url):
+# (1-4 min here) tests/test_security.py's password search keeps a real PostgreSQL search in the default run
+@pytest.mark.slow
+def test_two_workers_on_one_postgresql_study_with_a_failing_trial_and_resume(
+    tmp_path, plas_env, postgres_url
+):
     postgres_url = postgres_url.replace("postgresql://", "postgresql+psycopg2://")  # the older driver, named
     two_workers_then_resume(tmp_path, plas_env, postgres_url)
 

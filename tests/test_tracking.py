@@ -1,7 +1,7 @@
-"""Experiment tracking (`logger=`): the group composes and stays out of the digest, a missing package is refused
-before anything is written, a failing tracker is dropped without failing the run; and real runs (a `plas -m`
-sweep, plas-batched's members) read back with each library's own reader: TensorBoard's EventAccumulator,
-MLflow's client, and W&B's `wandb leet inspect` of an offline run's .wandb log."""
+"""Experiment tracking (`logger=`): the group composes and stays out of the digest, a missing package is
+refused before anything is written, a failing tracker is dropped without failing the run; and real runs (a
+`plas -m` sweep, plas-batched's members) read back with each library's own reader: TensorBoard's
+EventAccumulator, MLflow's client, and W&B's `wandb leet inspect` of an offline run's .wandb log."""
 
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ from plas.train.tracking import TRACKING, Identity, Tracking, file_store, flat_s
 
 TRACKERS = ("tensorboard", "mlflow", "wandb")
 INSTALLED = [name for name in TRACKERS if importlib.util.find_spec(name) is not None]
-# CI installs `all` (the `tracking` extra with it): there a missing package fails these tests instead of skipping
+# CI installs `all` (the `tracking` extra with it): there a missing package fails these tests instead of
+# skipping
 REQUIRED = os.environ.get("PLAS_REQUIRE_EXTRAS") == "1"
 
 
@@ -52,11 +53,17 @@ def test_the_logger_group_composes_refuses_typos_and_stays_out_of_the_digest():
     assert settings_digest(compose([])) == settings_digest(
         compose(["logger=[tensorboard,mlflow,wandb]", "logger.group=g", "logger.wandb.mode=online"]))
     check_overrides(["logger=[tensorboard,wandb]", "logger=mlflow", "logger.mlflow.tracking_uri=sqlite:///m.db"])
-    for bad, line in [("logger=[tensorbord]", "unknown logger 'tensorbord' (did you mean 'tensorboard'?)"),
-                      ("logger.wandb.mode=onlin",
-                       "setting 'logger.wandb.mode' must be offline, online, shared or disabled, got 'onlin'"),
-                      ("logger.mlflow.tracking_ur=x", "unknown setting 'logger.mlflow.tracking_ur' (did you "
-                                                      "mean 'logger.mlflow.tracking_uri'?)")]:
+    for bad, line in [
+        ("logger=[tensorbord]", "unknown logger 'tensorbord' (did you mean 'tensorboard'?)"),
+        (
+            "logger.wandb.mode=onlin",
+            "setting 'logger.wandb.mode' must be offline, online, shared or disabled, got 'onlin'",
+        ),
+        (
+            "logger.mlflow.tracking_ur=x",
+            "unknown setting 'logger.mlflow.tracking_ur' (did you mean 'logger.mlflow.tracking_uri'?)",
+        ),
+    ]:
         with pytest.raises(SettingError) as e:
             check_overrides([bad])
         assert str(e.value) == line
@@ -65,11 +72,15 @@ def test_the_logger_group_composes_refuses_typos_and_stays_out_of_the_digest():
 def test_a_tracker_whose_package_is_missing_is_refused_before_the_run(monkeypatch):
     cfg = compose(["logger=mlflow", "dataset=hopper-medium"])
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mlflow" else real(name, *a))
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "mlflow" else real(name, *a)
+    )
     with pytest.raises(SettingError) as e:
         validate(cfg)
-    assert str(e.value) == ("setting 'logger.mlflow.enabled' needs the mlflow package, which is not installed "
-                            "(pip install -e '.[tracking]')")
+    assert str(e.value) == (
+        "setting 'logger.mlflow.enabled' needs the mlflow package, which is not installed "
+        "(pip install -e '.[tracking]')"
+    )
 
 
 def test_flat_settings_and_the_names_of_a_run_in_a_group_and_alone(tmp_path):
@@ -79,14 +90,19 @@ def test_flat_settings_and_the_names_of_a_run_in_a_group_and_alone(tmp_path):
     cfg = compose(["dataset=hopper-medium"])
     job = Identity(cfg, tmp_path / "figure6" / "hopper-medium" / "seed=0", "d", "f", tmp_path / "figure6")
     assert (job.group, job.name) == ("figure6", "hopper-medium/seed=0")
-    assert job.flat["policy.tau"] == 0.005 and job.flat["settings_digest"] == "d" and "hydra" not in job.settings
+    assert (
+        job.flat["policy.tau"] == 0.005 and job.flat["settings_digest"] == "d" and "hydra" not in job.settings
+    )
     alone = Identity(cfg, tmp_path / "runs" / "2026-01-01_00-00-00_seed0", "d", "f", None)
     assert (alone.group, alone.name) == (None, "2026-01-01_00-00-00_seed0")
     named = Identity(compose(["logger.group=paper"]), tmp_path / "s" / "0", "d", "f", tmp_path / "s")
     assert (named.group, named.name) == ("paper", "0")
-    assert file_store(None, job) == (tmp_path / "figure6" / "mlruns").resolve()  # a sweep's store: its directory
+    # a sweep's store: its directory
+    assert file_store(None, job) == (tmp_path / "figure6" / "mlruns").resolve()
     assert file_store(None, alone) == (tmp_path / "runs" / "2026-01-01_00-00-00_seed0" / "mlruns").resolve()
-    assert file_store((tmp_path / "m").as_uri(), job) == file_store(str(tmp_path / "m"), job) == tmp_path / "m"
+    assert (
+        file_store((tmp_path / "m").as_uri(), job) == file_store(str(tmp_path / "m"), job) == tmp_path / "m"
+    )
     assert file_store("sqlite:///m.db", job) is None and file_store("http://host:5000", job) is None
     assert file_store("databricks", job) is None
 
@@ -112,16 +128,22 @@ def test_every_tracker_gets_the_same_prefixed_metrics_and_a_failing_one_is_dropp
     tracking.log_train("cvae", 10, {"train/cvae_loss": 0.5})
     tracking.log_baseline({"return_mean": 20.0, "normalized_score": None})  # no reference returns: no score
     tracking.log_eval(25, {"return_mean": 30.0, "return_std": 1.0, "normalized_score": 2.0})
-    tracking.finish("completed", {"last_k_return": 30.0, "last_k_normalized_score": 2.0, "policy_steps_done": 50})
+    tracking.finish(
+        "completed", {"last_k_return": 30.0, "last_k_normalized_score": 2.0, "policy_steps_done": 50}
+    )
     tracking.finish("completed", {})  # a second end does nothing
-    assert good.calls == [("cvae", 10, {"train/cvae_loss": 0.5}),
-                          ("policy", 0, {"eval/decoder_bc_return": 20.0}),
-                          ("policy", 25, {"eval/return": 30.0, "eval/return_std": 1.0, "eval/normalized_score": 2.0}),
-                          ("policy", 50, {"eval/last_k_return": 30.0, "eval/last_k_normalized_score": 2.0}),
-                          ("finish", "completed")]
+    assert good.calls == [
+        ("cvae", 10, {"train/cvae_loss": 0.5}),
+        ("policy", 0, {"eval/decoder_bc_return": 20.0}),
+        ("policy", 25, {"eval/return": 30.0, "eval/return_std": 1.0, "eval/normalized_score": 2.0}),
+        ("policy", 50, {"eval/last_k_return": 30.0, "eval/last_k_normalized_score": 2.0}),
+        ("finish", "completed"),
+    ]
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["[plas] logger.recorder: logging failed (ConnectionError: server went away); this tracker is "
-                   "off for the rest of the run (the run's own files are complete)"]
+    assert err == [
+        "[plas] logger.recorder: logging failed (ConnectionError: server went away); this tracker is "
+        "off for the rest of the run (the run's own files are complete)"
+    ]
     assert Tracking.open(compose([]), Path("/nonexistent"), "d", "f").trackers == []  # csv: nothing to open
 
 
@@ -146,8 +168,8 @@ def log_points(log: list[dict], key: str, phase: str = "policy") -> list[tuple]:
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
-    """A real two-job `plas -m` sweep (max latent action 1, 2; the second job reuses the first one's CVAE) with
-    every installed tracker; its directory is named `tracked-sweep`."""
+    """A real two-job `plas -m` sweep (max latent action 1, 2; the second job reuses the first one's CVAE)
+    with every installed tracker; its directory is named `tracked-sweep`."""
     if not INSTALLED:
         need("tensorboard")
     tmp = tmp_path_factory.mktemp("tracking")
@@ -180,7 +202,9 @@ def test_tensorboard_event_files_hold_each_jobs_metrics_settings_and_digest(swee
         assert scalars("eval/normalized_score") == eval_points(evals, "normalized_score")
         assert scalars("train/critic_loss") == log_points(log, "train/critic_loss")
         assert scalars("eval/decoder_bc_return") == [(0, pytest.approx(baseline["return_mean"]))]
-        assert scalars("eval/last_k_normalized_score") == [(50, pytest.approx(summary["last_k_normalized_score"]))]
+        assert scalars("eval/last_k_normalized_score") == [
+            (50, pytest.approx(summary["last_k_normalized_score"]))
+        ]
         cvae = [r for r in log if r["phase"] == "cvae"]
         assert (job == "0") == bool(cvae)  # the second job reused the CVAE: no CVAE phase to log
         if cvae:
@@ -217,14 +241,17 @@ def test_mlflow_holds_the_sweep_as_one_experiment_of_its_jobs_runs(sweep, tmp_pa
         assert history("eval/return") == eval_points(evals, "return_mean")
         assert history("eval/normalized_score") == eval_points(evals, "normalized_score")
         assert history("train/actor_loss") == log_points(log, "train/actor_loss")
-        assert history("eval/decoder_bc_normalized_score") == [(0, pytest.approx(baseline["normalized_score"]))]
+        assert history("eval/decoder_bc_normalized_score") == [
+            (0, pytest.approx(baseline["normalized_score"]))
+        ]
         saved = json.loads((sweep / job / TRACKING).read_text())["mlflow"]
         assert saved == {"tracking_uri": (sweep / "mlruns").resolve().as_uri(), "run_id": run.info.run_id}
 
 
 def wandb_inspect(path: Path, env: dict, *flags: str) -> str:
-    """W&B's own reader of an offline run's .wandb log: `wandb leet inspect --json` (one JSON object per record;
-    with --summary, the run's state, latest metrics and config as one object; wandb >= 0.31, as the extra asks)."""
+    """W&B's own reader of an offline run's .wandb log: `wandb leet inspect --json` (one JSON object per
+    record; with --summary, the run's state, latest metrics and config as one object; wandb >= 0.31, as the
+    extra asks)."""
     wandb = shutil.which("wandb", path=str(Path(sys.executable).parent))
     r = subprocess.run([wandb, "leet", "inspect", "--json", *flags, str(path)], env={**os.environ, **env},
                        stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
@@ -253,7 +280,11 @@ def test_wandb_offline_run_files_hold_the_group_settings_and_metrics(sweep):
         assert [row["eval/decoder_bc_return"] for row in rows if "eval/decoder_bc_return" in row] == [
             pytest.approx(baseline["return_mean"])]
         state = json.loads(wandb_inspect(path, env, "--summary"))
-        assert (state["state"], state["exit_code"], state["summary"]["status"]) == ("finished", 0, "completed")
+        assert (state["state"], state["exit_code"], state["summary"]["status"]) == (
+            "finished",
+            0,
+            "completed",
+        )
         assert state["summary"]["eval/normalized_score"] == pytest.approx(summary["final_normalized_score"])
         assert json.loads((sweep / job / TRACKING).read_text())["wandb"]["id"] == run["run_id"]
 
@@ -278,7 +309,9 @@ def test_batched_members_log_as_one_group_and_a_resumed_run_continues_its_mlflow
     dirs = [out / str(k) for k in range(2)]
     assert [s["status"] for s in run_batched(cfgs, dirs, [common + m for m in members])] == ["completed"] * 2
     client = MlflowClient((out / "mlruns").as_uri())
-    runs = {r.info.run_name: r for r in client.search_runs([client.get_experiment_by_name("fig6").experiment_id])}
+    runs = {
+        r.info.run_name: r for r in client.search_runs([client.get_experiment_by_name("fig6").experiment_id])
+    }
     assert set(runs) == {"0", "1"}
     for k, d in enumerate(dirs):
         evals, log, _, summary = read_rows(d)

@@ -5,7 +5,8 @@ from plas.train.cvae_cache import cvae_key
 
 
 def test_the_key_of_a_fast_cvae_is_the_one_made_before_the_impl_setting_existed():
-    # The value the code before the redesign (c34cb38) computed for these inputs: cached CVAEs made then are reused.
+    # The value the code before the redesign (c34cb38) computed for these inputs: cached CVAEs made then are
+    # reused.
     assert cvae_key("abc", compose(["dataset=hopper-medium"]), 11, 3, 1.0) == "b2125a31846a3eb27d6e"
 
 

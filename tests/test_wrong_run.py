@@ -1,6 +1,6 @@
 """A run directory belongs to the run that made it, with the real `plas` command: re-running a completed
-directory (the same command, or other settings) leaves its .hydra record untouched, and a second process aimed at
-a directory another process is running in is refused by its lock, in one line, writing nothing there."""
+directory (the same command, or other settings) leaves its .hydra record untouched, and a second process aimed
+at a directory another process is running in is refused by its lock, in one line, writing nothing there."""
 
 from __future__ import annotations
 
@@ -75,8 +75,10 @@ def test_a_second_process_on_a_running_directory_is_refused_by_the_lock(tmp_path
                                f"{first.pid} on ")
         assert "[plas] dataset" not in second.out  # refused before loading anything
         assert record(run_dir) == before
-        assert "in use by another" not in (run_dir / "console.log").read_text()  # nothing of it in the first's log
+        # nothing of it in the first's log
+        assert "in use by another" not in (run_dir / "console.log").read_text()
     finally:
         first.kill()
         first.wait()
-    assert json.loads((run_dir / "summary.json").read_text())["status"] == "running"  # the first's, as it left it
+    # the first's, as it left it
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "running"
