@@ -27,6 +27,7 @@ from fault_helpers import (
     summary,
 )
 
+from plas.cli.train import main as train_main
 from plas.train import interrupt
 from plas.train.interrupt import Interrupted, resume_line
 from plas.train.loop import train_loop
@@ -92,7 +93,7 @@ def test_sigterm_in_the_cvae_phase_then_ctrl_c_in_the_policy_phase_resume_exactl
 # (one phase by default)
 @pytest.mark.parametrize("phase", [pytest.param("cvae", marks=pytest.mark.slow), "policy"])
 def test_sigkill_before_the_first_checkpoint_and_killed_writes_leave_nothing_on_the_next_start(
-        tmp_path, tmp_path_factory, plas_env, phase):
+        tmp_path, tmp_path_factory, plas_env, command, phase):
     """The kill leaves the log's rows of the phase after the last checkpoint (here: no checkpoint at all), and
     the temporary files of writes it cut short (made here as such a kill leaves them); the next start removes
     them and logs each step once."""
@@ -117,8 +118,12 @@ def test_sigkill_before_the_first_checkpoint_and_killed_writes_leave_nothing_on_
     with open(run_dir / "train_log.jsonl", "a") as f:
         f.write('{"phase": "' + phase + '", "step": 99')  # a row the kill cut short
 
-    job = run(args, env, tmp_path / "2", preexec_fn=lambda: os.umask(0o077))
-    assert job.proc.returncode == 0, job.stderr[-3000:]
+    umask = os.umask(0o077)  # the next start: plas's main() in-process, as the console script calls it
+    try:
+        done = command(train_main, *args, env={k: env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    finally:
+        os.umask(umask)
+    assert done.code in (0, None), done.err[-3000:]
     assert not [p for p in stale if p.exists()]
     if phase == "cvae":
         assert_same_run(run_dir, reference / "run")
