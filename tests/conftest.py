@@ -170,6 +170,7 @@ def command(monkeypatch, capsys):
     set for the call, None removes one), sys.stdout/stderr, sys.excepthook, the logging handlers and levels
     (Hydra configures logging), the random generators a run seeds and torch's flush-denormal mode."""
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
 
     def call(main, *argv, prog: str = "plas", cwd: Path | None = None, env: dict | None = None) -> Done:
         saved_env, saved_cwd = dict(os.environ), os.getcwd()
@@ -184,6 +185,7 @@ def command(monkeypatch, capsys):
             else:
                 os.environ[key] = str(value)
         GlobalHydra.instance().clear()
+        saved_hydra_config = HydraConfig.instance().cfg
         capsys.readouterr()
         code = 0
         try:
@@ -194,6 +196,7 @@ def command(monkeypatch, capsys):
             code = e.code
         finally:
             GlobalHydra.instance().clear()
+            HydraConfig.instance().cfg = saved_hydra_config
             os.chdir(saved_cwd)
             os.environ.clear()
             os.environ.update(saved_env)
