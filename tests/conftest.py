@@ -146,7 +146,7 @@ PLAS = [sys.executable, "-m", "plas"]
 class Done:
     """How a command called in-process ended: its exit code (0 when main() returned) and what it printed."""
 
-    code: int | str | None
+    code: int | str
     out: str
     err: str
 
@@ -193,7 +193,7 @@ def command(monkeypatch, capsys):
                 os.chdir(cwd)
             main()
         except SystemExit as e:
-            code = e.code
+            code = 0 if e.code is None else e.code
         finally:
             GlobalHydra.instance().clear()
             HydraConfig.instance().cfg = saved_hydra_config
@@ -210,6 +210,8 @@ def command(monkeypatch, capsys):
                 signal.signal(s, h)
             for lg in _logging_state():
                 if lg not in saved_logging:
+                    for h in lg.handlers:
+                        h.close()
                     lg.handlers, lg.disabled = [], False
             for lg, (handlers, level, disabled, propagate) in saved_logging.items():
                 for h in lg.handlers:

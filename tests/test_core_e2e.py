@@ -60,7 +60,7 @@ def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_en
     # Same data, CVAE settings and seed, different policy settings: the CVAE comes from the cache.
     out2 = command(train_main, *common, "perturbation.epsilon=0.05", "policy.max_latent_action=1.0",
                    f"hydra.run.dir={run2}", env=outputs(plas_env))
-    assert out2.code in (0, None), out2.err[-3000:]
+    assert out2.code == 0, out2.err[-3000:]
     assert "reusing cached CVAE" in out2.out
     s2 = json.loads((run2 / "summary.json").read_text())
     assert s2["cvae_reused"] is True and s2["cvae_key"] == s1["cvae_key"]
@@ -144,7 +144,7 @@ def test_unknown_dataset_is_refused(plas_env, tmp_path, command):
     done = command(
         train_main, "dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}", env=outputs(plas_env)
     )
-    assert done.code not in (0, None) and "hopper-nonsense" in done.err
+    assert done.code != 0 and "hopper-nonsense" in done.err
 
 
 def test_cfg_job_prints_resolved_settings(command):
@@ -229,7 +229,7 @@ def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env, comma
         cwd=tmp_path,
         env={**outputs(plas_env), "HOME": home},
     )
-    assert done.code in (0, None), done.err[-3000:]
+    assert done.code == 0, done.err[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["dataset_files"] == [str(data)]
     assert list((home / "cache").glob("cvae-*.pt"))

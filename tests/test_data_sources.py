@@ -161,7 +161,7 @@ def test_plas_records_the_local_name(tmp_path, plas_env, command):
     done = command(train_main, "experiment=debug", "dataset=hopper-medium", "source=local-small",
                    f"data_dir={tmp_path / 'data'}", "eval.episodes=1", f"hydra.run.dir={run}",
                    env={"PLAS_CVAE_CACHE": plas_env["PLAS_CVAE_CACHE"]})
-    assert done.code in (0, None), done.err
+    assert done.code == 0, done.err
     summary = json.loads((run / "summary.json").read_text())
     assert summary["dataset"] == "hopper-medium-small-local"
     assert summary["dataset_files"] == [str(tmp_path / "data" / "hopper-medium-small.hdf5")]

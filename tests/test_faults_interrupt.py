@@ -123,7 +123,7 @@ def test_sigkill_before_the_first_checkpoint_and_killed_writes_leave_nothing_on_
         done = command(train_main, *args, env={k: env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
     finally:
         os.umask(umask)
-    assert done.code in (0, None), done.err[-3000:]
+    assert done.code == 0, done.err[-3000:]
     assert not [p for p in stale if p.exists()]
     if phase == "cvae":
         assert_same_run(run_dir, reference / "run")

@@ -194,7 +194,7 @@ def test_plas_trains_on_a_local_minari_dataset_by_its_id(tmp_path, plas_env, mon
         f"hydra.run.dir={run_dir}",
         env=outputs(plas_env),
     )
-    assert done.code in (0, None), done.err[-2000:]
+    assert done.code == 0, done.err[-2000:]
     assert (
         "reference returns (-20.272305, 3234.3) from the D4RL reference returns of hopper-medium" in done.out
     )

@@ -81,7 +81,7 @@ def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, 
     def run(name, *extra):
         done = command(train_main, *common, *extra, f"hydra.run.dir={tmp_path / name}",
                        env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
-        assert done.code in (0, None), done.err[-2000:]
+        assert done.code == 0, done.err[-2000:]
         return done.out, json.loads((tmp_path / name / "summary.json").read_text())
 
     out, s = run("a")

@@ -96,7 +96,7 @@ def test_list_launcher_shows_jobs_and_runs_nothing(tmp_path, plas_env, command):
         f"hydra.launcher.json={out}",
         env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")},
     )
-    assert r.code in (0, None), r.err[-3000:]
+    assert r.code == 0, r.err[-3000:]
     assert "8 jobs (0 already completed), 2 distinct CVAEs" in r.out
     rows = json.loads(out.read_text())
     assert len(rows) == 8

@@ -156,7 +156,7 @@ def list_jobs(command, tmp_path: Path, env: dict, *overrides: str) -> tuple:
     done = command(train_main, "-m", "+sweep=figure6", *overrides, "hydra/launcher=list",
                    f"hydra.launcher.json={out}", cwd=tmp_path,
                    env={k: env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
-    assert done.code in (0, None), done.err[-3000:]
+    assert done.code == 0, done.err[-3000:]
     return done, json.loads(out.read_text())
 
 

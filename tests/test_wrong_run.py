@@ -43,7 +43,7 @@ def test_rerunning_a_completed_directory_leaves_its_hydra_record_untouched(tmp_p
     before = record(run_dir)
     # the reruns in-process (plas's main(), as the console script calls it)
     same = command(train_main, *common, "log.every=5", env=outputs(plas_env))  # log.every changes no result
-    assert same.code in (0, None) and "already completed; skipping" in same.out, same.err[-2000:]
+    assert same.code == 0 and "already completed; skipping" in same.out, same.err[-2000:]
     other = command(train_main, *common, "seed=3", env=outputs(plas_env))
     assert other.code == 2 and "[plas] dataset" not in other.out
     [line] = other.err_lines
