@@ -284,6 +284,9 @@ def test_ctrl_c_while_the_command_still_imports_is_one_line_and_leaves_nothing(
         fault_env(plas_env),
         tmp_path / "out",
         program=[sys.executable, "-c", IMPORTING],
+        # SIGINT as a terminal leaves it (a shell's background job, such as a CI step, passes it on ignored,
+        # and Python then installs no KeyboardInterrupt handler)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     job.wait_for(importing.exists, "the command importing its packages")
     job.proc.send_signal(signal.SIGINT)

@@ -292,8 +292,12 @@ def composed_pruner(name: str) -> dict:
 
 def first_pruned_evaluation(node: dict) -> int | None:
     """A study of 6 good completed trials (100 at every evaluation, as the job reports them), then one that
-    scores 0 at every evaluation: the evaluation at which the pruner stops it."""
-    study = optuna.create_study(direction="maximize", pruner=make_pruner(node))
+    scores 0 at every evaluation: the evaluation at which the pruner stops it. The study has a fixed name:
+    Hyperband puts each trial in a bracket by a hash of the study's name and the trial's number, and an
+    unnamed study's name is random (in about 1 of 13 names, the bad trial's bracket judges no evaluation of
+    the 20)."""
+    study = optuna.create_study(study_name="first-pruned-evaluation", direction="maximize",
+                                pruner=make_pruner(node))
     for _ in range(6):
         trial = study.ask()
         for index in range(1, 21):
