@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import random
+import signal
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -26,8 +30,9 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope="session", autouse=True)
 def private_system_temp(tmp_path_factory):
     """The system temp folder, for this process and the commands the tests start, is one inside the session's
-    own: what libraries put there on their own (wandb's debug log, torch's caches, and what plas already removes
-    itself: SB3's logger folders, gymnasium-robotics' maze XML files) never reaches the machine's /tmp."""
+    own: what libraries put there on their own (wandb's debug log, torch's caches, and what plas already
+    removes itself: SB3's logger folders, gymnasium-robotics' maze XML files) never reaches the machine's
+    /tmp."""
     folder = tmp_path_factory.mktemp("system-temp")
     saved = os.environ.get("TMPDIR"), tempfile.tempdir
     os.environ["TMPDIR"], tempfile.tempdir = str(folder), str(folder)
@@ -40,7 +45,8 @@ def private_system_temp(tmp_path_factory):
 
 
 def dataset_config(**values):
-    """A dataset config as a composed run has it (every key of the schema, its defaults), with these values."""
+    """A dataset config as a composed run has it (every key of the schema, its defaults), with these
+    values."""
     return OmegaConf.merge(OmegaConf.structured(DatasetConfig), values)
 
 
@@ -49,12 +55,35 @@ def cvae_trainer(cvae, lr: float, kl_weight: float, precision: str = "fp32", imp
     return make_cvae_trainer(cvae, CVAEConfig(lr=lr, kl_weight=kl_weight, precision=precision, impl=impl))
 
 
-def policy_trainer(cvae, state_dim: int, action_dim: int, *, hidden, perturbation_hidden, max_latent_action: float,
-                   epsilon: float, actor_lr: float, critic_lr: float, discount: float, tau: float, lmbda: float,
-                   precision: str = "fp32", impl: str = "fast"):
+def policy_trainer(
+    cvae,
+    state_dim: int,
+    action_dim: int,
+    *,
+    hidden,
+    perturbation_hidden,
+    max_latent_action: float,
+    epsilon: float,
+    actor_lr: float,
+    critic_lr: float,
+    discount: float,
+    tau: float,
+    lmbda: float,
+    precision: str = "fp32",
+    impl: str = "fast",
+):
     """A policy trainer with these settings, spelled as keywords for the tests' readability."""
-    policy = PolicyConfig(hidden=list(hidden), actor_lr=actor_lr, critic_lr=critic_lr, discount=discount, tau=tau,
-                          lmbda=lmbda, max_latent_action=max_latent_action, precision=precision, impl=impl)
+    policy = PolicyConfig(
+        hidden=list(hidden),
+        actor_lr=actor_lr,
+        critic_lr=critic_lr,
+        discount=discount,
+        tau=tau,
+        lmbda=lmbda,
+        max_latent_action=max_latent_action,
+        precision=precision,
+        impl=impl,
+    )
     return make_policy_trainer(cvae, state_dim, action_dim, policy,
                                PerturbationConfig(epsilon=epsilon, hidden=list(perturbation_hidden)))
 
@@ -111,3 +140,86 @@ def plas_env(tmp_path):
 
 
 PLAS = [sys.executable, "-m", "plas"]
+
+
+@dataclass
+class Done:
+    """How a command called in-process ended: its exit code (0 when main() returned) and what it printed."""
+
+    code: int | str
+    out: str
+    err: str
+
+    @property
+    def err_lines(self) -> list[str]:
+        return self.err.strip().splitlines()
+
+
+def _logging_state():
+    loggers = [logging.getLogger()] + [lg for lg in logging.Logger.manager.loggerDict.values()
+                                        if isinstance(lg, logging.Logger)]
+    return {lg: (list(lg.handlers), lg.level, lg.disabled, lg.propagate) for lg in loggers}
+
+
+@pytest.fixture
+def command(monkeypatch, capsys):
+    """`command(main, *argv, prog=..., cwd=..., env={...})`: a console script's main() (plas.cli.train:main,
+    plas.cli.batched:main, ..., analysis.__main__:main) called in this process with sys.argv = [prog, *argv],
+    as the installed script calls it; returns Done(exit code, stdout, stderr). What the command changes is put
+    back after: Hydra's global state, the signal handlers, the working directory, the environment (env: values
+    set for the call, None removes one), sys.stdout/stderr, sys.excepthook, the logging handlers and levels
+    (Hydra configures logging), the random generators a run seeds and torch's flush-denormal mode."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    def call(main, *argv, prog: str = "plas", cwd: Path | None = None, env: dict | None = None) -> Done:
+        saved_env, saved_cwd = dict(os.environ), os.getcwd()
+        saved_streams, saved_hook = (sys.stdout, sys.stderr), sys.excepthook
+        saved_signals = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+        saved_logging = _logging_state()
+        saved_random = torch.get_rng_state(), np.random.get_state(), random.getstate()
+        monkeypatch.setattr(sys, "argv", [prog, *(str(a) for a in argv)])
+        for key, value in (env or {}).items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = str(value)
+        GlobalHydra.instance().clear()
+        saved_hydra_config = HydraConfig.instance().cfg
+        capsys.readouterr()
+        code = 0
+        try:
+            if cwd is not None:
+                os.chdir(cwd)
+            main()
+        except SystemExit as e:
+            code = 0 if e.code is None else e.code
+        finally:
+            GlobalHydra.instance().clear()
+            HydraConfig.instance().cfg = saved_hydra_config
+            os.chdir(saved_cwd)
+            os.environ.clear()
+            os.environ.update(saved_env)
+            sys.stdout, sys.stderr = saved_streams
+            sys.excepthook = saved_hook
+            torch.set_rng_state(saved_random[0])
+            np.random.set_state(saved_random[1])
+            random.setstate(saved_random[2])
+            torch.set_flush_denormal(False)  # (a run's flush_denormals=true sets it process-wide)
+            for s, h in saved_signals.items():
+                signal.signal(s, h)
+            for lg in _logging_state():
+                if lg not in saved_logging:
+                    for h in lg.handlers:
+                        h.close()
+                    lg.handlers, lg.disabled = [], False
+            for lg, (handlers, level, disabled, propagate) in saved_logging.items():
+                for h in lg.handlers:
+                    if h not in handlers:
+                        h.close()
+                lg.handlers, lg.disabled, lg.propagate = handlers, disabled, propagate
+                lg.setLevel(level)
+        captured = capsys.readouterr()
+        return Done(code, captured.out, captured.err)
+
+    return call

@@ -68,9 +68,11 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
     if evals:
         run.dir.write_evals(evals)
     for e in evals:
-        run.dir.log({"phase": "policy", "step": e["step"], "train/critic_loss": 0.5, "train/actor_loss": -1.0})
-    run.state = RunState(step=evals[-1]["step"] if evals else 0, evals=evals, cvae_key=f"cvae-{dataset}-{seed}",
-                         cvae_reused=False, status=status, error=error)
+        run.dir.log(
+            {"phase": "policy", "step": e["step"], "train/critic_loss": 0.5, "train/actor_loss": -1.0}
+        )
+    run.state = RunState(step=evals[-1]["step"] if evals else 0, evals=evals,
+                         cvae_key=f"cvae-{dataset}-{seed}", cvae_reused=False, status=status, error=error)
     summary = run.summary()
     if not identity:
         RunDirectory(path).write_summary({k: v for k, v in summary.items()

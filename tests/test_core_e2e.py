@@ -12,15 +12,25 @@ import pytest
 import torch
 from conftest import PLAS, write_d4rl_file
 
+from plas.cli.train import main as train_main
+
 
 def run_plas(args, env, check=True):
     proc = subprocess.run(PLAS + list(args), env=env, capture_output=True, text=True, timeout=300)
     if check and proc.returncode != 0:
-        raise AssertionError(f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+        raise AssertionError(
+            f"plas failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+        )
     return proc
 
 
-def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_env):
+def outputs(plas_env: dict) -> dict:
+    """The variables of plas_env that place a command's outputs (for a command called in-process)."""
+    return {k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")}
+
+
+def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_env, command):
+    """The first run is the real command; the second, plas's main() in-process."""
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2"]
     run1, run2 = tmp_path / "run1", tmp_path / "run2"
@@ -48,9 +58,10 @@ def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_en
     assert all("train/critic_loss" in r and "train/actor_loss" in r for r in log if r["phase"] == "policy")
 
     # Same data, CVAE settings and seed, different policy settings: the CVAE comes from the cache.
-    out2 = run_plas(common + ["perturbation.epsilon=0.05", "policy.max_latent_action=1.0",
-                              f"hydra.run.dir={run2}"], plas_env)
-    assert "reusing cached CVAE" in out2.stdout
+    out2 = command(train_main, *common, "perturbation.epsilon=0.05", "policy.max_latent_action=1.0",
+                   f"hydra.run.dir={run2}", env=outputs(plas_env))
+    assert out2.code == 0, out2.err[-3000:]
+    assert "reusing cached CVAE" in out2.out
     s2 = json.loads((run2 / "summary.json").read_text())
     assert s2["cvae_reused"] is True and s2["cvae_key"] == s1["cvae_key"]
     assert s2["epsilon"] == 0.05 and s2["max_latent_action"] == 1.0
@@ -80,7 +91,10 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, p
     assert s["status"] == "completed" and s["policy_steps_done"] == 100
     # the same random streams: the resumed run is the uninterrupted one, to the bit
     def evals(d):
-        return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in csv.DictReader(open(d / "eval.csv"))]
+        return [
+            {k: v for k, v in row.items() if k != "wall_seconds"}
+            for row in csv.DictReader(open(d / "eval.csv"))
+        ]
 
     assert evals(run) == evals(full) and len(evals(run)) == 2
     mine, theirs = (torch.load(d / "checkpoints" / "final_policy.pt") for d in (run, full))
@@ -95,35 +109,48 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_result(tmp_path, p
     assert "already completed" in again.stdout
 
 
-@pytest.mark.parametrize("args,message", [
-    (["dataset=hopper-medium", "dataset.path=/nonexistent/file.hdf5"], "file not found: /nonexistent/file.hdf5"),
-    (["dataset=hopper-medium", "policy.max_latent_action=-1"], "'policy.max_latent_action' must be > 0"),
-    (["dataset=walker2d-medium", "DATA"], "has obs size 11, but dataset.obs_dim is 17"),
-    (["dataset=walker2d-medium", "DATA", "dataset.obs_dim=null", "dataset.action_dim=null"],
-     "but env 'Walker2d-v5' has 17/6"),
-    (["dataset=hopper-medium", "DATA", "device=cpu", "cvae.cuda_graph=true"],
-     "setting 'cvae.cuda_graph' is true but the run is on cpu (CUDA graphs need device=cuda)"),
-])
-def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, args, message):
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (
+            ["dataset=hopper-medium", "dataset.path=/nonexistent/file.hdf5"],
+            "file not found: /nonexistent/file.hdf5",
+        ),
+        (["dataset=hopper-medium", "policy.max_latent_action=-1"], "'policy.max_latent_action' must be > 0"),
+        (["dataset=walker2d-medium", "DATA"], "has obs size 11, but dataset.obs_dim is 17"),
+        (
+            ["dataset=walker2d-medium", "DATA", "dataset.obs_dim=null", "dataset.action_dim=null"],
+            "but env 'Walker2d-v5' has 17/6",
+        ),
+        (
+            ["dataset=hopper-medium", "DATA", "device=cpu", "cvae.cuda_graph=true"],
+            "setting 'cvae.cuda_graph' is true but the run is on cpu (CUDA graphs need device=cuda)",
+        ),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, plas_env, command, args, message):
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=100)
     args = [f"dataset.path={data}" if a == "DATA" else a for a in args]
     run = tmp_path / "run"
-    proc = run_plas(["experiment=debug", f"hydra.run.dir={run}"] + args, plas_env, check=False)
-    assert proc.returncode == 2
-    err = proc.stderr.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("plas: error: ") and message in err[0], proc.stderr
+    done = command(train_main, "experiment=debug", f"hydra.run.dir={run}", *args, env=outputs(plas_env))
+    assert done.code == 2, done.err
+    err = done.err_lines
+    assert len(err) == 1 and err[0].startswith("plas: error: ") and message in err[0], done.err
     assert not run.exists()
     assert not Path(plas_env["PLAS_CVAE_CACHE"]).exists()
 
 
-def test_unknown_dataset_is_refused(plas_env, tmp_path):
-    proc = run_plas(["dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}"], plas_env, check=False)
-    assert proc.returncode != 0 and "hopper-nonsense" in proc.stderr
+def test_unknown_dataset_is_refused(plas_env, tmp_path, command):
+    done = command(
+        train_main, "dataset=hopper-nonsense", f"hydra.run.dir={tmp_path / 'r'}", env=outputs(plas_env)
+    )
+    assert done.code != 0 and "hopper-nonsense" in done.err
 
 
-def test_cfg_job_prints_resolved_settings(plas_env):
-    proc = run_plas(["--cfg", "job", "--resolve", "dataset=halfcheetah-medium-expert"], plas_env)
-    assert "name: halfcheetah-medium-expert" in proc.stdout and "max_latent_action: 0.5" in proc.stdout
+def test_cfg_job_prints_resolved_settings(command):
+    done = command(train_main, "--cfg", "job", "--resolve", "dataset=halfcheetah-medium-expert")
+    assert done.code == 0, done.err
+    assert "name: halfcheetah-medium-expert" in done.out and "max_latent_action: 0.5" in done.out
 
 
 def test_console_script_is_installed(plas_env):
@@ -161,29 +188,48 @@ def test_reference_and_fast_implementations_give_the_same_run(tmp_path, plas_env
         assert float(a["return_mean"]) == pytest.approx(float(b["return_mean"]), rel=1e-3, abs=1e-3)
 
 
-def test_help_lists_the_groups_the_main_settings_and_every_command(plas_env):
+def test_help_lists_the_groups_the_main_settings_and_every_command(command):
     import tomllib
 
-    out = subprocess.run(PLAS + ["--help"], env=plas_env, capture_output=True, text=True, timeout=60).stdout
+    done = command(train_main, "--help")
+    assert done.code == 0, done.err
+    out = done.out
     assert "experiment: debug, original-code, quickstart, robot" in out and "sweep: figure6" in out
     assert "policy.max_latent_action" in out and "plas -sc install=bash" in out
-    scripts = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())["project"]["scripts"]
+    scripts = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())["project"][
+        "scripts"
+    ]
     for name in scripts:
         assert f"  {name} " in out or name == "plas", name
 
 
-def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env):
+def test_tilde_in_a_path_setting_is_the_home_directory(tmp_path, plas_env, command):
     home = tmp_path / "home"
     data = write_d4rl_file(home / "data" / "hopper_tiny.hdf5", n=400, episode_len=100)
-    env = {**plas_env, "HOME": str(home)}
     run = tmp_path / "run"
-    bare = run_plas(["experiment=debug", "dataset=hopper-medium", "dataset.path=~/data/hopper_tiny.hdf5"], env,
-                    check=False)
-    assert bare.returncode == 2 and bare.stderr.strip().splitlines() == [
+    bare = command(
+        train_main,
+        "experiment=debug",
+        "dataset=hopper-medium",
+        "dataset.path=~/data/hopper_tiny.hdf5",
+        cwd=tmp_path,
+        env={**outputs(plas_env), "HOME": home},
+    )
+    assert bare.code == 2 and bare.err_lines == [
         "plas: error: cannot parse override 'dataset.path=~/data/hopper_tiny.hdf5': ~ must be quoted: "
         "'dataset.path=\"~/data/hopper_tiny.hdf5\"' (or write $HOME/...)"]
-    run_plas(["experiment=debug", "dataset=hopper-medium", 'dataset.path="~/data/hopper_tiny.hdf5"',
-              "eval.episodes=0", 'cvae_cache_dir="~/cache"', f"hydra.run.dir={run}"], env)
+    done = command(
+        train_main,
+        "experiment=debug",
+        "dataset=hopper-medium",
+        'dataset.path="~/data/hopper_tiny.hdf5"',
+        "eval.episodes=0",
+        'cvae_cache_dir="~/cache"',
+        f"hydra.run.dir={run}",
+        cwd=tmp_path,
+        env={**outputs(plas_env), "HOME": home},
+    )
+    assert done.code == 0, done.err[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["dataset_files"] == [str(data)]
     assert list((home / "cache").glob("cvae-*.pt"))

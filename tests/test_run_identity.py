@@ -1,5 +1,5 @@
-"""Run identity and provenance (settings digest, data fingerprint, CVAE key, code and packages) and the decoder
-baseline that every run records in summary.json."""
+"""Run identity and provenance (settings digest, data fingerprint, CVAE key, code and packages) and the
+decoder baseline that every run records in summary.json."""
 
 import hashlib
 import json
@@ -9,9 +9,10 @@ import subprocess
 import numpy as np
 import pytest
 import torch
-from conftest import PLAS, REPO, write_d4rl_file
+from conftest import REPO, write_d4rl_file
 
 from plas.algo.networks import CVAE, DecoderPolicy
+from plas.cli.train import main as train_main
 from plas.config import compose, settings_digest
 from plas.files import read_json
 from plas.train import provenance
@@ -32,8 +33,17 @@ def test_digest_ignores_the_seed_and_output_only_settings():
 
 def test_digest_changes_with_every_setting_of_the_result():
     base = digest()
-    changed = ["policy.steps=50", "cvae.steps=50", "policy.max_latent_action=0.5", "perturbation.epsilon=0.05",
-               "eval.episodes=3", "policy.lmbda=0.75", "network=small", "experiment=debug", "cvae.lr=0.001"]
+    changed = [
+        "policy.steps=50",
+        "cvae.steps=50",
+        "policy.max_latent_action=0.5",
+        "perturbation.epsilon=0.05",
+        "eval.episodes=3",
+        "policy.lmbda=0.75",
+        "network=small",
+        "experiment=debug",
+        "cvae.lr=0.001",
+    ]
     digests = {digest(c) for c in changed}
     assert base not in digests and len(digests) == len(changed)
     assert settings_digest(compose(["dataset=hopper-medium-replay"])) != base
@@ -43,7 +53,9 @@ def test_digest_can_leave_out_a_sweeps_axes():
     a = compose(["dataset=hopper-medium", "seed=0", "policy.max_latent_action=1"])
     b = compose(["dataset=hopper-medium", "seed=2", "policy.max_latent_action=3"])
     assert settings_digest(a) != settings_digest(b)
-    assert settings_digest(a, ["policy.max_latent_action"]) == settings_digest(b, ["policy.max_latent_action"])
+    assert settings_digest(a, ["policy.max_latent_action"]) == settings_digest(
+        b, ["policy.max_latent_action"]
+    )
 
 
 def test_decoder_policy_is_the_decoder_at_the_prior_mean():
@@ -61,15 +73,16 @@ def test_configuration_needs_both_identity_fields():
     assert configuration({"settings_digest": 3, "data_fingerprint": "b"}) is None
 
 
-def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, plas_env):
+def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, plas_env, command):
+    """Three runs of plas's main() in-process, as the console script calls it."""
     data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
     common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=2"]
 
     def run(name, *extra):
-        proc = subprocess.run(PLAS + common + list(extra) + [f"hydra.run.dir={tmp_path / name}"], env=plas_env,
-                              capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        return proc.stdout, json.loads((tmp_path / name / "summary.json").read_text())
+        done = command(train_main, *common, *extra, f"hydra.run.dir={tmp_path / name}",
+                       env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+        assert done.code == 0, done.err[-2000:]
+        return done.out, json.loads((tmp_path / name / "summary.json").read_text())
 
     out, s = run("a")
     assert s["settings_digest"] == settings_digest(compose(common)) and len(s["data_fingerprint"]) == 32
@@ -89,7 +102,8 @@ def test_summary_records_identity_provenance_and_the_decoder_baseline(tmp_path, 
     assert base["return_mean"] == pytest.approx(np.mean(base["returns"]))
     lo, hi = -20.272305, 3234.3
     assert base["normalized_score"] == pytest.approx(100 * (base["return_mean"] - lo) / (hi - lo))
-    assert read_json(tmp_path / "a" / "decoder_baseline.json") == base  # (read_json checks and drops its checksum)
+    # (read_json checks and drops its checksum)
+    assert read_json(tmp_path / "a" / "decoder_baseline.json") == base
     assert "decoder baseline (z = 0):" in out and "policy, final evaluation:" in out
 
     # Another seed: another identity; the same settings and data: the same configuration.
@@ -111,7 +125,8 @@ def test_the_git_provenance_never_writes_the_checkouts_index(tmp_path, monkeypat
     (tmp_path / "a.txt").write_text("a")
     git("add", "a.txt")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "a")
-    os.utime(tmp_path / "a.txt", (1, 1))  # its stat data no longer match the index: a refresh would rewrite it
+    # its stat data no longer match the index: a refresh would rewrite it
+    os.utime(tmp_path / "a.txt", (1, 1))
     index = (tmp_path / ".git" / "index").read_bytes()
     monkeypatch.setattr(provenance, "SOURCE_DIR", tmp_path)
     assert provenance._git("status", "--porcelain", "--untracked-files=no") == ""

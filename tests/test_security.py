@@ -1,10 +1,10 @@
 """Security: opening a file never runs its code, and no secret lands in a run's outputs.
 
-A policy checkpoint, a cached CVAE and a partial CVAE crafted so that unpickling them would create a marker file
-(with plas's checksum, as anyone can compute it, and without) are refused in one line naming the file, and the
-marker never appears. A small Optuna search against a real PostgreSQL server that requires a password, given in
-the storage URL: the trials reach the study, and the password is in no file under the sweep directory, no log
-and no console line."""
+A policy checkpoint, a cached CVAE and a partial CVAE crafted so that unpickling them would create a marker
+file (with plas's checksum, as anyone can compute it, and without) are refused in one line naming the file,
+and the marker never appears. A small Optuna search against a real PostgreSQL server that requires a password,
+given in the storage URL: the trials reach the study, and the password is in no file under the sweep
+directory, no log and no console line."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from conftest import PLAS, write_d4rl_file
 from optuna.trial import TrialState
 from postgres_helpers import ESCAPED, PASSWORD
 
+from plas.cli.train import main as train_main
 from plas.config import compose
 from plas.files import UnsafeFile, save_torch
 from plas.sweeps.search import PASSWORD_ENV, connection_url, without_password
@@ -78,7 +79,8 @@ def test_a_file_whose_unpickling_runs_code_is_refused_in_one_line(setup, tmp_pat
     message = str(e.value)
     assert "\n" not in message and message.startswith(f"{path}: ") and "refused" in message
     assert not marker.exists()
-    assert not (run_dir / "summary.json").exists() and path.is_file()  # nothing written; the file is left as it is
+    # nothing written; the file is left as it is
+    assert not (run_dir / "summary.json").exists() and path.is_file()
 
 
 def test_the_crafted_file_would_run_code_if_loaded_unsafely(tmp_path):
@@ -89,15 +91,16 @@ def test_the_crafted_file_would_run_code_if_loaded_unsafely(tmp_path):
     assert marker.exists()
 
 
-def test_plas_refuses_an_unsafe_cache_entry_with_one_line_and_exit_2(setup, tmp_path, plas_env):
+def test_plas_refuses_an_unsafe_cache_entry_with_one_line_and_exit_2(setup, tmp_path, plas_env, command):
+    """plas's main() in-process, as the console script calls it."""
     _, overrides, (cached, _, _) = setup
     marker = tmp_path / "marker"
     write(crafted(marker), cached, checksum=True)
     run_dir = tmp_path / "run"
-    r = subprocess.run(PLAS + overrides + [f"hydra.run.dir={run_dir}"], env=plas_env, capture_output=True,
-                       text=True, timeout=600)
-    assert r.returncode == 2
-    [line] = r.stderr.strip().splitlines()
+    done = command(train_main, *overrides, f"hydra.run.dir={run_dir}",
+                   env={k: plas_env[k] for k in ("PLAS_CVAE_CACHE", "PLAS_DATA_DIR")})
+    assert done.code == 2, done.err
+    [line] = done.err_lines
     assert line.startswith(f"plas: error: {cached}: holds more than tensors, numbers and strings")
     assert not marker.exists() and not run_dir.exists()  # refused before anything was written
 
@@ -121,10 +124,14 @@ def test_storage_urls_are_masked_and_passwords_travel_apart():
     assert connection_url(bare) == bare  # without the variable: libpq's own means (PGPASSWORD, ~/.pgpass)
 
 
-def test_a_search_with_a_password_in_the_storage_url_writes_it_nowhere(tmp_path, plas_env, postgres_with_password):
+def test_a_search_with_a_password_in_the_storage_url_writes_it_nowhere(
+    tmp_path, plas_env, postgres_with_password
+):
     bare = postgres_with_password
     url = bare.replace("plas@", f"plas:{ESCAPED}@")
-    env = {k: v for k, v in plas_env.items() if k not in ("PGPASSWORD", "PGPASSFILE", "PGSERVICE", PASSWORD_ENV)}
+    env = {
+        k: v for k, v in plas_env.items() if k not in ("PGPASSWORD", "PGPASSFILE", "PGSERVICE", PASSWORD_ENV)
+    }
     env["PGPASSFILE"] = str(tmp_path / "no-pgpass")  # (not the user's ~/.pgpass)
     with pytest.raises(Exception, match="password"):  # the server does require the password
         optuna.storages.RDBStorage(bare).get_all_studies()
