@@ -28,26 +28,51 @@ class _Data:
         return 1000
 
 
-MODES = {"impl": "fast", "precision": "fp32", "cuda_graph": "auto"}  # the device-dependent settings Run checks
+# the device-dependent settings Run checks
+MODES = {"impl": "fast", "precision": "fp32", "cuda_graph": "auto"}
 
 
-def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla: float = 2.0, eps: float = 0.0,
-              status: str = "completed", last_k: int = 2, every: int = 10, error: str | None = None,
-              steps: int | None = None, actor_lr: float = 1e-4, baseline: float | None = 50.0,
-              behaviour: float | None = None, fingerprint: str | None = None, identity: bool = True) -> Path:
-    """A run directory as plas writes it: .hydra/config.yaml, then eval.csv and summary.json through the runner's
-    own Run.summary and RunDirectory (so a change to their format shows up here), train_log.jsonl rows as the loop
-    writes them. The settings digest is the runner's own over this config: runs that differ in steps, max latent
-    action, epsilon or actor_lr are different configurations. baseline: the decoder baseline's mean return (+ the
-    seed); behaviour: the data's behaviour return; identity=False: a summary from before runs had one."""
-    cfg = OmegaConf.create({
-        "seed": seed, "device": "cpu",
-        "dataset": {"name": dataset, "env_id": "Hopper-v5"},
-        "policy": {"max_latent_action": mla, "steps": steps or every * max(len(returns), 1), "actor_lr": actor_lr,
-                   **MODES},
-        "perturbation": {"epsilon": eps}, "cvae": {"steps": 10, "latent_dim": None, **MODES},
-        "eval": {"last_k": last_k, "every": every},
-    })
+def write_run(
+    path: Path,
+    dataset: str,
+    seed: int,
+    returns: list[float],
+    *,
+    mla: float = 2.0,
+    eps: float = 0.0,
+    status: str = "completed",
+    last_k: int = 2,
+    every: int = 10,
+    error: str | None = None,
+    steps: int | None = None,
+    actor_lr: float = 1e-4,
+    baseline: float | None = 50.0,
+    behaviour: float | None = None,
+    fingerprint: str | None = None,
+    identity: bool = True,
+) -> Path:
+    """A run directory as plas writes it: .hydra/config.yaml, then eval.csv and summary.json through the
+    runner's own Run.summary and RunDirectory (so a change to their format shows up here), train_log.jsonl
+    rows as the loop writes them. The settings digest is the runner's own over this config: runs that differ
+    in steps, max latent action, epsilon or actor_lr are different configurations. baseline: the decoder
+    baseline's mean return (+ the seed); behaviour: the data's behaviour return; identity=False: a summary
+    from before runs had one."""
+    cfg = OmegaConf.create(
+        {
+            "seed": seed,
+            "device": "cpu",
+            "dataset": {"name": dataset, "env_id": "Hopper-v5"},
+            "policy": {
+                "max_latent_action": mla,
+                "steps": steps or every * max(len(returns), 1),
+                "actor_lr": actor_lr,
+                **MODES,
+            },
+            "perturbation": {"epsilon": eps},
+            "cvae": {"steps": 10, "latent_dim": None, **MODES},
+            "eval": {"last_k": last_k, "every": every},
+        }
+    )
     (path / ".hydra").mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, path / ".hydra" / "config.yaml")
     try:
@@ -55,16 +80,25 @@ def write_run(path: Path, dataset: str, seed: int, returns: list[float], *, mla:
     except KeyError:
         ref = False
     score = (lambda r: normalized_score(dataset, r)) if ref else (lambda r: None)  # noqa: E731
-    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"], dataset=cfg.dataset, max_action=1.0,
-                                         fingerprint=fingerprint or f"fp-{dataset}"))
+    run = Run(cfg, path, SimpleNamespace(data=_Data(), files=["/data/x.hdf5"], dataset=cfg.dataset,
+                                         max_action=1.0, fingerprint=fingerprint or f"fp-{dataset}"))
     if baseline is not None:
         b = baseline + seed
         run.baseline = {"return_mean": b, "return_std": 1.0, "normalized_score": score(b), "episodes": 2,
                         "returns": [b - 1, b + 1], "reused": False}
     if behaviour is not None:
         run.behaviour = {"returns": [behaviour], "normalized_scores": [score(behaviour)] if ref else None}
-    evals = [{"step": every * (i + 1), "return_mean": float(r), "return_std": 1.0, "normalized_score": score(r),
-              "episodes": 2, "wall_seconds": 1.0 + i} for i, r in enumerate(returns)]
+    evals = [
+        {
+            "step": every * (i + 1),
+            "return_mean": float(r),
+            "return_std": 1.0,
+            "normalized_score": score(r),
+            "episodes": 2,
+            "wall_seconds": 1.0 + i,
+        }
+        for i, r in enumerate(returns)
+    ]
     if evals:
         run.dir.write_evals(evals)
     for e in evals:
@@ -101,7 +135,9 @@ def runset(tmp_path):
     write_run(root / "running", "hopper-medium", 9, [400.0], status="running")
     write_run(root / "pruned", "hopper-medium", 10, [400.0], status="pruned")
     (root / "crashed" / ".hydra").mkdir(parents=True)
-    (root / "crashed" / ".hydra" / "config.yaml").write_text("seed: 3\ndataset: {name: hopper-medium}\npolicy: {}\n")
+    (root / "crashed" / ".hydra" / "config.yaml").write_text(
+        "seed: 3\ndataset: {name: hopper-medium}\npolicy: {}\n"
+    )
     (root / "collect_job" / ".hydra").mkdir(parents=True)  # another app's Hydra job: not a run, not reported
     (root / "collect_job" / ".hydra" / "config.yaml").write_text("collect: {level: medium}\n")
     (root / "garbled").mkdir()
@@ -137,7 +173,11 @@ def test_tables_rows_means_stds_counts(runset, tmp_path, capsys):
     assert _row(t2, "hopper-medium-expert(b)", "hopper-medium-expert-b")["ours Latent mean"] == 3500.0
     assert _row(t2, "hopper-medium-expert(a)", "hopper-medium-expert")["ours Latent mean"] == 3300.0
     local = _row(t2, "hopper-medium", "hopper-medium-local")
-    assert local["ours Latent mean"] == 700.0 and local["ours Latent n"] == 1 and math.isnan(local["ours Latent std"])
+    assert (
+        local["ours Latent mean"] == 700.0
+        and local["ours Latent n"] == 1
+        and math.isnan(local["ours Latent std"])
+    )
     assert local["paper Latent"] == 1050.4
     # a row with no runs keeps the paper's numbers and no ours
     w = _row(t2, "walker2d-medium", "")
@@ -146,8 +186,14 @@ def test_tables_rows_means_stds_counts(runset, tmp_path, capsys):
     # Table 4/5 rows: the maze run
     t4, t5 = pd.read_csv(out / "table4.csv"), pd.read_csv(out / "table5.csv")
     m = _row(t4, "maze2d-umaze", "maze2d-umaze")
-    assert m["ours Latent mean"] == 110.0 and m["paper Latent"] == 102.6 and m["ours Latent config"] == "mla=1, 20 steps"
-    assert _row(t5, "maze2d-umaze", "maze2d-umaze")["ours Latent mean"] == pytest.approx(norm("maze2d-umaze", 110))
+    assert (
+        m["ours Latent mean"] == 110.0
+        and m["paper Latent"] == 102.6
+        and m["ours Latent config"] == "mla=1, 20 steps"
+    )
+    assert _row(t5, "maze2d-umaze", "maze2d-umaze")["ours Latent mean"] == pytest.approx(
+        norm("maze2d-umaze", 110)
+    )
     assert len(t4) == 24
     # every broken run is listed with its reason, and none counted
     for name, why in [("failed", "failed: RuntimeError: boom"), ("diverged", "diverged"),
@@ -190,10 +236,16 @@ def test_best_configuration_is_picked_and_all_are_listed(tmp_path):
     every = pd.read_csv(out / "table2_configs.csv")
     assert sorted(every["config"]) == ["mla=0.5, 10 steps", "mla=3, 10 steps"]
     assert every.set_index("config").loc["mla=0.5, 10 steps", "mean"] == pytest.approx(100.5)
-    assert list(every.set_index("config")["shown"]) == [False, True] or sorted(every["shown"]) == [False, True]
+    assert list(every.set_index("config")["shown"]) == [False, True] or sorted(every["shown"]) == [
+        False,
+        True,
+    ]
     # --mla keeps only the chosen value
     main(["tables", str(root), "--out", str(out), "--mla", "0.5"])
-    assert _row(pd.read_csv(out / "table2.csv"), "walker2d-medium", "walker2d-medium")["ours Latent mean"] == 100.5
+    assert (
+        _row(pd.read_csv(out / "table2.csv"), "walker2d-medium", "walker2d-medium")["ours Latent mean"]
+        == 100.5
+    )
 
 
 def test_summary_without_eval_csv_falls_back_to_summary(tmp_path):
