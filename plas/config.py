@@ -25,15 +25,17 @@ import re
 import types
 import typing
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Union
 
 from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
+from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
+from hydra.core.object_type import ObjectType
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
 from hydra.errors import OverrideParseException
@@ -47,7 +49,7 @@ from omegaconf.errors import (
     ValidationError,
 )
 
-from plas.utils import resolve_path
+from plas.common import resolve_path
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 SCHEMA_NAME = "plas_schema"  # the ConfigStore entry conf/config.yaml starts from
@@ -340,6 +342,10 @@ class Config:
 
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=Config)
+
+
+# The settings plas-batched's members may differ in (plas.train.batched trains them as one batched model).
+VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
 
 
 # ---- the schema's keys -------------------------------------------------------------------------------------
@@ -667,6 +673,29 @@ def _hydra_ready():
     return nullcontext() if GlobalHydra.instance().is_initialized() else config_context()
 
 
+@contextmanager
+def listing_groups_once() -> Iterator[None]:
+    """Within the block, Hydra's config loader lists a group's options from one copy of its config repository:
+    it copies the whole repository (the schema, Hydra's own configs) for each group it lists, and `plas --help`
+    lists over a hundred (seconds), check_overrides a few per override. Read-only: the copy is what a listing
+    would make each time (the search path does not change within a command)."""
+    original = ConfigLoaderImpl.get_group_options
+    copies: dict[tuple, Any] = {}
+
+    def get_group_options(self, group_name: str, results_filter: ObjectType | None = ObjectType.CONFIG,
+                          config_name: str | None = None, overrides: list[str] | None = None) -> list[str]:
+        key = (id(self), config_name, tuple(overrides or ()))
+        if key not in copies:
+            copies[key] = self._parse_overrides_and_create_caching_repo(config_name, list(overrides or ()))[1]
+        return copies[key].get_group_options(group_name, results_filter)
+
+    ConfigLoaderImpl.get_group_options = get_group_options
+    try:
+        yield
+    finally:
+        ConfigLoaderImpl.get_group_options = original
+
+
 def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) -> None:
     """Refuse (SettingError, one line) the command-line overrides Hydra would refuse with a generic message
     or silently accept: a malformed one, an unknown key (with or without `+`), an unknown group option, a
@@ -675,7 +704,7 @@ def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) ->
     for type only (one out of range fails its own job, which the sweep records, and the others run), unless
     `each_value_a_run` (plas-batched's members, which no job checks on its own)."""
     parsed = [_parse(text) for text in overrides]
-    with _hydra_ready():
+    with _hydra_ready(), listing_groups_once():
         loader = GlobalHydra.instance().config_loader()
         groups = loader.list_groups("")
         for o in parsed:

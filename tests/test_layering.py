@@ -8,8 +8,9 @@
   plas.config (the settings' types);
 - analysis reads run directories: of plas it imports plas.data.scores and plas.train.run_dir only;
 - nothing imports the benchmark (plas.bench), which may itself import anything;
-- no imports inside functions, except the optional heavy extras of HEAVY_EXTRAS and the Hydra plugins'
-  lazy imports of plas.
+- no imports inside functions, except the optional heavy extras of HEAVY_EXTRAS, the Hydra plugins' lazy
+  imports of plas, and the commands' imports of the training machinery once their settings are checked
+  (DEFERRED).
 
 Module-level imports under `if TYPE_CHECKING:` count like any other. The checker is tested on a synthetic tree
 with one violation of each kind, so an empty list from the real tree means something."""
@@ -29,6 +30,7 @@ LAYERS = {
     "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports lazily: load_policy)
     "plas.config": 0,
     "plas.utils": 0,
+    "plas.common": 0,  # plas.utils' helpers that need no torch (the commands import them before the check)
     "plas.files": 0,
     "plas.envs": 1,
     "plas.data": 2,
@@ -63,6 +65,22 @@ HEAVY_EXTRAS = {
     "mlflow": "the tracking extra (logger=mlflow); its import takes over a second of CPU, which no other run pays",
     "wandb": "the tracking extra (logger=wandb); imported only by a run that logs to W&B",
 }
+
+# First-party modules a command imports inside a function, once its settings are checked: its --help and every
+# refusal of a bad setting answer without torch and the training machinery (BENCHMARKS.md, "CLI start").
+# (the importing module, the modules it may import so) -> why
+DEFERRED = {
+    ("plas.cli.train", ("plas.data.sources", "plas.data.transitions", "plas.files", "plas.sweeps.job",
+                        "plas.train.run_dir", "plas.train.runner")):
+        "the run (torch, the data, the sweeps' Optuna module): imported by the job and the .hydra record's "
+        "resolver, and for the refusal of an old dataset spelling",
+    ("plas.cli.batched", ("plas.data.transitions", "plas.train.batched", "plas.train.run_dir")):
+        "the batched training (torch), imported once the overrides are checked",
+}
+
+
+def _deferred(module: str, name: str) -> bool:
+    return any(module == m and any(_under(name, t) for t in targets) for m, targets in DEFERRED)
 
 
 def _under(module: str, prefix: str) -> bool:
@@ -166,7 +184,7 @@ def check(root: Path, packages=PACKAGES) -> tuple[dict[str, Path], dict[str, set
                 # allowed inside functions: heavy optional extras, the Hydra plugins' imports of plas, and
                 # plas/__init__.py's PEP 562 __getattr__ (plas.load_policy without torch on every plas import)
                 lazy_api = module == "plas" and name == "plas.policy"
-                if in_function and not (top in HEAVY_EXTRAS or lazy_api
+                if in_function and not (top in HEAVY_EXTRAS or lazy_api or _deferred(module, name)
                                         or (_under(module, PLUGINS) and _under(name, "plas"))):
                     problems.append(f"{at} inside a function (lazy imports are for HEAVY_EXTRAS only: move it to "
                                     "the top of the module)")

@@ -12,13 +12,10 @@ import sys
 from pathlib import Path
 
 from plas.cli import DIVERGED_EXIT, fail
-from plas.config import SettingError, check_overrides
-from plas.data.transitions import DatasetError
+from plas.common import storage_problem, unwritable
+from plas.config import VARYING, SettingError, check_overrides
 from plas.train import interrupt
-from plas.train.batched import VARYING, compose_members, run_batched
 from plas.train.interrupt import Interrupted
-from plas.train.run_dir import already_completed
-from plas.utils import storage_problem, unwritable
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -34,6 +31,11 @@ def main(argv: list[str] | None = None) -> None:
         check_overrides([m for m in args.members if "=" in m], each_value_a_run=True)
     except SettingError as e:
         fail("plas-batched", str(e))
+    # the training machinery (torch), once the settings are checked: a refusal answers without it
+    from plas.data.transitions import DatasetError
+    from plas.train.batched import compose_members, run_batched
+    from plas.train.run_dir import already_completed
+
     try:
         cfgs, members = compose_members(args.overrides, args.members)
     except SystemExit as e:  # our one-line refusals carry their message; exit 2 like `plas`

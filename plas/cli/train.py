@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import shutil
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 import hydra
@@ -24,20 +25,35 @@ from omegaconf import DictConfig, OmegaConf
 
 from plas.cli import DIVERGED_EXIT, fail
 from plas.cli.composing import COMPOSING, remove_made_folders, run_app
-from plas.config import CONFIG_DIR, SettingError, check_overrides
-from plas.data.sources import behaviour_line, old_dataset_spelling
-from plas.data.transitions import DatasetError
-from plas.files import UnsafeFile
-from plas.sweeps.job import multirun_job
+from plas.common import is_locked, storage_problem
+from plas.config import CONFIG_DIR, SettingError, check_overrides, listing_groups_once
 from plas.train import interrupt
 from plas.train.console import console_log
 from plas.train.interrupt import Interrupted
-from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused, hydra_record_dir
-from plas.train.runner import run
-from plas.utils import is_locked, storage_problem
+
+
+def import_the_run() -> None:
+    """The training machinery (torch, the data, the sweeps' Optuna module), imported once the settings are
+    checked, by the job (the app, in whichever process a launcher runs it) and the .hydra record's resolver:
+    `plas --help` and every refusal of a bad setting answer without it (BENCHMARKS.md, "CLI start")."""
+    global DatasetError, UnsafeFile, multirun_job, CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused, run
+    global behaviour_line
+    from plas.data.sources import behaviour_line
+    from plas.data.transitions import DatasetError
+    from plas.files import UnsafeFile
+    from plas.sweeps.job import multirun_job
+    from plas.train.run_dir import CONSOLE, LOCK, OUR_FILES, RunBusy, RunRefused
+    from plas.train.runner import run
+
+
+def _hydra_record(output_dir: str) -> str | None:
+    from plas.train.run_dir import hydra_record_dir
+
+    return hydra_record_dir(output_dir)
+
 
 # conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
-OmegaConf.register_new_resolver("plas_hydra_record", hydra_record_dir, replace=True, use_cache=False)
+OmegaConf.register_new_resolver("plas_hydra_record", _hydra_record, replace=True, use_cache=False)
 
 
 class UserError(Exception):
@@ -115,6 +131,7 @@ def end_lines(summary: dict, cfg: DictConfig) -> list[str]:
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def app(cfg: DictConfig):
     COMPOSING.done()  # (ComposingDone has, unless hydra.callbacks was overridden)
+    import_the_run()
     if HydraConfig.get().mode == RunMode.MULTIRUN:
         return multirun_job(cfg, task)  # Optuna reporting and the sweep's summary table
     return task(cfg)
@@ -139,6 +156,10 @@ def check_old_spellings(overrides: list[str]) -> None:
         if key.lstrip("+") != "dataset":
             continue
         for value in values.split(","):
+            if (Path(CONFIG_DIR) / "dataset" / f"{value.strip()}.yaml").is_file():
+                continue  # an option of conf/dataset/ (the data module is not imported for it)
+            from plas.data.sources import old_dataset_spelling
+
             if new := old_dataset_spelling(value.strip()):
                 raise SettingError(f"dataset '{value.strip()}' is now spelled `{new}`")
 
@@ -152,7 +173,8 @@ def main() -> None:
             check_overrides(overrides)
         except SettingError as e:
             fail("plas", str(e))
-    with interrupt.handling():
+    helping = any(arg in ("--help", "-h", "--hydra-help") for arg in sys.argv[1:])
+    with interrupt.handling(), listing_groups_once() if helping else nullcontext():
         try:
             run_app("plas", app)
         except Interrupted as e:

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from plas.algo.fast.batched import BatchedPolicyTrainer, own_storage
 from plas.algo.fast.policy import FastPolicyTrainer
-from plas.config import compose
+from plas.config import VARYING, compose  # (VARYING: the settings plas-batched members may differ in)
 from plas.data.batch import TensorBuffer
 from plas.train.console import console_log
 from plas.train.interrupt import Interrupted
@@ -29,8 +29,6 @@ from plas.train.prepare import RunInputs
 from plas.train.run_dir import CONSOLE, read_summary
 from plas.train.runner import Run, check_cache_dir, evaluation_row, make_evaluator, policy_checkpoint
 from plas.utils import flush_denormals, resolve_device, set_seed
-
-VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
 
 
 def member_overrides(spec: list[str]) -> list[list[str]]:
