@@ -1,4 +1,3 @@
 # @package _global_
-# Max latent action 2 (Figure 6 axis).
-policy:
-  max_latent_action: 2.0
+# Max latent action 2 (Figure 6 axis): the schema's default (plas/config.py: policy.max_latent_action), which
+# this option selects.

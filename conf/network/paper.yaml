@@ -1,8 +1,4 @@
 # @package _global_
-# The paper's sizes for MuJoCo datasets: CVAE (750, 750); actor, critics, perturbation (400, 300).
-cvae:
-  hidden: [750, 750]
-policy:
-  hidden: [400, 300]
-perturbation:
-  hidden: [400, 300]
+# The paper's sizes for MuJoCo datasets: CVAE (750, 750); actor, critics, perturbation (400, 300). They are the
+# schema's defaults (plas/config.py: cvae.hidden, policy.hidden, perturbation.hidden), which this option
+# selects: `network=paper` after a dataset or experiment that chose another size.
