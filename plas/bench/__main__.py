@@ -4,6 +4,7 @@ side by side with d3rlpy 2.8.1 and a plain loop in the original code's style, as
     python -m plas.bench [--steps 200] [--repeats 5] [--threads N] [--d3rlpy-python PATH | --no-d3rlpy]
                          [--sections train,bounds,denormals,batched,eval,load] [--clock wall|cpu]
     python -m plas.bench --suite gpu --json gpu.json     # one CUDA device, under 8 minutes (plas.bench.gpu)
+    python -m plas.bench --suite cli [--vs-tree OLD]     # the commands' start (plas.bench.cli_start)
 
 Training rates are gradient steps/s on synthetic Hopper-sized data (11-dim states, 3-dim actions, batch 100,
 the default (paper) network sizes of plas.config), medians over repeats. The candidates are measured
@@ -23,6 +24,7 @@ from pathlib import Path
 import torch
 
 from plas.bench.batched import bench_batched, print_batched
+from plas.bench.cli_start import bench_cli, print_cli
 from plas.bench.d3rlpy_client import D3RLPY_VENV, d3rlpy_for
 from plas.bench.evaluation import bench_eval, print_eval
 from plas.bench.gpu import BUDGET_S, run_suite
@@ -49,8 +51,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, = cores)")
-    parser.add_argument("--suite", choices=("cpu", "gpu"), default="cpu",
-                        help="cpu: the sections below (default); gpu: the prepared CUDA measurement (plas.bench.gpu)")
+    parser.add_argument("--suite", choices=("cpu", "gpu", "cli"), default="cpu",
+                        help="cpu: the sections below (default); gpu: the prepared CUDA measurement (plas.bench.gpu); "
+                             "cli: the commands' start, --help and refusals (plas.bench.cli_start; --repeats)")
+    parser.add_argument("--vs-tree", default=None, metavar="DIR",
+                        help="cli suite: also time another checkout of plas (PYTHONPATH=DIR), pair by pair")
     parser.add_argument("--device", default=None, help="default: cpu (cpu suite), cuda (gpu suite)")
     parser.add_argument("--budget-s", type=float, default=BUDGET_S,
                         help=f"gpu suite: seconds for the whole suite, tests included (default {BUDGET_S:.0f})")
@@ -100,6 +105,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     if args.suite == "gpu":
         run_suite(args)
+        return
+    if args.suite == "cli":
+        rows = bench_cli(args.repeats, args.vs_tree)
+        print_cli(rows, args.vs_tree)
+        if args.json:
+            Path(args.json).write_text(json.dumps({"machine": machine(), "cli": rows}, indent=1))
         return
     flushed = False if args.no_flush_denormals else flush_denormals(True)
     sections = set(args.sections.split(","))
