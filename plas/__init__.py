@@ -1,8 +1,8 @@
 """PLAS: offline RL with a policy in the latent action space of a CVAE (Zhou et al., CoRL 2020).
 
-`plas.load_policy(path)` loads a trained policy (plas/policy.py). It is imported on first use (PEP 562's module
-`__getattr__`), not here: every `plas.*` import runs this file first, and the settings, the analysis and the
-Hydra plugins must not pay for torch, Gymnasium and MuJoCo when they do not need them.
+`plas.load_policy(path)` loads a trained policy (plas/policy.py). It is imported on first use (PEP 562's
+module `__getattr__`), not here: every `plas.*` import runs this file first, and the settings, the analysis
+and the Hydra plugins must not pay for torch, Gymnasium and MuJoCo when they do not need them.
 """
 
 __version__ = "0.1.0"

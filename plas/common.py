@@ -20,8 +20,9 @@ from hydra.utils import to_absolute_path
 
 
 def resolve_path(path) -> Path:
-    """A path from the settings: relative ones are taken from the directory the command was launched in (Hydra's
-    original cwd inside an app, the current directory elsewhere); `~` and `~user` are expanded first."""
+    """A path from the settings: relative ones are taken from the directory the command was launched in
+    (Hydra's original cwd inside an app, the current directory elsewhere); `~` and `~user` are expanded
+    first."""
     path = Path(str(path)).expanduser()
     try:
         return Path(to_absolute_path(str(path)))
@@ -71,9 +72,10 @@ def current_umask() -> int:
 def atomic_write_bytes(path: Path, write, previous: Path | None = None) -> None:
     """Write through a temporary file in the same folder, then rename: readers never see half a file. With
     `previous`, the file being replaced is kept under that name (a kill between the two renames leaves the
-    previous file, never none). The file gets the permissions any new file gets (0666 less the umask: a group's
-    shared cache works), and a write that fails for want of space or permission raises an OSError that names
-    `path`, leaving no temporary file (one left by a killed process is removed by `remove_stale_tmp`)."""
+    previous file, never none). The file gets the permissions any new file gets (0666 less the umask: a
+    group's shared cache works), and a write that fails for want of space or permission raises an OSError that
+    names `path`, leaving no temporary file (one left by a killed process is removed by
+    `remove_stale_tmp`)."""
     path = Path(path)
     tmp = None
     try:
@@ -239,8 +241,8 @@ def is_locked(path: Path) -> bool:
 
 
 def first_line(e: BaseException, default: str | None = None) -> str:
-    """An exception's message cut to its first non-empty line (for a one-line refusal); without one, `default`,
-    or the exception's type name."""
+    """An exception's message cut to its first non-empty line (for a one-line refusal); without one,
+    `default`, or the exception's type name."""
     text = str(e).strip()
     return text.splitlines()[0] if text else default or type(e).__name__
 

@@ -2,14 +2,15 @@
 app, and every check of a setting.
 
 The schema is the dataclasses below, registered in Hydra's ConfigStore as `plas_schema`, the first entry of
-conf/config.yaml's defaults list: their defaults are the defaults (conf/ holds only the values that differ),
-each field carries its doc line and its rule (`setting(default, doc, rule)`), and Hydra refuses, while
-composing, any key a config file sets that the schema lacks and any value of the wrong type. The checks:
+conf/config.yaml's defaults list: their defaults are the defaults, written only here (conf/ holds the values
+that differ; tests/test_defaults_once.py), each field carries its doc line and its rule (`setting(default,
+doc, rule)`), and the types are OmegaConf's to check: Hydra refuses, while composing, any key a config file
+sets that the schema lacks and any value of the wrong type. Written by hand are PLAS's own rules only:
 `check_overrides` refuses a command line's malformed override, unknown key (also with `+`, which Hydra would
-add silently), unknown group option, wrong type or out-of-range value before Hydra composes anything;
-`validate` checks a composed config (keys, types, rules, and the few rules that tie two keys) before anything
-is trained or written. Every refusal is a SettingError of one line that names the key, with the key that was
-meant for a near miss.
+add silently), unknown group option, value not written as its type or out of range before Hydra composes
+anything; `validate` checks a composed config (each field's rule, the values interpolations give, the few
+rules that tie two keys) before anything is trained or written. Every refusal is a SettingError of one line
+that names the key, with the key that was meant for a near miss.
 
     python -m plas.config      # every setting: key, type, default and what it does
 """
@@ -86,16 +87,18 @@ RATE = Rule(lambda v: 0 < v <= 1, "must be in (0, 1]")
 LAYERS = Rule(lambda v: len(v) >= 1 and all(_is_int(h) and h > 0 for h in v),
               "must be a non-empty list of positive integers")
 NON_EMPTY = Rule(bool, "is empty", show=False)
-# the dataset's name is a folder of the default run directory (outputs/runs/<name>/...): one folder, never a path
+# the dataset's name is a folder of the default run directory (outputs/runs/<name>/...): one folder, not a
+# path
 FOLDER_NAME = Rule(lambda v: bool(v) and v not in (".", "..") and not set(v) & set("/\\\0") and len(v) <= 200,
                    "must be one folder name (1-200 characters, no '/' or '\\', not '.' or '..')")
 PRECISION = one_of("fp32", "bf16", "tf32")
 IMPL = one_of("fast", "reference")
-PRECISION_DOC = ("fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; BENCHMARKS.md) | "
-                 "tf32 (CUDA only: float32 matmuls in TensorFloat-32)")
+PRECISION_DOC = ("fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; "
+                 "BENCHMARKS.md) | tf32 (CUDA only: float32 matmuls in TensorFloat-32)")
 CUDA_GRAPH = Rule(lambda v: v.lower() in ("auto", "true", "false"), "must be auto, true or false")
-CUDA_GRAPH_DOC = ("auto | true | false: capture the whole step (batch draw, update, Adam, targets) in a CUDA graph "
-                  "and replay it (auto = on where the run uses CUDA and impl is fast; plas.algo.fast.graphs)")
+CUDA_GRAPH_DOC = ("auto | true | false: capture the whole step (batch draw, update, Adam, targets) in a CUDA "
+                  "graph and replay it (auto = on where the run uses CUDA and impl is fast; "
+                  "plas.algo.fast.graphs)")
 IMPL_DOC = "fast (hand-written forward/backward, plas.algo.fast) | reference (the readable plas.algo.plas)"
 DEVICE = Rule(lambda v: v in ("auto", "cpu", "cuda") or v.startswith("cuda:"), "must be auto, cpu or cuda")
 # numpy seeds from [0, 2**32 - 1], and a run seeds its policy phase with seed + 1
@@ -121,7 +124,7 @@ class CVAEConfig:
 
     hidden: list[int] = setting(
         factory=lambda: [750, 750], rule=LAYERS,
-        doc="hidden layer sizes of the encoder and of the decoder (set by the network group)")
+        doc="hidden layer sizes of the encoder and of the decoder (the network group: paper = this default)")
     lr: float = setting(1e-4, "Adam learning rate", POSITIVE)
     steps: int = setting(500_000, "gradient steps", NON_NEGATIVE)
     batch_size: int = setting(100, "transitions per gradient step", AT_LEAST_ONE)
@@ -141,7 +144,7 @@ class PolicyConfig:
 
     hidden: list[int] = setting(
         factory=lambda: [400, 300], rule=LAYERS,
-        doc="hidden layer sizes of the actor and of each critic (set by the network group)")
+        doc="hidden layer sizes of the actor and of each critic (the network group: paper = this default)")
     actor_lr: float = setting(1e-4, "Adam learning rate of the actor (and the perturbation layer)", POSITIVE)
     critic_lr: float = setting(1e-3, "Adam learning rate of the critics", POSITIVE)
     steps: int = setting(500_000, "gradient steps", NON_NEGATIVE)
@@ -152,8 +155,8 @@ class PolicyConfig:
              "MuJoCo runs)", UNIT)
     discount: float = setting(0.99, "discount factor", UNIT)
     max_latent_action: float = setting(
-        2.0, "bound of the latent action: z = max_latent_action * tanh(MLP(s)) (set by the max_latent_action "
-             "group)", POSITIVE)
+        2.0, "bound of the latent action: z = max_latent_action * tanh(MLP(s)) (the max_latent_action group: "
+             "mla2 = this default)", POSITIVE)
     precision: str = setting("fp32", PRECISION_DOC, PRECISION)
     impl: str = setting("fast", IMPL_DOC, IMPL)
     cuda_graph: str = setting("auto", CUDA_GRAPH_DOC, CUDA_GRAPH)
@@ -163,11 +166,11 @@ class PolicyConfig:
 class PerturbationConfig:
     """The optional perturbation layer (Latent+P): xi = epsilon * tanh(MLP(s, a))."""
 
-    epsilon: float = setting(0.0, "bound of the perturbation; 0 = no perturbation layer (Latent) (set by the "
-                                  "perturbation group)",
+    epsilon: float = setting(0.0, "bound of the perturbation; 0 = no perturbation layer (Latent) (the "
+                                  "perturbation group: eps0 = this default)",
                              Rule(lambda v: v >= 0, "must be >= 0 (0 disables the perturbation layer)"))
     hidden: list[int] = setting(factory=lambda: [400, 300], rule=LAYERS,
-                                doc="hidden layer sizes (set by the network group)")
+                                doc="hidden layer sizes (the network group: paper = this default)")
 
 
 @dataclass
@@ -198,8 +201,8 @@ class TensorBoardConfig:
     """TensorBoard event files, written with torch.utils.tensorboard's SummaryWriter."""
 
     enabled: bool = setting(False, "write TensorBoard event files (logger=tensorboard sets it)")
-    dir: str | None = setting(None, "null = tensorboard/ in the run directory; a directory = every run's event "
-                                    "files under DIR/<group>/<run name>")
+    dir: str | None = setting(None, "null = tensorboard/ in the run directory; a directory = every run's "
+                                    "event files under DIR/<group>/<run name>")
 
 
 @dataclass
@@ -273,12 +276,14 @@ class DatasetConfig:
 
     name: str = setting(MISSING, "the dataset's name: run directories, D4RL's reference returns, messages",
                         FOLDER_NAME)
-    env: str | None = setting(None, "env family of a D4RL dataset (hopper, antmaze, door, ...; conf/dataset/base/"
-                                    "ENV.yaml); with level: the name and plas-collect's file")
+    env: str | None = setting(None, "env family of a D4RL dataset (hopper, antmaze, door, ...; "
+                                    "conf/dataset/base/ENV.yaml); with level: the name and plas-collect's "
+                                    "file")
     level: str | None = setting(None, "the D4RL dataset within its family (medium-replay, umaze-diverse, "
                                       "cloned, ...)")
     source: str = setting("d4rl", "where the data is read from (the source group, conf/source): d4rl (the "
-                                  "files named here) | local | local-small (plas-collect's, data_dir/NAME.hdf5)",
+                                  "files named here) | local | local-small (plas-collect's, "
+                                  "data_dir/NAME.hdf5)",
                           one_of("d4rl", "local", "local-small"))
     env_id: str | None = setting(None, "Gymnasium id of the eval env (minari:ID = the env a Minari dataset "
                                        "records); null = training only, no evaluation")
@@ -299,9 +304,9 @@ class DatasetConfig:
                                             Rule(lambda v: v is None or v >= 1, "must be null or >= 1"))
     max_action: float = setting(1.0, "actions lie in [-max_action, max_action] (checked against the env)",
                                 POSITIVE)
-    clip_actions: bool = setting(False, "clip the data's actions outside [-max_action, max_action] into it (the "
-                                        "transitions clipped are counted on the console); false = refuse such "
-                                        "data")
+    clip_actions: bool = setting(False, "clip the data's actions outside [-max_action, max_action] into it "
+                                        "(the transitions clipped are counted on the console); false = "
+                                        "refuse such data")
     obs_dim: int | None = setting(None, "observation size, checked against the data; null = the data's")
     action_dim: int | None = setting(None, "action size, checked against the data; null = the data's")
     ref_min_score: float | None = setting(None, "return of 0 normalised score; null (with ref_max_score) = "
@@ -336,9 +341,9 @@ class Config:
     data_dir: str = setting(MISSING, "datasets plas makes itself go here (conf/config.yaml: $PLAS_DATA_DIR, "
                                      "else outputs/datasets)")
     cvae_lock_timeout: float | None = setting(
-        None, "seconds a job waits for another job that is training the same CVAE (its lock in cvae_cache_dir) "
-              "before it gives up; null = as long as it takes", Rule(lambda v: v is None or v > 0,
-                                                                        "must be null or > 0"))
+        None, "seconds a job waits for another job that is training the same CVAE (its lock in "
+              "cvae_cache_dir) before it gives up; null = as long as it takes",
+        Rule(lambda v: v is None or v > 0, "must be null or > 0"))
 
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=Config)
@@ -417,7 +422,8 @@ def setting_for(key: str) -> Setting | None:
 
 
 def _unknown(key: str, others: Sequence[str] = ()) -> str:
-    """The refusal of a key the schema lacks, with the nearest key (an item's index kept: dataset.sources.0.x)."""
+    """The refusal of a key the schema lacks, with the nearest key (an item's index kept:
+    dataset.sources.0.x)."""
     indexes = re.findall(r"\.(\d+)(?=\.|$)", key)
     norm = re.sub(r"\.\d+(?=\.|$)", "[]", key)
     near = difflib.get_close_matches(norm, [*SETTINGS, *others], n=1, cutoff=0.75)
@@ -448,44 +454,18 @@ def _kind(s: Setting) -> str:
     return f"null or {words}" if optional else words
 
 
-def _fits(value: Any, tp: Any) -> bool:
-    """Whether a composed value is of the annotated type (what OmegaConf enforces for a schema-based config;
-    checked again for configs built otherwise)."""
-    base, optional = _unwrap(tp)
-    if value is None:
-        return optional
-    origin = typing.get_origin(base)
-    if base is Any:
-        return True
-    if origin is dict or (isinstance(base, type) and is_dataclass(base)):
-        return isinstance(value, (dict, DictConfig))
-    if origin is list:
-        item = (typing.get_args(base) or (Any,))[0]
-        return isinstance(value, (list, tuple, ListConfig)) and all(_fits(v, item) for v in value)
-    if base is bool:
-        return isinstance(value, bool)
-    if base is int:
-        return _is_int(value)
-    if base is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if base is str:
-        return isinstance(value, str)
-    return True
-
-
 def _show(value: Any) -> str:
     text = repr(value) if isinstance(value, str) else str(value)
-    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"  # the line stays readable
+    # the line stays readable
+    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"
 
 
 # ---- checks of values --------------------------------------------------------------------------------------
 def _check_value(path: str, s: Setting, value: Any, shown: Any = None, required: bool = True,
                  rules: bool = True) -> None:
-    """The value of setting `s` at `path`: its type and (where `rules`) its rule, and each key of a group (or
-    list of groups) in it."""
+    """The value of setting `s` at `path`, of its type already (OmegaConf checked it against the schema):
+    finite, and (where `rules`) its rule, and each key of a group (or list of groups) in it."""
     shown = value if shown is None else shown
-    if not _fits(value, s.type):
-        raise SettingError(f"setting '{path}' must be {_kind(s)}, got {shown!r}")
     if isinstance(value, float) and not math.isfinite(value):  # no rate, bound, weight or score is infinite
         raise SettingError(f"setting '{path}' must be a finite number, got {_show(shown)}")
     if rules and s.rule is not None and not s.rule.ok(value):
@@ -496,10 +476,37 @@ def _check_value(path: str, s: Setting, value: Any, shown: Any = None, required:
     if s.group is not None:
         _check_group(value, s.group, path, s.key, required, rules)
     elif s.items is not None:
+        if not isinstance(value, (list, tuple, ListConfig)):
+            raise SettingError(f"setting '{path}' must be {_kind(s)}, got {_show(shown)}")
         for i, item in enumerate(value):
             if not isinstance(item, (dict, DictConfig)):
                 raise SettingError(f"setting '{path}' must be {_kind(s)}, got {_show(shown)}")
+            _typed(item, s.items, f"{path}.{i}", f"{s.key}[]")
             _check_group(item, s.items, f"{path}.{i}", f"{s.key}[]", required, rules)
+
+
+def _typed(node: Any, owner: type, path: str = "", skey: str = "") -> None:
+    """A group of settings is of its dataclass's types: it is where it was composed on the schema (Hydra and
+    OmegaConf checked each value then); any other (an item of a list of groups, a config built otherwise) is
+    merged into the dataclass, which checks them. A key it lacks or a value of the wrong type is refused in
+    one line."""
+    if isinstance(node, DictConfig) and OmegaConf.get_type(node) is owner:
+        return
+    for k in node.keys():  # (Hydra's own node in a config composed with return_hydra_config)
+        if not (not path and k == "hydra") and _join(skey, str(k)) not in SETTINGS:
+            raise SettingError(_unknown(_join(path, str(k))))
+    values = {f.name: v for f in fields(owner)
+              if (v := _child(node, f.name, _join(path, f.name))) is not MISSING and v is not _UNRESOLVABLE}
+    try:
+        OmegaConf.merge(OmegaConf.structured(owner), values)
+    except (ConfigKeyError, ValidationError) as e:
+        key = str(e.full_key).split("[")[0]  # the setting, not an item of its list
+        if isinstance(e, ConfigKeyError):
+            raise SettingError(_unknown(_join(path, key))) from None
+        s = SETTINGS.get(_join(skey, key))
+        value = OmegaConf.select(OmegaConf.create(values), key, default=None, throw_on_missing=False)
+        raise SettingError(f"setting '{_join(path, key)}' must be {_kind(s) if s else 'of its type'}, got "
+                           f"{_show(value)}") from None
 
 
 _UNRESOLVABLE = object()
@@ -526,19 +533,15 @@ def _child(node: Any, name: str, path: str | None = None) -> Any:
                 return _UNRESOLVABLE
             raw = OmegaConf.to_container(node, resolve=False).get(name)
             reason = str(e).strip().splitlines()[0].rstrip(".") if str(e).strip() else type(e).__name__
-            raise SettingError(f"setting '{path}' is {_show(raw)}, which cannot be resolved: {reason}") from None
+            raise SettingError(f"setting '{path}' is {_show(raw)}, which cannot be resolved: "
+                               f"{reason}") from None
     value = node.get(name, MISSING)
     return MISSING if value == MISSING else value
 
 
 def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, rules: bool = True) -> None:
-    """Each key of a group of settings is a field of `owner`; each value fits; where `required`, each field
-    with a rule or without a default is set."""
-    for k in node.keys():
-        if not path and k == "hydra":  # Hydra's own node (a config composed with return_hydra_config)
-            continue
-        if _join(skey, str(k)) not in SETTINGS:
-            raise SettingError(_unknown(_join(path, str(k))))
+    """Each value of a group of settings (of its types already: _typed) is finite and keeps its rule; where
+    `required`, each field with a rule or without a default is set."""
     for f in fields(owner):
         s = SETTINGS[_join(skey, f.name)]
         value = _child(node, f.name, _join(path, f.name))
@@ -580,7 +583,8 @@ TRACKER_PACKAGES = {"tensorboard": "tensorboard", "mlflow": "mlflow", "wandb": "
 
 
 def _check_trackers(cfg: DictConfig) -> None:
-    """An enabled tracker's package is installed (refused before anything is written, not at the first log)."""
+    """An enabled tracker's package is installed (refused before anything is written, not at the first
+    log)."""
     for name, module in TRACKER_PACKAGES.items():
         if cfg.logger[name].enabled and importlib.util.find_spec(module) is None:
             raise SettingError(f"setting 'logger.{name}.enabled' needs the {module} package, which is not "
@@ -595,6 +599,7 @@ CROSS_CHECKS: tuple[Callable[[DictConfig], None], ...] = (_check_references, _ch
 def validate(cfg: DictConfig) -> None:
     """Raise SettingError for the first invalid setting of a composed config: a key the schema lacks, a value
     of the wrong type, a field with a rule that is unset or breaks it, then the rules that tie two keys."""
+    _typed(cfg, Config)
     _check_group(cfg, Config, "", "", required=True)
     for check in CROSS_CHECKS:
         check(cfg)
@@ -664,7 +669,10 @@ def _typed_as(value: Any, base: Any) -> bool:
     interpolations (${...}) are left to the schema's checks."""
     if value is None or (isinstance(value, str) and "${" in value):
         return True
-    return _fits(value, base) if base in (bool, int, float) else True
+    if base is bool:
+        return isinstance(value, bool)
+    return base not in (int, float) or (isinstance(value, (int, float) if base is float else int)
+                                        and not isinstance(value, bool))
 
 
 def _hydra_ready():
@@ -676,9 +684,9 @@ def _hydra_ready():
 @contextmanager
 def listing_groups_once() -> Iterator[None]:
     """Within the block, Hydra's config loader lists a group's options from one copy of its config repository:
-    it copies the whole repository (the schema, Hydra's own configs) for each group it lists, and `plas --help`
-    lists over a hundred (seconds), check_overrides a few per override. Read-only: the copy is what a listing
-    would make each time (the search path does not change within a command)."""
+    it copies the whole repository (the schema, Hydra's own configs) for each group it lists, and `plas
+    --help` lists over a hundred (seconds), check_overrides a few per override. Read-only: the copy is what a
+    listing would make each time (the search path does not change within a command)."""
     original = ConfigLoaderImpl.get_group_options
     copies: dict[tuple, Any] = {}
 
@@ -721,8 +729,8 @@ def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) ->
             if s is None:
                 raise SettingError(_unknown(key, groups))
             if o.is_delete() and not (s.free and key.count(".") > s.key.count(".")):
-                raise SettingError(f"setting '{key}' cannot be removed: the schema gives every setting a value "
-                                   f"(set it instead: {key}=...)")
+                raise SettingError(f"setting '{key}' cannot be removed: the schema gives every setting a "
+                                   f"value (set it instead: {key}=...)")
             if s.free and key.count(".") > s.key.count("."):  # below a free-form setting: anything goes
                 continue
             for value in _values(o):
@@ -772,7 +780,8 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
             return f"unknown setting '{key}' ({f'did you mean {near[0]!r}?' if near else listed_in})" + where
         if isinstance(x, InterpolationResolutionError) and key:  # e.g. hydra.run.dir=${nope}
             return f"setting '{key}' cannot be resolved: {str(x).strip().splitlines()[0]}" + where
-        if isinstance(x, ValidationError) and key and settings is None and (s := setting_for(str(key))) is not None:
+        if (isinstance(x, ValidationError) and key and settings is None
+                and (s := setting_for(str(key))) is not None):
             return f"setting '{key}' must be {_kind(s)}, got {getattr(x, 'value', None)!r}" + where
     parts: list[str] = []
     for x in chain[:2]:
@@ -784,17 +793,17 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
     return ": ".join(parts) or type(e).__name__
 
 
-# Keys that do not change a run's results: where files go, how often the log and checkpoints are written, which
-# experiment trackers also receive the metrics (logger), which
+# Keys that do not change a run's results: where files go, how often the log and checkpoints are written,
+# which experiment trackers also receive the metrics (logger), which
 # of two implementations that agree to float rounding runs, and the hardware. The seed is recorded beside the
 # digest (runs that differ only in it are seeds of one configuration). The data's location is not a setting
 # of the result either: its content is, through the data fingerprint recorded beside the digest. `cuda_graph`
 # neither: a replayed graph runs the uncaptured step's kernels in the same order on the same tensors, and its
 # random draws continue the same streams (the buffer's generator is registered with the graph), so the
 # results are the uncaptured step's to float rounding (tests/test_cuda.py compares them wherever CUDA exists).
-NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logger", "cvae_cache_dir", "data_dir",
-                 "cvae_lock_timeout", "cvae.impl", "policy.impl", "cvae.cuda_graph", "policy.cuda_graph",
-                 "dataset.path", "dataset.sources.path", "hydra", "sweep")
+NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logger", "cvae_cache_dir",
+                 "data_dir", "cvae_lock_timeout", "cvae.impl", "policy.impl", "cvae.cuda_graph",
+                 "policy.cuda_graph", "dataset.path", "dataset.sources.path", "hydra", "sweep")
 
 
 def _drop(tree: Any, parts: list[str]) -> None:
@@ -825,9 +834,9 @@ SWEEP_DIGEST = "plas.sweep_digest"  # the resolver sweeps/sweep/*.yaml name thei
 
 
 def sweep_axes(params: Any, overrides: Sequence[str]) -> tuple[list[str], list[str]]:
-    """A sweep's task overrides as its sweeper takes them (`hydra.sweeper.params`, then the command line, which
-    wins for the same key): its axes (the keys swept in either; a plain command-line value that narrows a swept
-    key is still that axis) and the fixed overrides, the same for every job."""
+    """A sweep's task overrides as its sweeper takes them (`hydra.sweeper.params`, then the command line,
+    which wins for the same key): its axes (the keys swept in either; a plain command-line value that narrows
+    a swept key is still that axis) and the fixed overrides, the same for every job."""
     parser = OverridesParser.create()
     merged: dict[str, str] = {}
     axes: list[str] = []
@@ -843,9 +852,9 @@ def sweep_axes(params: Any, overrides: Sequence[str]) -> tuple[list[str], list[s
 
 
 def sweep_digest(params: Any, overrides: Sequence[str], config_name: str = "config") -> str:
-    """The identity of the settings a sweep's jobs share: settings_digest of the config composed from its fixed
-    overrides, every axis left at its default. Narrowing or widening an axis keeps it (a narrowed run lands in
-    the full sweep's tree); any other setting (experiment=debug, policy.steps=50) changes it."""
+    """The identity of the settings a sweep's jobs share: settings_digest of the config composed from its
+    fixed overrides, every axis left at its default. Narrowing or widening an axis keeps it (a narrowed run
+    lands in the full sweep's tree); any other setting (experiment=debug, policy.steps=50) changes it."""
     _, fixed = sweep_axes(params, overrides)
     return settings_digest(compose(fixed, config_name))
 

@@ -48,7 +48,8 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"setting 'device' is {name!r} but CUDA is not available here (use device=auto or cpu)")
+        raise ValueError(f"setting 'device' is {name!r} but CUDA is not available here (use device=auto or "
+                         "cpu)")
     return torch.device(name)
 
 
@@ -84,8 +85,8 @@ def _on_every_pool_thread(fn) -> bool:
 def flush_denormals(on: bool = True) -> bool:
     """Flush-to-zero / denormals-are-zero (FTZ/DAZ) for torch's CPU kernels, on every thread of its pool.
 
-    Why: Adam's moment estimates of weights whose gradient is (nearly) always zero, such as those of ReLU units
-    that never fire, decay geometrically (x 0.9 and x 0.999 per step) through the subnormal range (below
+    Why: Adam's moment estimates of weights whose gradient is (nearly) always zero, such as those of ReLU
+    units that never fire, decay geometrically (x 0.9 and x 0.999 per step) through the subnormal range (below
     1.2e-38), and x86 cores take a microcode assist on every vector instruction that meets one. Measured in a
     paper-size run on synthetic data: after 4,000 steps 27% of the critic's Adam states were subnormal, and
     without FTZ/DAZ the CVAE phase slowed steadily to 1.5-1.7x the time per step by step 20,000, the policy

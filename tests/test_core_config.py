@@ -117,7 +117,8 @@ def test_robot_experiment_matches_appendix():
 
 
 def test_original_code_preset_changes_only_what_the_code_ran_differently():
-    paper, code = cfg_for("dataset=hopper-medium"), cfg_for("dataset=hopper-medium", "experiment=original-code")
+    paper = cfg_for("dataset=hopper-medium")
+    code = cfg_for("dataset=hopper-medium", "experiment=original-code")
     assert paper.policy.lmbda == 1.0 and code.policy.lmbda == 0.75 and code.eval.every == 1000
     code.policy.lmbda, code.eval.every = paper.policy.lmbda, paper.eval.every
     assert code == paper
@@ -208,7 +209,8 @@ def test_validate_refuses_keys_the_schema_lacks():
                             "(did you mean 'policy.max_latent_action'?)")
     cfg = cfg_for("dataset=hopper-medium-expert-b")
     cfg.dataset.sources[0] = {"name": "a", "pth": "/x.hdf5"}
-    with pytest.raises(SettingError, match=r"'dataset.sources.0.pth' \(did you mean 'dataset.sources.0.path'"):
+    with pytest.raises(SettingError,
+                       match=r"'dataset.sources.0.pth' \(did you mean 'dataset.sources.0.path'"):
         validate(cfg)
 
 

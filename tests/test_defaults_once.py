@@ -36,7 +36,8 @@ def _read(path: Path) -> tuple[dict, list]:
     text = path.read_text()
     data = yaml.safe_load(text) or {}
     defaults = data.get("defaults") or []
-    if path.parent != CONF and not text.startswith("# @package _global_"):  # Hydra's default package: the group
+    # Hydra's default package: the group
+    if path.parent != CONF and not text.startswith("# @package _global_"):
         for part in reversed(path.parent.relative_to(CONF).parts):
             data = {part: data}
     return data, defaults
@@ -55,14 +56,15 @@ def _included(path: Path, seen: set[Path]) -> list[Path]:
             if entry in ("_self_", "plas_schema"):
                 continue
             group, option = entry.rpartition("/")[0], entry.rpartition("/")[2]
-            target = (CONF / group.lstrip("/") if entry.startswith("/") else group_dir / group) / f"{option}.yaml"
+            folder = CONF / group.lstrip("/") if entry.startswith("/") else group_dir / group
+            target = folder / f"{option}.yaml"
         else:
             (key, option), = entry.items()
             if key.startswith("override") or key.lstrip("/").startswith("hydra") or option is None:
                 continue
             key = key.removeprefix("optional ").strip()
-            target = (CONF / key.lstrip("/") if key.startswith("/") or group_dir == CONF else group_dir / key) \
-                / f"{option}.yaml"
+            folder = CONF / key.lstrip("/") if key.startswith("/") or group_dir == CONF else group_dir / key
+            target = folder / f"{option}.yaml"
         assert target.is_file(), f"{path}: {entry} names no file ({target})"
         files += _included(target, seen)
     return files
@@ -117,7 +119,8 @@ def test_no_group_overwrites_a_default_of_the_schema_in_every_option(group):
     assert options
     flat = [_flat(p) for p in options]
     common = set.intersection(*(set(f) for f in flat))
-    dead = sorted(k for k in common if _default(k) is not MISSING and not all(f[k] == _default(k) for f in flat))
-    if group == "dataset":  # each dataset says its own env, name and sizes: the schema's null means "not given"
+    dead = sorted(k for k in common
+                  if _default(k) is not MISSING and not all(f[k] == _default(k) for f in flat))
+    if group == "dataset":  # each dataset says its own env, name and sizes: the schema's null = "not given"
         dead = [k for k in dead if _default(k) is not None]
     assert not dead, f"every {group} option sets {dead}: the schema's default never applies"

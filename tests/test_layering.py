@@ -1,4 +1,5 @@
-"""The import rules of plas, analysis and hydra_plugins, read from the source with `ast` (nothing is imported):
+"""The import rules of plas, analysis and hydra_plugins, read from the source with `ast` (nothing
+is imported):
 
 - no import circles between modules;
 - the layers, lowest first: plas.config / plas.utils < plas.envs < plas.data < plas.algo < plas.train /
@@ -56,13 +57,15 @@ PLUGINS = "hydra_plugins"
 HEAVY_EXTRAS = {
     "minari": "the robotics extra (local Minari datasets); pulls jax",
     "gymnasium_robotics": "the robotics extra (PointMaze, AntMaze, Adroit, FrankaKitchen envs)",
-    "mujoco": "loads the native MuJoCo library; only the gymnasium-robotics workaround needs the module itself",
+    "mujoco": "loads the native MuJoCo library; only the gymnasium-robotics workaround needs the module "
+              "itself",
     "stable_baselines3": "the collect extra (the SAC behaviour agent)",
     "rliable": "the analysis extra (pulls arch and scipy); needs a compatibility shim at import",
     "d3rlpy": "the benchmark's comparison, installed in a virtual environment of its own",
     "psycopg2": "the sweeps extra (PostgreSQL storage for shared Optuna studies)",
     "onnxruntime": "the export extra (checks an exported ONNX file)",
-    "mlflow": "the tracking extra (logger=mlflow); its import takes over a second of CPU, which no other run pays",
+    "mlflow": "the tracking extra (logger=mlflow); its import takes over a second of CPU, which no other run "
+              "pays",
     "wandb": "the tracking extra (logger=wandb); imported only by a run that logs to W&B",
 }
 
@@ -186,8 +189,8 @@ def check(root: Path, packages=PACKAGES) -> tuple[dict[str, Path], dict[str, set
                 lazy_api = module == "plas" and name == "plas.policy"
                 if in_function and not (top in HEAVY_EXTRAS or lazy_api or _deferred(module, name)
                                         or (_under(module, PLUGINS) and _under(name, "plas"))):
-                    problems.append(f"{at} inside a function (lazy imports are for HEAVY_EXTRAS only: move it to "
-                                    "the top of the module)")
+                    problems.append(f"{at} inside a function (lazy imports are for HEAVY_EXTRAS only: move "
+                                    "it to the top of the module)")
                 if target is None:  # third-party or standard library
                     if (_under(module, ALGO) and top not in stdlib and top not in ALGO_THIRD_PARTY
                             and top != "__future__"):
@@ -217,8 +220,8 @@ def check(root: Path, packages=PACKAGES) -> tuple[dict[str, Path], dict[str, set
                         problems.append(f"{at}: {unknown} has no layer (add its package to LAYERS)")
                     elif dst > src:
                         problems.append(f"{at}: layer {src} imports layer {dst} (lower layers never import "
-                                        "higher ones: config/utils < envs < data < algo < train < sweeps < cli "
-                                        "< hydra_plugins)")
+                                        "higher ones: config/utils < envs < data < algo < train < sweeps "
+                                        "< cli < hydra_plugins)")
     problems += [f"circle: {' <-> '.join(c)}" for c in _circles(edges)]
     return modules, edges, sorted(set(problems))
 
@@ -238,7 +241,8 @@ def _write(root: Path, files: dict[str, str]) -> None:
         path.write_text(text)
 
 
-# A tree that keeps every rule, including each allowed exception; the broken tree adds one violation of each kind.
+# A tree that keeps every rule, including each allowed exception; the broken tree adds one violation of each
+# kind.
 CLEAN = {
     "plas/__init__.py": "",
     "plas/config.py": "from dataclasses import dataclass\n",
@@ -249,8 +253,10 @@ CLEAN = {
     "plas/data/__init__.py": "",
     "plas/data/batch.py": "import torch\n\nfrom plas.envs.registry import gymnasium\n",
     "plas/algo/__init__.py": "from plas.algo.core import step\n",
-    "plas/algo/core.py": "from typing import TYPE_CHECKING\n\nimport torch\n\nfrom plas.data.batch import torch as t\n"
-                         "\nif TYPE_CHECKING:\n    from plas.config import dataclass\n\n\ndef step():\n    pass\n",
+    "plas/algo/core.py": "from typing import TYPE_CHECKING\n\nimport torch\n\n"
+                         "from plas.data.batch import torch as t\n"
+                         "\nif TYPE_CHECKING:\n    from plas.config import dataclass\n\n\n"
+                         "def step():\n    pass\n",
     "plas/train/__init__.py": "",
     "plas/train/run_dir.py": "import json\n\nfrom plas.utils import json as j\n",
     "plas/train/runner.py": "from plas.algo import step\nfrom plas.train import run_dir\n",
@@ -265,7 +271,8 @@ CLEAN = {
 BROKEN = {
     "plas/train/a.py": "from plas.train import b\n",  # a circle
     "plas/train/b.py": "from plas.train.a import x\n",
-    "plas/train/lazy.py": "def f():\n    import json\n    from plas.utils import j\n",  # function-level imports
+    # function-level imports
+    "plas/train/lazy.py": "def f():\n    import json\n    from plas.utils import j\n",
     "plas/algo/bad.py": "import numpy\n\nfrom plas.train.runner import step\n",  # algo -> train and numpy
     "plas/data/up.py": "from plas.sweeps.x import y\n",  # data -> a higher layer
     "plas/sweeps/__init__.py": "",

@@ -36,8 +36,8 @@ def _prog() -> str:
     return f"plas-{module}" if f"plas-{module}" in SCRIPTS else "plas"
 
 
-# Only when this process is one of the commands (`plas ...`, `python -m plas ...`, `python -m plas.cli.X`, where
-# argv[0] is still "-m" while the packages are imported), never for a program that imports plas.cli.
+# Only when this process is one of the commands (`plas ...`, `python -m plas ...`, `python -m plas.cli.X`,
+# where argv[0] is still "-m" while the packages are imported), never for a program that imports plas.cli.
 if sys.excepthook is sys.__excepthook__ and (
         os.path.basename(sys.argv[0]) in SCRIPTS or sys.argv[0] == "-m"
         or sys.argv[0].endswith(os.path.join("plas", "__main__.py"))):

@@ -33,8 +33,8 @@ def app(cfg: DictConfig) -> str:
         fail("plas-collect", "SAC needs stable-baselines3: pip install -e '.[collect]'")
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (a Slurm pre-emption), SIGHUP: plas.train.interrupt
         name = e.name if isinstance(e, Interrupted) else "SIGINT"
-        print(f"plas-collect: interrupted by {name}; run the same command again to resume from the last checkpoint",
-              file=sys.stderr)
+        print(f"plas-collect: interrupted by {name}; run the same command again to resume from the last "
+              "checkpoint", file=sys.stderr)
         sys.exit(e.exit_code if isinstance(e, Interrupted) else 130)
     except (CollectError, DatasetError) as e:
         _discard_log_dir(Path(HydraConfig.get().runtime.output_dir))
@@ -43,7 +43,8 @@ def app(cfg: DictConfig) -> str:
 
 def _discard_log_dir(log_dir: Path) -> None:
     """Hydra makes the job's log folder (work_dir/logs/...) before the job starts: a refused collection
-    removes it, and the folders above it that this command made and leaves empty, so that it leaves nothing."""
+    removes it, and the folders above it that this command made and leaves empty, so that it leaves
+    nothing."""
     if not log_dir.is_dir() or any(p.name != ".hydra" and p.suffix != ".log" for p in log_dir.iterdir()):
         return
     shutil.rmtree(log_dir, ignore_errors=True)

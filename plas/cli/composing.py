@@ -18,17 +18,19 @@ from plas.config import composition_error
 
 
 class _Composing:
-    """From a command starting until its config is composed and the job (or the sweep) starts, Hydra raises its
-    errors (HYDRA_FULL_ERROR) instead of printing them its own way, so that `run_app` reports them in one line:
-    also those of making the run directory (hydra.run.dir an unresolvable interpolation, a file, unwritable).
-    From then on Hydra reports errors as usual (a job's own failure keeps its traceback)."""
+    """From a command starting until its config is composed and the job (or the sweep) starts, Hydra raises
+    its errors (HYDRA_FULL_ERROR) instead of printing them its own way, so that `run_app` reports them in one
+    line: also those of making the run directory (hydra.run.dir an unresolvable interpolation, a file,
+    unwritable). From then on Hydra reports errors as usual (a job's own failure keeps its traceback)."""
 
     VAR = "HYDRA_FULL_ERROR"
 
     def __init__(self) -> None:
         self.active, self.saved = False, None
-        self.made_from: Path | None = None  # the topmost folder of hydra.run.dir that did not exist at the start
-        self.run_dir: Path | None = None  # hydra.run.dir, where it did not exist at the start (this command makes it)
+        # the topmost folder of hydra.run.dir that did not exist at the start
+        self.made_from: Path | None = None
+        # hydra.run.dir, where it did not exist at the start (this command makes it)
+        self.run_dir: Path | None = None
 
     def __enter__(self) -> _Composing:
         self.active, self.saved = True, os.environ.get(self.VAR)
@@ -90,14 +92,15 @@ class ComposingDone(Callback):
 
 
 def _discard_run_dir() -> None:
-    """The run directory this command made and could not write its .hydra/ record into (a full disk, a file size
-    limit) is removed, with the folders above it that it made: nothing half-written is left."""
+    """The run directory this command made and could not write its .hydra/ record into (a full disk, a file
+    size limit) is removed, with the folders above it that it made: nothing half-written is left."""
     if COMPOSING.run_dir is not None and COMPOSING.run_dir.is_dir():
         shutil.rmtree(COMPOSING.run_dir, ignore_errors=True)
         remove_made_folders(COMPOSING.run_dir)
 
 
-def run_app(prog: str, app: Callable[[], object], settings: Sequence[str] | None = None, listed_in: str = "") -> None:
+def run_app(prog: str, app: Callable[[], object], settings: Sequence[str] | None = None,
+            listed_in: str = "") -> None:
     """Run a Hydra app; what Hydra raises before its job starts ends the command in one line. `settings` and
     `listed_in`: the keys an unknown key is matched against, and where they are listed (default: the schema's,
     python -m plas.config)."""

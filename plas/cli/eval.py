@@ -37,7 +37,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("policy", metavar="RUN_DIR_OR_POLICY_FILE")
     parser.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes)")
-    parser.add_argument("--env-id", help="Gymnasium id to evaluate in (default: the run's env); same spaces only")
+    parser.add_argument("--env-id",
+                        help="Gymnasium id to evaluate in (default: the run's env); same spaces only")
     parser.add_argument("--seed", type=int, help=f"episode i resets with seed + {EVAL_SEED_OFFSET} + i "
                                                  "(default: the run's seed, as its evaluations)")
     parser.add_argument("--device", default="cpu", help="cpu (default), cuda or auto")
@@ -46,8 +47,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                         help="the episodes to record (default: 0, the first)")
     parser.add_argument("--json", metavar="FILE", help="write the results as one JSON object")
     parser.add_argument("--export", action="append", metavar="FILE",
-                        help="write the policy as a module: ONNX for FILE.onnx, else TorchScript (repeatable); "
-                             "evaluates nothing")
+                        help="write the policy as a module: ONNX for FILE.onnx, else TorchScript "
+                             "(repeatable); evaluates nothing")
     return parser.parse_args(argv)
 
 
@@ -117,7 +118,8 @@ def evaluate(policy: Policy, env_id: str, episodes: int, seed: int, max_episode_
             if video is None:
                 raise
             fail(PROG, f"recording with MUJOCO_GL={os.environ.get('MUJOCO_GL')} failed ({type(e).__name__}: "
-                       f"{str(e).splitlines()[0] if str(e) else ''}); try MUJOCO_GL=osmesa or egl (docs/OUTPUTS.md)")
+                       f"{str(e).splitlines()[0] if str(e) else ''}); try MUJOCO_GL=osmesa or egl "
+                       "(docs/OUTPUTS.md)")
     files = []
     for i in chosen if video is not None else []:
         written = video / f"episode-{i}-episode-0.mp4"
@@ -148,7 +150,8 @@ def export(policy: Policy, files: list[str]) -> None:
         else:
             policy.export_torchscript(path)
             module = torch.jit.load(str(path), map_location=policy.device)
-            got, kind = module(torch.as_tensor(obs, device=policy.device)).detach().cpu().numpy(), "TorchScript"
+            got = module(torch.as_tensor(obs, device=policy.device)).detach().cpu().numpy()
+            kind = "TorchScript"
         print(f"[{PROG}] wrote {path} ({kind}: obs batch (n, {policy.obs_dim}) -> actions (n, "
               f"{policy.action_dim}); on {CHECK_ROWS} observations it differs from act() by at most "
               f"{float(np.abs(got - expected).max()):.3g})")
@@ -204,7 +207,8 @@ def run(args: argparse.Namespace, policy: Policy, info: dict) -> None:
         fail(PROG, f"the policy {info['path']} records no env (its run did not evaluate): give --env-id")
     same_env = env_id == info.get("env_id")
     max_steps = info.get("max_episode_steps") if same_env else None
-    episodes = args.episodes if args.episodes is not None else int(info.get("eval_episodes") or DEFAULT_EPISODES)
+    episodes = (args.episodes if args.episodes is not None
+                else int(info.get("eval_episodes") or DEFAULT_EPISODES))
     if episodes < 1:
         fail(PROG, f"--episodes must be at least 1, got {episodes}")
     seed = args.seed if args.seed is not None else int(info.get("seed") or 0)
@@ -214,13 +218,15 @@ def run(args: argparse.Namespace, policy: Policy, info: dict) -> None:
     returns, lengths, videos = evaluate(policy, env_id, episodes, seed, max_steps, video, chosen)
     scores = normalised(returns, info.get("reference_returns") if same_env else None)
     report = {
-        "policy": info["path"], "dataset": info.get("dataset"), "settings_digest": info.get("settings_digest"),
+        "policy": info["path"], "dataset": info.get("dataset"),
+        "settings_digest": info.get("settings_digest"),
         "env_id": env_id, "episodes": episodes, "seed": seed, "max_episode_steps": max_steps,
         "return_mean": float(returns.mean()), "return_std": float(returns.std()),
         "normalized_score_mean": None if scores is None else float(scores.mean()),
         "normalized_score_std": None if scores is None else float(scores.std()),
         "returns": returns.tolist(), "normalized_scores": None if scores is None else scores.tolist(),
-        "episode_lengths": lengths.tolist(), "videos": videos, "run_final_evaluation": info.get("final_evaluation"),
+        "episode_lengths": lengths.tolist(), "videos": videos,
+        "run_final_evaluation": info.get("final_evaluation"),
     }
     print_report(report, same_env and episodes == info.get("eval_episodes") and seed == info.get("seed"))
     if args.json:
@@ -230,10 +236,11 @@ def run(args: argparse.Namespace, policy: Policy, info: dict) -> None:
 
 def print_report(report: dict, as_the_run: bool) -> None:
     score = report["normalized_score_mean"]
-    print(f"[{PROG}] {report['policy']} (dataset {report['dataset']}) in {report['env_id']}, {report['episodes']} "
-          f"episodes, seed {report['seed']}")
+    print(f"[{PROG}] {report['policy']} (dataset {report['dataset']}) in {report['env_id']}, "
+          f"{report['episodes']} episodes, seed {report['seed']}")
     print(f"[{PROG}]   return {report['return_mean']:.2f} +- {report['return_std']:.2f}"
-          + ("" if score is None else f", normalised score {score:.2f} +- {report['normalized_score_std']:.2f}"))
+          + ("" if score is None
+             else f", normalised score {score:.2f} +- {report['normalized_score_std']:.2f}"))
     print(f"[{PROG}]   per episode: " + " ".join(f"{r:.2f}" for r in report["returns"]))
     final = report["run_final_evaluation"]
     if as_the_run and final:

@@ -1,5 +1,5 @@
-"""The `plas-sweep` command: list what a sweep would run, price CVAE sharing, (re)build a sweep's summary, print a
-sweep as `plas-batched` commands (the jobs that share a dataset as members of one process)."""
+"""The `plas-sweep` command: list what a sweep would run, price CVAE sharing, (re)build a sweep's summary,
+print a sweep as `plas-batched` commands (the jobs that share a dataset as members of one process)."""
 
 from __future__ import annotations
 
@@ -39,32 +39,37 @@ def main(argv: list[str] | None = None) -> int:
     ls.add_argument("name", help="e.g. figure6, figure7, tables2-3, tables4-5")
     ls.add_argument("overrides", nargs="*", help="narrowing, e.g. dataset=hopper-medium seed=0")
     ls.add_argument("--resolve", action="store_true", help="compose each job to show resolved settings")
-    co = sub.add_parser("cost", help="what CVAE sharing saves on a sweep (gradient steps priced on this machine)")
+    co = sub.add_parser("cost",
+                        help="what CVAE sharing saves on a sweep (gradient steps priced on this machine)")
     co.add_argument("name")
     co.add_argument("overrides", nargs="*")
     co.add_argument("--steps", type=int, default=100, help="steps per timing (default 100)")
     co.add_argument("--repeats", type=int, default=3)
     co.add_argument("--threads", type=int, default=1,
                     help="torch threads per job (default 1: a sweep runs one job per core)")
-    bt = sub.add_parser("batched", help="the sweep as plas-batched commands, one process per group of jobs that "
-                                         "differ only in seed / max latent action / epsilon (printed, not run)")
+    bt = sub.add_parser("batched",
+                        help="the sweep as plas-batched commands, one process per group of jobs that differ "
+                             "only in seed / max latent action / epsilon (printed, not run)")
     bt.add_argument("name")
-    bt.add_argument("overrides", nargs="*", help="narrowing or shared settings, e.g. dataset=hopper-medium device=cuda")
-    bt.add_argument("--out", default=None, help="member k of group G writes OUT/G/k (default outputs/batched/NAME)")
+    bt.add_argument("overrides", nargs="*",
+                    help="narrowing or shared settings, e.g. dataset=hopper-medium device=cuda")
+    bt.add_argument("--out", default=None,
+                    help="member k of group G writes OUT/G/k (default outputs/batched/NAME)")
     sm = sub.add_parser("summary", help="(re)build and print a multirun directory's summary table")
     sm.add_argument("sweep_dir")
     sm.add_argument("--by", default="dataset,max_latent_action,epsilon,policy_steps",
-                    help="columns shown beside each configuration (settings digest / data fingerprint), whose "
-                         "completed runs are pooled: mean/std/number of seeds")
+                    help="columns shown beside each configuration (settings digest / data fingerprint), "
+                         "whose completed runs are pooled: mean/std/number of seeds")
     sm.add_argument("--best", metavar="KEY", choices=sorted(BEST_KEYS),
-                    help="per dataset, among configurations that differ only in KEY, the KEY value with the best "
-                         "mean score (among those with the most seeds)")
+                    help="per dataset, among configurations that differ only in KEY, the KEY value with the "
+                         "best mean score (among those with the most seeds)")
     sm.add_argument("--score", default="final_normalized_score",
                     choices=["final_normalized_score", "last_k_normalized_score", "final_return"])
     a = ap.parse_args(argv)
     if a.cmd == "summary":
         return summary(a)
-    for option, value, least in (("--steps", getattr(a, "steps", 1), 1), ("--repeats", getattr(a, "repeats", 1), 1),
+    for option, value, least in (("--steps", getattr(a, "steps", 1), 1),
+                                 ("--repeats", getattr(a, "repeats", 1), 1),
                                  ("--threads", getattr(a, "threads", 1), 1)):
         if value < least:
             fail("plas-sweep", f"{option} must be at least {least}, got {value}")
@@ -85,7 +90,8 @@ def expand(a: argparse.Namespace) -> int:
     """list, cost and batched: the sweep's jobs composed, timed or grouped into plas-batched commands."""
     if a.cmd == "list":
         jobs = expand_sweep(a.name, a.overrides)
-        tree = sweep_tree(a.name, a.overrides)  # (composed before anything is printed: a bad override fails here)
+        # (composed before anything is printed: a bad override fails here)
+        tree = sweep_tree(a.name, a.overrides)
         if a.resolve:
             for i, r in enumerate(resolve_jobs(a.name, jobs)):
                 print(f"#{i:<4d} {' '.join(r['overrides'])}  ->  max_latent_action={r['max_latent_action']} "
@@ -101,10 +107,11 @@ def expand(a: argparse.Namespace) -> int:
         c = compute_cost(a.name, a.overrides, a.steps, a.repeats)
         for k, v in c["rates_steps_per_s"].items():
             print(f"{k:>40s}: {v} steps/s")
-        print(f"{c['jobs']} jobs; CVAE trainings {c['cvae_trainings_shared']} shared vs {c['cvae_trainings_unshared']} "
-              f"unshared; CVAE phases {c['cvae_hours_shared']:.1f} h vs {c['cvae_hours_unshared']:.1f} h, policy "
-              f"phases {c['policy_hours']:.1f} h ({c['threads']} threads, evaluation not counted): sharing saves "
-              f"{100 * c['saved_fraction']:.0f}% of the sweep's gradient compute")
+        print(f"{c['jobs']} jobs; CVAE trainings {c['cvae_trainings_shared']} shared vs "
+              f"{c['cvae_trainings_unshared']} unshared; CVAE phases {c['cvae_hours_shared']:.1f} h vs "
+              f"{c['cvae_hours_unshared']:.1f} h, policy phases {c['policy_hours']:.1f} h ({c['threads']} "
+              f"threads, evaluation not counted): sharing saves {100 * c['saved_fraction']:.0f}% of the "
+              "sweep's gradient compute")
         return 0
     if a.cmd == "batched":
         commands = batched_commands(a.name, a.overrides, a.out)
@@ -124,7 +131,8 @@ def summary(a: argparse.Namespace) -> int:
         fail("plas-sweep", f"no directory {sweep_dir}")
     by = [c for c in a.by.split(",") if c]
     if unknown := [c for c in by if c not in TABLE_COLUMNS]:
-        fail("plas-sweep", f"--by: no column {unknown[0]!r} in the summary table ({', '.join(TABLE_COLUMNS)})")
+        fail("plas-sweep",
+             f"--by: no column {unknown[0]!r} in the summary table ({', '.join(TABLE_COLUMNS)})")
     try:
         write_table(sweep_dir)
     except OSError as e:  # a read-only sweep, a full disk, a folder where summary.csv goes
@@ -134,12 +142,12 @@ def summary(a: argparse.Namespace) -> int:
     with pd.option_context("display.width", 200, "display.max_columns", None):
         if a.best:
             best, left_out = best_per_dataset(df, a.best, sweep_dir, a.score)
-            print(f"best {a.best} per dataset and family of configurations that differ only in it (same data), by "
-                  f"mean {a.score}; 'others' is the digest of the family's other settings:")
+            print(f"best {a.best} per dataset and family of configurations that differ only in it (same "
+                  f"data), by mean {a.score}; 'others' is the digest of the family's other settings:")
             print(best.to_string(index=False) if len(best) else "(no configuration)")
             if len(left_out):
-                print(f"left out of --best: {len(left_out)} runs whose .hydra/config.yaml is missing, unusable or does "
-                      f"not give their settings digest: {', '.join(left_out['job'])}")
+                print(f"left out of --best: {len(left_out)} runs whose .hydra/config.yaml is missing, "
+                      f"unusable or does not give their settings digest: {', '.join(left_out['job'])}")
         elif len(df):
             table = grouped(df, by, a.score)
             print(f"one row per configuration; mean/std of {a.score} over its seeds:")
