@@ -1,5 +1,6 @@
-"""The settings, in one place: the typed schema of every key of a run, composing the config tree outside an
-app, and every check of a setting.
+"""The settings, in one place: the typed schema of every key of a run and every check of a setting (composing
+the config tree outside an app, the settings digest and a sweep's identity are plas.config_tree's,
+re-exported here).
 
 The schema is the dataclasses below, registered in Hydra's ConfigStore as `plas_schema`, the first entry of
 conf/config.yaml's defaults list: their defaults are the defaults, written only here (conf/ holds the values
@@ -18,25 +19,18 @@ that names the key, with the key that was meant for a near miss.
 from __future__ import annotations
 
 import difflib
-import hashlib
 import importlib.util
-import json
 import math
 import re
 import types
 import typing
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Union
 
-from hydra import compose as hydra_compose
-from hydra import initialize_config_dir
-from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
-from hydra.core.object_type import ObjectType
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
 from hydra.errors import OverrideParseException
@@ -51,8 +45,15 @@ from omegaconf.errors import (
 )
 
 from plas.common import resolve_path
+from plas.config_tree import CONFIG_DIR, _hydra_ready, listing_groups_once
+from plas.config_tree import NOT_IN_DIGEST as NOT_IN_DIGEST
+from plas.config_tree import SWEEP_DIGEST as SWEEP_DIGEST
+from plas.config_tree import compose as compose
+from plas.config_tree import config_context as config_context
+from plas.config_tree import settings_digest as settings_digest
+from plas.config_tree import sweep_axes as sweep_axes
+from plas.config_tree import sweep_digest as sweep_digest
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 SCHEMA_NAME = "plas_schema"  # the ConfigStore entry conf/config.yaml starts from
 
 
@@ -540,8 +541,12 @@ def _child(node: Any, name: str, path: str | None = None) -> Any:
 
 
 def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, rules: bool = True) -> None:
-    """Each value of a group of settings (of its types already: _typed) is finite and keeps its rule; where
-    `required`, each field with a rule or without a default is set."""
+    """Each key of a group of settings is a field of `owner` (Hydra adds a `+key` to the schema's groups too);
+    each value (of its type already: _typed) is finite and keeps its rule; where `required`, each field with a
+    rule or without a default is set."""
+    for k in node.keys():
+        if not (not path and k == "hydra") and _join(skey, str(k)) not in SETTINGS:
+            raise SettingError(_unknown(_join(path, str(k))))
     for f in fields(owner):
         s = SETTINGS[_join(skey, f.name)]
         value = _child(node, f.name, _join(path, f.name))
@@ -675,35 +680,6 @@ def _typed_as(value: Any, base: Any) -> bool:
                                         and not isinstance(value, bool))
 
 
-def _hydra_ready():
-    """Hydra initialised on conf/ (its group options, sweeps/ included through the search-path plugin),
-    unless it already is (inside an app or another initialize)."""
-    return nullcontext() if GlobalHydra.instance().is_initialized() else config_context()
-
-
-@contextmanager
-def listing_groups_once() -> Iterator[None]:
-    """Within the block, Hydra's config loader lists a group's options from one copy of its config repository:
-    it copies the whole repository (the schema, Hydra's own configs) for each group it lists, and `plas
-    --help` lists over a hundred (seconds), check_overrides a few per override. Read-only: the copy is what a
-    listing would make each time (the search path does not change within a command)."""
-    original = ConfigLoaderImpl.get_group_options
-    copies: dict[tuple, Any] = {}
-
-    def get_group_options(self, group_name: str, results_filter: ObjectType | None = ObjectType.CONFIG,
-                          config_name: str | None = None, overrides: list[str] | None = None) -> list[str]:
-        key = (id(self), config_name, tuple(overrides or ()))
-        if key not in copies:
-            copies[key] = self._parse_overrides_and_create_caching_repo(config_name, list(overrides or ()))[1]
-        return copies[key].get_group_options(group_name, results_filter)
-
-    ConfigLoaderImpl.get_group_options = get_group_options
-    try:
-        yield
-    finally:
-        ConfigLoaderImpl.get_group_options = original
-
-
 def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) -> None:
     """Refuse (SettingError, one line) the command-line overrides Hydra would refuse with a generic message
     or silently accept: a malformed one, an unknown key (with or without `+`), an unknown group option, a
@@ -737,22 +713,7 @@ def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) ->
                 _check_setting_value(key, s, value, rules=each_value_a_run or not o.is_sweep_override())
 
 
-# ---- composing the config tree outside an app --------------------------------------------------------------
-def config_context():
-    """Hydra initialised on conf/ for a block of several `compose` calls outside an app."""
-    return initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3")
-
-
-def compose(overrides: Sequence[str] = (), config_name: str = "config",
-            return_hydra_config: bool = False) -> DictConfig:
-    """The config `plas OVERRIDES` would run with, composed outside a Hydra app (tests, plas-batched,
-    sweeps)."""
-    if GlobalHydra.instance().is_initialized():  # inside an app or another initialize: reuse its search path
-        return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
-    with config_context():
-        return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
-
-
+# ---- the composed config as the schema's typed object ------------------------------------------------------
 def to_config(cfg: DictConfig) -> Config:
     """The composed config as the schema's typed object (dataclasses, resolved): what the code below the
     command line reads, once converted at the edge."""
@@ -791,90 +752,6 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
         if first and first not in parts:
             parts.append(first.rstrip("."))
     return ": ".join(parts) or type(e).__name__
-
-
-# Keys that do not change a run's results: where files go, how often the log and checkpoints are written,
-# which experiment trackers also receive the metrics (logger), which
-# of two implementations that agree to float rounding runs, and the hardware. The seed is recorded beside the
-# digest (runs that differ only in it are seeds of one configuration). The data's location is not a setting
-# of the result either: its content is, through the data fingerprint recorded beside the digest. `cuda_graph`
-# neither: a replayed graph runs the uncaptured step's kernels in the same order on the same tensors, and its
-# random draws continue the same streams (the buffer's generator is registered with the graph), so the
-# results are the uncaptured step's to float rounding (tests/test_cuda.py compares them wherever CUDA exists).
-NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logger", "cvae_cache_dir",
-                 "data_dir", "cvae_lock_timeout", "cvae.impl", "policy.impl", "cvae.cuda_graph",
-                 "policy.cuda_graph", "dataset.path", "dataset.sources.path", "hydra", "sweep")
-
-
-def _drop(tree: Any, parts: list[str]) -> None:
-    """Delete the key `parts` from a container tree; a list on the way applies it to each item."""
-    for node in tree if isinstance(tree, list) else [tree]:
-        if isinstance(node, dict) and parts[0] in node:
-            if len(parts) > 1:
-                _drop(node[parts[0]], parts[1:])
-            else:
-                del node[parts[0]]
-
-
-def settings_digest(cfg: DictConfig | Config, exclude: Sequence[str] = ()) -> str:
-    """A short hash of every setting that changes a run's results (all but NOT_IN_DIGEST and `exclude`):
-    runs with the same digest differ only in their seed. A sweep's directory names hash the settings its jobs
-    share by passing the swept keys as `exclude`."""
-    if is_dataclass(cfg):
-        cfg = OmegaConf.structured(cfg)
-    tree = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
-    for key in (*NOT_IN_DIGEST, *exclude):
-        _drop(tree, key.split("."))
-    text = json.dumps(tree, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-# ---- a sweep's identity ------------------------------------------------------------------------------------
-SWEEP_DIGEST = "plas.sweep_digest"  # the resolver sweeps/sweep/*.yaml name their fixed directory tree with
-
-
-def sweep_axes(params: Any, overrides: Sequence[str]) -> tuple[list[str], list[str]]:
-    """A sweep's task overrides as its sweeper takes them (`hydra.sweeper.params`, then the command line,
-    which wins for the same key): its axes (the keys swept in either; a plain command-line value that narrows
-    a swept key is still that axis) and the fixed overrides, the same for every job."""
-    parser = OverridesParser.create()
-    merged: dict[str, str] = {}
-    axes: list[str] = []
-    for line in [f"{k}={v}" for k, v in (params or {}).items()] + list(overrides):
-        o = parser.parse_override(line)
-        if o.is_hydra_override():
-            continue
-        key = o.key_or_group + (f"@{o.package}" if o.package else "")
-        merged[key] = line
-        if o.is_sweep_override() and key not in axes:
-            axes.append(key)
-    return axes, [line for key, line in merged.items() if key not in axes]
-
-
-def sweep_digest(params: Any, overrides: Sequence[str], config_name: str = "config") -> str:
-    """The identity of the settings a sweep's jobs share: settings_digest of the config composed from its
-    fixed overrides, every axis left at its default. Narrowing or widening an axis keeps it (a narrowed run
-    lands in the full sweep's tree); any other setting (experiment=debug, policy.steps=50) changes it."""
-    _, fixed = sweep_axes(params, overrides)
-    return settings_digest(compose(fixed, config_name))
-
-
-def _sweep_digest_resolver(*, _root_: DictConfig) -> str:
-    # Resolved first on the sweep's own config (the sweeper reads hydra.sweep.dir before it launches anything)
-    # and kept in that config's resolver cache, which Hydra copies into every job's config (load_sweep_config,
-    # as for ${now:...}): all jobs get the sweep's value, never one computed from their own axis values.
-    # (OmegaConf's use_cache does not combine with _root_, hence the cache by hand.)
-    cache = OmegaConf.get_cache(_root_).setdefault(SWEEP_DIGEST, {})
-    if "" not in cache:
-        hc = _root_.hydra
-        params = hc.sweeper.get("params")
-        params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
-        cache[""] = sweep_digest(params, list(hc.overrides.task), str(hc.job.config_name))
-    return cache[""]
-
-
-if not OmegaConf.has_resolver(SWEEP_DIGEST):
-    OmegaConf.register_new_resolver(SWEEP_DIGEST, _sweep_digest_resolver)
 
 
 def describe() -> str:

@@ -31,6 +31,7 @@ LAYERS = {
     "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports lazily: load_policy)
     "plas.config": 0,
     "plas.utils": 0,
+    "plas.config_tree": 0,  # composing conf/ outside an app, the settings digest (re-exported by plas.config)
     "plas.common": 0,  # plas.utils' helpers that need no torch (the commands import them before the check)
     "plas.files": 0,
     "plas.envs": 1,
