@@ -1,15 +1,17 @@
-"""The settings, in one place: the typed schema of every key of a run, composing the config tree outside an
-app, and every check of a setting.
+"""The settings, in one place: the typed schema of every key of a run and every check of a setting (composing
+the config tree outside an app, the settings digest and a sweep's identity are plas.config_tree's,
+re-exported here).
 
 The schema is the dataclasses below, registered in Hydra's ConfigStore as `plas_schema`, the first entry of
-conf/config.yaml's defaults list: their defaults are the defaults (conf/ holds only the values that differ),
-each field carries its doc line and its rule (`setting(default, doc, rule)`), and Hydra refuses, while
-composing, any key a config file sets that the schema lacks and any value of the wrong type. The checks:
+conf/config.yaml's defaults list: their defaults are the defaults, written only here (conf/ holds the values
+that differ; tests/test_defaults_once.py), each field carries its doc line and its rule (`setting(default,
+doc, rule)`), and the types are OmegaConf's to check: Hydra refuses, while composing, any key a config file
+sets that the schema lacks and any value of the wrong type. Written by hand are PLAS's own rules only:
 `check_overrides` refuses a command line's malformed override, unknown key (also with `+`, which Hydra would
-add silently), unknown group option, wrong type or out-of-range value before Hydra composes anything;
-`validate` checks a composed config (keys, types, rules, and the few rules that tie two keys) before anything
-is trained or written. Every refusal is a SettingError of one line that names the key, with the key that was
-meant for a near miss.
+add silently), unknown group option, value not written as its type or out of range before Hydra composes
+anything; `validate` checks a composed config (each field's rule, the values interpolations give, the few
+rules that tie two keys) before anything is trained or written. Every refusal is a SettingError of one line
+that names the key, with the key that was meant for a near miss.
 
     python -m plas.config      # every setting: key, type, default and what it does
 """
@@ -17,21 +19,16 @@ meant for a near miss.
 from __future__ import annotations
 
 import difflib
-import hashlib
 import importlib.util
-import json
 import math
 import re
 import types
 import typing
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import nullcontext
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Union
 
-from hydra import compose as hydra_compose
-from hydra import initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -47,9 +44,16 @@ from omegaconf.errors import (
     ValidationError,
 )
 
-from plas.utils import resolve_path
+from plas.common import resolve_path
+from plas.config_tree import CONFIG_DIR, _hydra_ready, listing_groups_once
+from plas.config_tree import NOT_IN_DIGEST as NOT_IN_DIGEST
+from plas.config_tree import SWEEP_DIGEST as SWEEP_DIGEST
+from plas.config_tree import compose as compose
+from plas.config_tree import config_context as config_context
+from plas.config_tree import settings_digest as settings_digest
+from plas.config_tree import sweep_axes as sweep_axes
+from plas.config_tree import sweep_digest as sweep_digest
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 SCHEMA_NAME = "plas_schema"  # the ConfigStore entry conf/config.yaml starts from
 
 
@@ -84,16 +88,18 @@ RATE = Rule(lambda v: 0 < v <= 1, "must be in (0, 1]")
 LAYERS = Rule(lambda v: len(v) >= 1 and all(_is_int(h) and h > 0 for h in v),
               "must be a non-empty list of positive integers")
 NON_EMPTY = Rule(bool, "is empty", show=False)
-# the dataset's name is a folder of the default run directory (outputs/runs/<name>/...): one folder, never a path
+# the dataset's name is a folder of the default run directory (outputs/runs/<name>/...): one folder, not a
+# path
 FOLDER_NAME = Rule(lambda v: bool(v) and v not in (".", "..") and not set(v) & set("/\\\0") and len(v) <= 200,
                    "must be one folder name (1-200 characters, no '/' or '\\', not '.' or '..')")
 PRECISION = one_of("fp32", "bf16", "tf32")
 IMPL = one_of("fast", "reference")
-PRECISION_DOC = ("fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; BENCHMARKS.md) | "
-                 "tf32 (CUDA only: float32 matmuls in TensorFloat-32)")
+PRECISION_DOC = ("fp32 | bf16 (opt-in bf16 matmuls; fp32 weights, optimiser states and losses; "
+                 "BENCHMARKS.md) | tf32 (CUDA only: float32 matmuls in TensorFloat-32)")
 CUDA_GRAPH = Rule(lambda v: v.lower() in ("auto", "true", "false"), "must be auto, true or false")
-CUDA_GRAPH_DOC = ("auto | true | false: capture the whole step (batch draw, update, Adam, targets) in a CUDA graph "
-                  "and replay it (auto = on where the run uses CUDA and impl is fast; plas.algo.fast.graphs)")
+CUDA_GRAPH_DOC = ("auto | true | false: capture the whole step (batch draw, update, Adam, targets) in a CUDA "
+                  "graph and replay it (auto = on where the run uses CUDA and impl is fast; "
+                  "plas.algo.fast.graphs)")
 IMPL_DOC = "fast (hand-written forward/backward, plas.algo.fast) | reference (the readable plas.algo.plas)"
 DEVICE = Rule(lambda v: v in ("auto", "cpu", "cuda") or v.startswith("cuda:"), "must be auto, cpu or cuda")
 # numpy seeds from [0, 2**32 - 1], and a run seeds its policy phase with seed + 1
@@ -119,7 +125,7 @@ class CVAEConfig:
 
     hidden: list[int] = setting(
         factory=lambda: [750, 750], rule=LAYERS,
-        doc="hidden layer sizes of the encoder and of the decoder (set by the network group)")
+        doc="hidden layer sizes of the encoder and of the decoder (the network group: paper = this default)")
     lr: float = setting(1e-4, "Adam learning rate", POSITIVE)
     steps: int = setting(500_000, "gradient steps", NON_NEGATIVE)
     batch_size: int = setting(100, "transitions per gradient step", AT_LEAST_ONE)
@@ -139,7 +145,7 @@ class PolicyConfig:
 
     hidden: list[int] = setting(
         factory=lambda: [400, 300], rule=LAYERS,
-        doc="hidden layer sizes of the actor and of each critic (set by the network group)")
+        doc="hidden layer sizes of the actor and of each critic (the network group: paper = this default)")
     actor_lr: float = setting(1e-4, "Adam learning rate of the actor (and the perturbation layer)", POSITIVE)
     critic_lr: float = setting(1e-3, "Adam learning rate of the critics", POSITIVE)
     steps: int = setting(500_000, "gradient steps", NON_NEGATIVE)
@@ -150,8 +156,8 @@ class PolicyConfig:
              "MuJoCo runs)", UNIT)
     discount: float = setting(0.99, "discount factor", UNIT)
     max_latent_action: float = setting(
-        2.0, "bound of the latent action: z = max_latent_action * tanh(MLP(s)) (set by the max_latent_action "
-             "group)", POSITIVE)
+        2.0, "bound of the latent action: z = max_latent_action * tanh(MLP(s)) (the max_latent_action group: "
+             "mla2 = this default)", POSITIVE)
     precision: str = setting("fp32", PRECISION_DOC, PRECISION)
     impl: str = setting("fast", IMPL_DOC, IMPL)
     cuda_graph: str = setting("auto", CUDA_GRAPH_DOC, CUDA_GRAPH)
@@ -161,11 +167,11 @@ class PolicyConfig:
 class PerturbationConfig:
     """The optional perturbation layer (Latent+P): xi = epsilon * tanh(MLP(s, a))."""
 
-    epsilon: float = setting(0.0, "bound of the perturbation; 0 = no perturbation layer (Latent) (set by the "
-                                  "perturbation group)",
+    epsilon: float = setting(0.0, "bound of the perturbation; 0 = no perturbation layer (Latent) (the "
+                                  "perturbation group: eps0 = this default)",
                              Rule(lambda v: v >= 0, "must be >= 0 (0 disables the perturbation layer)"))
     hidden: list[int] = setting(factory=lambda: [400, 300], rule=LAYERS,
-                                doc="hidden layer sizes (set by the network group)")
+                                doc="hidden layer sizes (the network group: paper = this default)")
 
 
 @dataclass
@@ -196,8 +202,8 @@ class TensorBoardConfig:
     """TensorBoard event files, written with torch.utils.tensorboard's SummaryWriter."""
 
     enabled: bool = setting(False, "write TensorBoard event files (logger=tensorboard sets it)")
-    dir: str | None = setting(None, "null = tensorboard/ in the run directory; a directory = every run's event "
-                                    "files under DIR/<group>/<run name>")
+    dir: str | None = setting(None, "null = tensorboard/ in the run directory; a directory = every run's "
+                                    "event files under DIR/<group>/<run name>")
 
 
 @dataclass
@@ -271,12 +277,14 @@ class DatasetConfig:
 
     name: str = setting(MISSING, "the dataset's name: run directories, D4RL's reference returns, messages",
                         FOLDER_NAME)
-    env: str | None = setting(None, "env family of a D4RL dataset (hopper, antmaze, door, ...; conf/dataset/base/"
-                                    "ENV.yaml); with level: the name and plas-collect's file")
+    env: str | None = setting(None, "env family of a D4RL dataset (hopper, antmaze, door, ...; "
+                                    "conf/dataset/base/ENV.yaml); with level: the name and plas-collect's "
+                                    "file")
     level: str | None = setting(None, "the D4RL dataset within its family (medium-replay, umaze-diverse, "
                                       "cloned, ...)")
     source: str = setting("d4rl", "where the data is read from (the source group, conf/source): d4rl (the "
-                                  "files named here) | local | local-small (plas-collect's, data_dir/NAME.hdf5)",
+                                  "files named here) | local | local-small (plas-collect's, "
+                                  "data_dir/NAME.hdf5)",
                           one_of("d4rl", "local", "local-small"))
     env_id: str | None = setting(None, "Gymnasium id of the eval env (minari:ID = the env a Minari dataset "
                                        "records); null = training only, no evaluation")
@@ -297,9 +305,9 @@ class DatasetConfig:
                                             Rule(lambda v: v is None or v >= 1, "must be null or >= 1"))
     max_action: float = setting(1.0, "actions lie in [-max_action, max_action] (checked against the env)",
                                 POSITIVE)
-    clip_actions: bool = setting(False, "clip the data's actions outside [-max_action, max_action] into it (the "
-                                        "transitions clipped are counted on the console); false = refuse such "
-                                        "data")
+    clip_actions: bool = setting(False, "clip the data's actions outside [-max_action, max_action] into it "
+                                        "(the transitions clipped are counted on the console); false = "
+                                        "refuse such data")
     obs_dim: int | None = setting(None, "observation size, checked against the data; null = the data's")
     action_dim: int | None = setting(None, "action size, checked against the data; null = the data's")
     ref_min_score: float | None = setting(None, "return of 0 normalised score; null (with ref_max_score) = "
@@ -334,12 +342,16 @@ class Config:
     data_dir: str = setting(MISSING, "datasets plas makes itself go here (conf/config.yaml: $PLAS_DATA_DIR, "
                                      "else outputs/datasets)")
     cvae_lock_timeout: float | None = setting(
-        None, "seconds a job waits for another job that is training the same CVAE (its lock in cvae_cache_dir) "
-              "before it gives up; null = as long as it takes", Rule(lambda v: v is None or v > 0,
-                                                                        "must be null or > 0"))
+        None, "seconds a job waits for another job that is training the same CVAE (its lock in "
+              "cvae_cache_dir) before it gives up; null = as long as it takes",
+        Rule(lambda v: v is None or v > 0, "must be null or > 0"))
 
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=Config)
+
+
+# The settings plas-batched's members may differ in (plas.train.batched trains them as one batched model).
+VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
 
 
 # ---- the schema's keys -------------------------------------------------------------------------------------
@@ -411,7 +423,8 @@ def setting_for(key: str) -> Setting | None:
 
 
 def _unknown(key: str, others: Sequence[str] = ()) -> str:
-    """The refusal of a key the schema lacks, with the nearest key (an item's index kept: dataset.sources.0.x)."""
+    """The refusal of a key the schema lacks, with the nearest key (an item's index kept:
+    dataset.sources.0.x)."""
     indexes = re.findall(r"\.(\d+)(?=\.|$)", key)
     norm = re.sub(r"\.\d+(?=\.|$)", "[]", key)
     near = difflib.get_close_matches(norm, [*SETTINGS, *others], n=1, cutoff=0.75)
@@ -442,44 +455,18 @@ def _kind(s: Setting) -> str:
     return f"null or {words}" if optional else words
 
 
-def _fits(value: Any, tp: Any) -> bool:
-    """Whether a composed value is of the annotated type (what OmegaConf enforces for a schema-based config;
-    checked again for configs built otherwise)."""
-    base, optional = _unwrap(tp)
-    if value is None:
-        return optional
-    origin = typing.get_origin(base)
-    if base is Any:
-        return True
-    if origin is dict or (isinstance(base, type) and is_dataclass(base)):
-        return isinstance(value, (dict, DictConfig))
-    if origin is list:
-        item = (typing.get_args(base) or (Any,))[0]
-        return isinstance(value, (list, tuple, ListConfig)) and all(_fits(v, item) for v in value)
-    if base is bool:
-        return isinstance(value, bool)
-    if base is int:
-        return _is_int(value)
-    if base is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if base is str:
-        return isinstance(value, str)
-    return True
-
-
 def _show(value: Any) -> str:
     text = repr(value) if isinstance(value, str) else str(value)
-    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"  # the line stays readable
+    # the line stays readable
+    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"
 
 
 # ---- checks of values --------------------------------------------------------------------------------------
 def _check_value(path: str, s: Setting, value: Any, shown: Any = None, required: bool = True,
                  rules: bool = True) -> None:
-    """The value of setting `s` at `path`: its type and (where `rules`) its rule, and each key of a group (or
-    list of groups) in it."""
+    """The value of setting `s` at `path`, of its type already (OmegaConf checked it against the schema):
+    finite, and (where `rules`) its rule, and each key of a group (or list of groups) in it."""
     shown = value if shown is None else shown
-    if not _fits(value, s.type):
-        raise SettingError(f"setting '{path}' must be {_kind(s)}, got {shown!r}")
     if isinstance(value, float) and not math.isfinite(value):  # no rate, bound, weight or score is infinite
         raise SettingError(f"setting '{path}' must be a finite number, got {_show(shown)}")
     if rules and s.rule is not None and not s.rule.ok(value):
@@ -490,10 +477,37 @@ def _check_value(path: str, s: Setting, value: Any, shown: Any = None, required:
     if s.group is not None:
         _check_group(value, s.group, path, s.key, required, rules)
     elif s.items is not None:
+        if not isinstance(value, (list, tuple, ListConfig)):
+            raise SettingError(f"setting '{path}' must be {_kind(s)}, got {_show(shown)}")
         for i, item in enumerate(value):
             if not isinstance(item, (dict, DictConfig)):
                 raise SettingError(f"setting '{path}' must be {_kind(s)}, got {_show(shown)}")
+            _typed(item, s.items, f"{path}.{i}", f"{s.key}[]")
             _check_group(item, s.items, f"{path}.{i}", f"{s.key}[]", required, rules)
+
+
+def _typed(node: Any, owner: type, path: str = "", skey: str = "") -> None:
+    """A group of settings is of its dataclass's types: it is where it was composed on the schema (Hydra and
+    OmegaConf checked each value then); any other (an item of a list of groups, a config built otherwise) is
+    merged into the dataclass, which checks them. A key it lacks or a value of the wrong type is refused in
+    one line."""
+    if isinstance(node, DictConfig) and OmegaConf.get_type(node) is owner:
+        return
+    for k in node.keys():  # (Hydra's own node in a config composed with return_hydra_config)
+        if not (not path and k == "hydra") and _join(skey, str(k)) not in SETTINGS:
+            raise SettingError(_unknown(_join(path, str(k))))
+    values = {f.name: v for f in fields(owner)
+              if (v := _child(node, f.name, _join(path, f.name))) is not MISSING and v is not _UNRESOLVABLE}
+    try:
+        OmegaConf.merge(OmegaConf.structured(owner), values)
+    except (ConfigKeyError, ValidationError) as e:
+        key = str(e.full_key).split("[")[0]  # the setting, not an item of its list
+        if isinstance(e, ConfigKeyError):
+            raise SettingError(_unknown(_join(path, key))) from None
+        s = SETTINGS.get(_join(skey, key))
+        value = OmegaConf.select(OmegaConf.create(values), key, default=None, throw_on_missing=False)
+        raise SettingError(f"setting '{_join(path, key)}' must be {_kind(s) if s else 'of its type'}, got "
+                           f"{_show(value)}") from None
 
 
 _UNRESOLVABLE = object()
@@ -520,18 +534,18 @@ def _child(node: Any, name: str, path: str | None = None) -> Any:
                 return _UNRESOLVABLE
             raw = OmegaConf.to_container(node, resolve=False).get(name)
             reason = str(e).strip().splitlines()[0].rstrip(".") if str(e).strip() else type(e).__name__
-            raise SettingError(f"setting '{path}' is {_show(raw)}, which cannot be resolved: {reason}") from None
+            raise SettingError(f"setting '{path}' is {_show(raw)}, which cannot be resolved: "
+                               f"{reason}") from None
     value = node.get(name, MISSING)
     return MISSING if value == MISSING else value
 
 
 def _check_group(node: Any, owner: type, path: str, skey: str, required: bool, rules: bool = True) -> None:
-    """Each key of a group of settings is a field of `owner`; each value fits; where `required`, each field
-    with a rule or without a default is set."""
+    """Each key of a group of settings is a field of `owner` (Hydra adds a `+key` to the schema's groups too);
+    each value (of its type already: _typed) is finite and keeps its rule; where `required`, each field with a
+    rule or without a default is set."""
     for k in node.keys():
-        if not path and k == "hydra":  # Hydra's own node (a config composed with return_hydra_config)
-            continue
-        if _join(skey, str(k)) not in SETTINGS:
+        if not (not path and k == "hydra") and _join(skey, str(k)) not in SETTINGS:
             raise SettingError(_unknown(_join(path, str(k))))
     for f in fields(owner):
         s = SETTINGS[_join(skey, f.name)]
@@ -574,7 +588,8 @@ TRACKER_PACKAGES = {"tensorboard": "tensorboard", "mlflow": "mlflow", "wandb": "
 
 
 def _check_trackers(cfg: DictConfig) -> None:
-    """An enabled tracker's package is installed (refused before anything is written, not at the first log)."""
+    """An enabled tracker's package is installed (refused before anything is written, not at the first
+    log)."""
     for name, module in TRACKER_PACKAGES.items():
         if cfg.logger[name].enabled and importlib.util.find_spec(module) is None:
             raise SettingError(f"setting 'logger.{name}.enabled' needs the {module} package, which is not "
@@ -589,6 +604,7 @@ CROSS_CHECKS: tuple[Callable[[DictConfig], None], ...] = (_check_references, _ch
 def validate(cfg: DictConfig) -> None:
     """Raise SettingError for the first invalid setting of a composed config: a key the schema lacks, a value
     of the wrong type, a field with a rule that is unset or breaks it, then the rules that tie two keys."""
+    _typed(cfg, Config)
     _check_group(cfg, Config, "", "", required=True)
     for check in CROSS_CHECKS:
         check(cfg)
@@ -658,13 +674,10 @@ def _typed_as(value: Any, base: Any) -> bool:
     interpolations (${...}) are left to the schema's checks."""
     if value is None or (isinstance(value, str) and "${" in value):
         return True
-    return _fits(value, base) if base in (bool, int, float) else True
-
-
-def _hydra_ready():
-    """Hydra initialised on conf/ (its group options, sweeps/ included through the search-path plugin),
-    unless it already is (inside an app or another initialize)."""
-    return nullcontext() if GlobalHydra.instance().is_initialized() else config_context()
+    if base is bool:
+        return isinstance(value, bool)
+    return base not in (int, float) or (isinstance(value, (int, float) if base is float else int)
+                                        and not isinstance(value, bool))
 
 
 def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) -> None:
@@ -675,7 +688,7 @@ def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) ->
     for type only (one out of range fails its own job, which the sweep records, and the others run), unless
     `each_value_a_run` (plas-batched's members, which no job checks on its own)."""
     parsed = [_parse(text) for text in overrides]
-    with _hydra_ready():
+    with _hydra_ready(), listing_groups_once():
         loader = GlobalHydra.instance().config_loader()
         groups = loader.list_groups("")
         for o in parsed:
@@ -692,30 +705,15 @@ def check_overrides(overrides: Sequence[str], each_value_a_run: bool = False) ->
             if s is None:
                 raise SettingError(_unknown(key, groups))
             if o.is_delete() and not (s.free and key.count(".") > s.key.count(".")):
-                raise SettingError(f"setting '{key}' cannot be removed: the schema gives every setting a value "
-                                   f"(set it instead: {key}=...)")
+                raise SettingError(f"setting '{key}' cannot be removed: the schema gives every setting a "
+                                   f"value (set it instead: {key}=...)")
             if s.free and key.count(".") > s.key.count("."):  # below a free-form setting: anything goes
                 continue
             for value in _values(o):
                 _check_setting_value(key, s, value, rules=each_value_a_run or not o.is_sweep_override())
 
 
-# ---- composing the config tree outside an app --------------------------------------------------------------
-def config_context():
-    """Hydra initialised on conf/ for a block of several `compose` calls outside an app."""
-    return initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3")
-
-
-def compose(overrides: Sequence[str] = (), config_name: str = "config",
-            return_hydra_config: bool = False) -> DictConfig:
-    """The config `plas OVERRIDES` would run with, composed outside a Hydra app (tests, plas-batched,
-    sweeps)."""
-    if GlobalHydra.instance().is_initialized():  # inside an app or another initialize: reuse its search path
-        return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
-    with config_context():
-        return hydra_compose(config_name, overrides=list(overrides), return_hydra_config=return_hydra_config)
-
-
+# ---- the composed config as the schema's typed object ------------------------------------------------------
 def to_config(cfg: DictConfig) -> Config:
     """The composed config as the schema's typed object (dataclasses, resolved): what the code below the
     command line reads, once converted at the edge."""
@@ -743,7 +741,8 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
             return f"unknown setting '{key}' ({f'did you mean {near[0]!r}?' if near else listed_in})" + where
         if isinstance(x, InterpolationResolutionError) and key:  # e.g. hydra.run.dir=${nope}
             return f"setting '{key}' cannot be resolved: {str(x).strip().splitlines()[0]}" + where
-        if isinstance(x, ValidationError) and key and settings is None and (s := setting_for(str(key))) is not None:
+        if (isinstance(x, ValidationError) and key and settings is None
+                and (s := setting_for(str(key))) is not None):
             return f"setting '{key}' must be {_kind(s)}, got {getattr(x, 'value', None)!r}" + where
     parts: list[str] = []
     for x in chain[:2]:
@@ -753,90 +752,6 @@ def composition_error(e: BaseException, settings: Sequence[str] | None = None, l
         if first and first not in parts:
             parts.append(first.rstrip("."))
     return ": ".join(parts) or type(e).__name__
-
-
-# Keys that do not change a run's results: where files go, how often the log and checkpoints are written, which
-# experiment trackers also receive the metrics (logger), which
-# of two implementations that agree to float rounding runs, and the hardware. The seed is recorded beside the
-# digest (runs that differ only in it are seeds of one configuration). The data's location is not a setting
-# of the result either: its content is, through the data fingerprint recorded beside the digest. `cuda_graph`
-# neither: a replayed graph runs the uncaptured step's kernels in the same order on the same tensors, and its
-# random draws continue the same streams (the buffer's generator is registered with the graph), so the
-# results are the uncaptured step's to float rounding (tests/test_cuda.py compares them wherever CUDA exists).
-NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logger", "cvae_cache_dir", "data_dir",
-                 "cvae_lock_timeout", "cvae.impl", "policy.impl", "cvae.cuda_graph", "policy.cuda_graph",
-                 "dataset.path", "dataset.sources.path", "hydra", "sweep")
-
-
-def _drop(tree: Any, parts: list[str]) -> None:
-    """Delete the key `parts` from a container tree; a list on the way applies it to each item."""
-    for node in tree if isinstance(tree, list) else [tree]:
-        if isinstance(node, dict) and parts[0] in node:
-            if len(parts) > 1:
-                _drop(node[parts[0]], parts[1:])
-            else:
-                del node[parts[0]]
-
-
-def settings_digest(cfg: DictConfig | Config, exclude: Sequence[str] = ()) -> str:
-    """A short hash of every setting that changes a run's results (all but NOT_IN_DIGEST and `exclude`):
-    runs with the same digest differ only in their seed. A sweep's directory names hash the settings its jobs
-    share by passing the swept keys as `exclude`."""
-    if is_dataclass(cfg):
-        cfg = OmegaConf.structured(cfg)
-    tree = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
-    for key in (*NOT_IN_DIGEST, *exclude):
-        _drop(tree, key.split("."))
-    text = json.dumps(tree, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-# ---- a sweep's identity ------------------------------------------------------------------------------------
-SWEEP_DIGEST = "plas.sweep_digest"  # the resolver sweeps/sweep/*.yaml name their fixed directory tree with
-
-
-def sweep_axes(params: Any, overrides: Sequence[str]) -> tuple[list[str], list[str]]:
-    """A sweep's task overrides as its sweeper takes them (`hydra.sweeper.params`, then the command line, which
-    wins for the same key): its axes (the keys swept in either; a plain command-line value that narrows a swept
-    key is still that axis) and the fixed overrides, the same for every job."""
-    parser = OverridesParser.create()
-    merged: dict[str, str] = {}
-    axes: list[str] = []
-    for line in [f"{k}={v}" for k, v in (params or {}).items()] + list(overrides):
-        o = parser.parse_override(line)
-        if o.is_hydra_override():
-            continue
-        key = o.key_or_group + (f"@{o.package}" if o.package else "")
-        merged[key] = line
-        if o.is_sweep_override() and key not in axes:
-            axes.append(key)
-    return axes, [line for key, line in merged.items() if key not in axes]
-
-
-def sweep_digest(params: Any, overrides: Sequence[str], config_name: str = "config") -> str:
-    """The identity of the settings a sweep's jobs share: settings_digest of the config composed from its fixed
-    overrides, every axis left at its default. Narrowing or widening an axis keeps it (a narrowed run lands in
-    the full sweep's tree); any other setting (experiment=debug, policy.steps=50) changes it."""
-    _, fixed = sweep_axes(params, overrides)
-    return settings_digest(compose(fixed, config_name))
-
-
-def _sweep_digest_resolver(*, _root_: DictConfig) -> str:
-    # Resolved first on the sweep's own config (the sweeper reads hydra.sweep.dir before it launches anything)
-    # and kept in that config's resolver cache, which Hydra copies into every job's config (load_sweep_config,
-    # as for ${now:...}): all jobs get the sweep's value, never one computed from their own axis values.
-    # (OmegaConf's use_cache does not combine with _root_, hence the cache by hand.)
-    cache = OmegaConf.get_cache(_root_).setdefault(SWEEP_DIGEST, {})
-    if "" not in cache:
-        hc = _root_.hydra
-        params = hc.sweeper.get("params")
-        params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
-        cache[""] = sweep_digest(params, list(hc.overrides.task), str(hc.job.config_name))
-    return cache[""]
-
-
-if not OmegaConf.has_resolver(SWEEP_DIGEST):
-    OmegaConf.register_new_resolver(SWEEP_DIGEST, _sweep_digest_resolver)
 
 
 def describe() -> str:

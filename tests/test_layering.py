@@ -1,4 +1,5 @@
-"""The import rules of plas, analysis and hydra_plugins, read from the source with `ast` (nothing is imported):
+"""The import rules of plas, analysis and hydra_plugins, read from the source with `ast` (nothing
+is imported):
 
 - no import circles between modules;
 - the layers, lowest first: plas.config / plas.utils < plas.envs < plas.data < plas.algo < plas.train /
@@ -8,8 +9,9 @@
   plas.config (the settings' types);
 - analysis reads run directories: of plas it imports plas.data.scores and plas.train.run_dir only;
 - nothing imports the benchmark (plas.bench), which may itself import anything;
-- no imports inside functions, except the optional heavy extras of HEAVY_EXTRAS and the Hydra plugins'
-  lazy imports of plas.
+- no imports inside functions, except the optional heavy extras of HEAVY_EXTRAS, the Hydra plugins' lazy
+  imports of plas, and the commands' imports of the training machinery once their settings are checked
+  (DEFERRED).
 
 Module-level imports under `if TYPE_CHECKING:` count like any other. The checker is tested on a synthetic tree
 with one violation of each kind, so an empty list from the real tree means something."""
@@ -29,6 +31,8 @@ LAYERS = {
     "plas": 6,  # plas/__init__.py only (the version and the public API it re-exports lazily: load_policy)
     "plas.config": 0,
     "plas.utils": 0,
+    "plas.config_tree": 0,  # composing conf/ outside an app, the settings digest (re-exported by plas.config)
+    "plas.common": 0,  # plas.utils' helpers that need no torch (the commands import them before the check)
     "plas.files": 0,
     "plas.envs": 1,
     "plas.data": 2,
@@ -54,15 +58,33 @@ PLUGINS = "hydra_plugins"
 HEAVY_EXTRAS = {
     "minari": "the robotics extra (local Minari datasets); pulls jax",
     "gymnasium_robotics": "the robotics extra (PointMaze, AntMaze, Adroit, FrankaKitchen envs)",
-    "mujoco": "loads the native MuJoCo library; only the gymnasium-robotics workaround needs the module itself",
+    "mujoco": "loads the native MuJoCo library; only the gymnasium-robotics workaround needs the module "
+              "itself",
     "stable_baselines3": "the collect extra (the SAC behaviour agent)",
     "rliable": "the analysis extra (pulls arch and scipy); needs a compatibility shim at import",
     "d3rlpy": "the benchmark's comparison, installed in a virtual environment of its own",
     "psycopg2": "the sweeps extra (PostgreSQL storage for shared Optuna studies)",
     "onnxruntime": "the export extra (checks an exported ONNX file)",
-    "mlflow": "the tracking extra (logger=mlflow); its import takes over a second of CPU, which no other run pays",
+    "mlflow": "the tracking extra (logger=mlflow); its import takes over a second of CPU, which no other run "
+              "pays",
     "wandb": "the tracking extra (logger=wandb); imported only by a run that logs to W&B",
 }
+
+# First-party modules a command imports inside a function, once its settings are checked: its --help and every
+# refusal of a bad setting answer without torch and the training machinery (BENCHMARKS.md, "CLI start").
+# (the importing module, the modules it may import so) -> why
+DEFERRED = {
+    ("plas.cli.train", ("plas.cli.job", "plas.data.sources", "plas.train.run_dir")):
+        "the run (torch, the data, the sweeps' Optuna module): imported by the app's job and the .hydra "
+        "record's resolver, and for the refusal of an old dataset spelling",
+    ("plas.cli.batched", ("plas.train.batched", "plas.train.completion", "plas.train.outcome",
+                          "plas.train.prepare")):
+        "the batched training (torch), imported once the overrides are checked",
+}
+
+
+def _deferred(module: str, name: str) -> bool:
+    return any(module == m and any(_under(name, t) for t in targets) for m, targets in DEFERRED)
 
 
 def _under(module: str, prefix: str) -> bool:
@@ -166,10 +188,10 @@ def check(root: Path, packages=PACKAGES) -> tuple[dict[str, Path], dict[str, set
                 # allowed inside functions: heavy optional extras, the Hydra plugins' imports of plas, and
                 # plas/__init__.py's PEP 562 __getattr__ (plas.load_policy without torch on every plas import)
                 lazy_api = module == "plas" and name == "plas.policy"
-                if in_function and not (top in HEAVY_EXTRAS or lazy_api
+                if in_function and not (top in HEAVY_EXTRAS or lazy_api or _deferred(module, name)
                                         or (_under(module, PLUGINS) and _under(name, "plas"))):
-                    problems.append(f"{at} inside a function (lazy imports are for HEAVY_EXTRAS only: move it to "
-                                    "the top of the module)")
+                    problems.append(f"{at} inside a function (lazy imports are for HEAVY_EXTRAS only: move "
+                                    "it to the top of the module)")
                 if target is None:  # third-party or standard library
                     if (_under(module, ALGO) and top not in stdlib and top not in ALGO_THIRD_PARTY
                             and top != "__future__"):
@@ -199,8 +221,8 @@ def check(root: Path, packages=PACKAGES) -> tuple[dict[str, Path], dict[str, set
                         problems.append(f"{at}: {unknown} has no layer (add its package to LAYERS)")
                     elif dst > src:
                         problems.append(f"{at}: layer {src} imports layer {dst} (lower layers never import "
-                                        "higher ones: config/utils < envs < data < algo < train < sweeps < cli "
-                                        "< hydra_plugins)")
+                                        "higher ones: config/utils < envs < data < algo < train < sweeps "
+                                        "< cli < hydra_plugins)")
     problems += [f"circle: {' <-> '.join(c)}" for c in _circles(edges)]
     return modules, edges, sorted(set(problems))
 
@@ -220,7 +242,8 @@ def _write(root: Path, files: dict[str, str]) -> None:
         path.write_text(text)
 
 
-# A tree that keeps every rule, including each allowed exception; the broken tree adds one violation of each kind.
+# A tree that keeps every rule, including each allowed exception; the broken tree adds one violation of each
+# kind.
 CLEAN = {
     "plas/__init__.py": "",
     "plas/config.py": "from dataclasses import dataclass\n",
@@ -231,8 +254,10 @@ CLEAN = {
     "plas/data/__init__.py": "",
     "plas/data/batch.py": "import torch\n\nfrom plas.envs.registry import gymnasium\n",
     "plas/algo/__init__.py": "from plas.algo.core import step\n",
-    "plas/algo/core.py": "from typing import TYPE_CHECKING\n\nimport torch\n\nfrom plas.data.batch import torch as t\n"
-                         "\nif TYPE_CHECKING:\n    from plas.config import dataclass\n\n\ndef step():\n    pass\n",
+    "plas/algo/core.py": "from typing import TYPE_CHECKING\n\nimport torch\n\n"
+                         "from plas.data.batch import torch as t\n"
+                         "\nif TYPE_CHECKING:\n    from plas.config import dataclass\n\n\n"
+                         "def step():\n    pass\n",
     "plas/train/__init__.py": "",
     "plas/train/run_dir.py": "import json\n\nfrom plas.utils import json as j\n",
     "plas/train/runner.py": "from plas.algo import step\nfrom plas.train import run_dir\n",
@@ -247,7 +272,8 @@ CLEAN = {
 BROKEN = {
     "plas/train/a.py": "from plas.train import b\n",  # a circle
     "plas/train/b.py": "from plas.train.a import x\n",
-    "plas/train/lazy.py": "def f():\n    import json\n    from plas.utils import j\n",  # function-level imports
+    # function-level imports
+    "plas/train/lazy.py": "def f():\n    import json\n    from plas.utils import j\n",
     "plas/algo/bad.py": "import numpy\n\nfrom plas.train.runner import step\n",  # algo -> train and numpy
     "plas/data/up.py": "from plas.sweeps.x import y\n",  # data -> a higher layer
     "plas/sweeps/__init__.py": "",

@@ -16,14 +16,12 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from plas.config import Config, compose
+from plas.config import VARYING, Config, compose  # (VARYING: the settings plas-batched members may differ in)
 from plas.train.console import console_log
 from plas.train.prepare import RunInputs, typed
 from plas.train.run_dir import CONSOLE
 from plas.train.runner import Run, train
 from plas.utils import flush_denormals
-
-VARYING = ("seed", "policy.max_latent_action", "perturbation.epsilon")
 
 
 def member_overrides(spec: list[str]) -> list[list[str]]:
