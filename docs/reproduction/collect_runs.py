@@ -1,5 +1,6 @@
 """Copy the reproduction study's small result files (no checkpoints, no training logs) from its output folder
-into docs/reproduction/runs/, keeping the folder layout, so that the analysis can be rebuilt from the repository:
+into docs/reproduction/runs/, keeping the folder layout, so that the analysis can be rebuilt from the
+repository:
 
     python docs/reproduction/collect_runs.py [outputs/reproduction]
 

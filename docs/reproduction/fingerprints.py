@@ -1,7 +1,7 @@
 """Fingerprints of the reproduction study's datasets, or a comparison with the recorded ones.
 
     python docs/reproduction/fingerprints.py outputs/datasets            # compare with data_fingerprints.json
-    python docs/reproduction/fingerprints.py outputs/datasets --write    # record them (data_fingerprints.json)
+    python docs/reproduction/fingerprints.py outputs/datasets --write    # record them: data_fingerprints.json
 
 Per file: the SHA-256 of its bytes (differs between collections: the metadata records times and paths), the
 SHA-256 over its arrays in sorted key order, and `plas.data.sources.fingerprint` of its qlearning transitions

@@ -4,8 +4,8 @@ one log per process): writes timings.csv beside this file and prints the seconds
     python docs/reproduction/timings.py [outputs/reproduction/logs]
 
 A finished bar reads `policy: 100%|...| 10000/10000 [36:10<00:00, 4.6step/s, ...]`; its elapsed time is the
-phase's wall time in that attempt, over the steps of that attempt (a resumed bar starts at its resume step). Batched processes train
-several members per step: their rows carry the member count.
+phase's wall time in that attempt, over the steps of that attempt (a resumed bar starts at its resume step).
+Batched processes train several members per step: their rows carry the member count.
 """
 
 from __future__ import annotations

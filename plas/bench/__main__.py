@@ -8,8 +8,8 @@ side by side with d3rlpy 2.8.1 and a plain loop in the original code's style, as
 
 Training rates are gradient steps/s on synthetic Hopper-sized data (11-dim states, 3-dim actions, batch 100,
 the default (paper) network sizes of plas.config), medians over repeats. The candidates are measured
-round-robin (repeat r of every candidate before repeat r + 1 of any), d3rlpy in a subprocess of its own virtual
-environment that waits for each of its turns, so a busy shared machine slows them all alike.
+round-robin (repeat r of every candidate before repeat r + 1 of any), d3rlpy in a subprocess of its own
+virtual environment that waits for each of its turns, so a busy shared machine slows them all alike.
 """
 
 from __future__ import annotations
@@ -52,19 +52,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, = cores)")
     parser.add_argument("--suite", choices=("cpu", "gpu", "cli"), default="cpu",
-                        help="cpu: the sections below (default); gpu: the prepared CUDA measurement (plas.bench.gpu); "
-                             "cli: the commands' start, --help and refusals (plas.bench.cli_start; --repeats)")
+                        help="cpu: the sections below (default); gpu: the prepared CUDA measurement "
+                             "(plas.bench.gpu); cli: the commands' start, --help and refusals "
+                             "(plas.bench.cli_start; --repeats)")
     parser.add_argument("--vs-tree", default=None, metavar="DIR",
                         help="cli suite: also time another checkout of plas (PYTHONPATH=DIR), pair by pair")
     parser.add_argument("--device", default=None, help="default: cpu (cpu suite), cuda (gpu suite)")
     parser.add_argument("--budget-s", type=float, default=BUDGET_S,
-                        help=f"gpu suite: seconds for the whole suite, tests included (default {BUDGET_S:.0f})")
-    parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # gpu suite's logic on tiny sizes
+                        help=f"gpu suite: seconds for the whole suite, tests included "
+                             f"(default {BUDGET_S:.0f})")
+    # gpu suite's logic on tiny sizes
+    parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--d3rlpy-python", default=None,
-                        help=f"interpreter with d3rlpy 2.8.1 (default: {D3RLPY_VENV}/bin/python, made if missing)")
+                        help=f"interpreter with d3rlpy 2.8.1 (default: {D3RLPY_VENV}/bin/python, "
+                             "made if missing)")
     parser.add_argument("--no-d3rlpy", action="store_true")
     parser.add_argument("--no-flush-denormals", action="store_true",
-                        help="leave subnormal floats on (this project flushes them by default: flush_denormals)")
+                        help="leave subnormal floats on (this project flushes them by default: "
+                             "flush_denormals)")
     parser.add_argument("--d3rlpy-flush-denormals", action="store_true",
                         help="give d3rlpy FTZ/DAZ too (it does not set it itself)")
     parser.add_argument("--sections", default=SECTIONS, help=f"comma-separated, of {SECTIONS},long")
@@ -72,16 +77,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--long-steps", type=int, default=20000,
                         help="steps per phase and candidate in the long section (a multiple of 1000)")
     parser.add_argument("--denormal-steps", type=int, default=4000,
-                        help="steps per trainer in the denormals section (a multiple of 1000; less for a smoke test)")
+                        help="steps per trainer in the denormals section "
+                             "(a multiple of 1000; less for a smoke test)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     parser.add_argument("--clock", choices=sorted(CLOCK), default="wall",
-                        help="wall time, or the process's CPU time (only with --threads 1; training sections)")
+                        help="wall time, or the process's CPU time "
+                             "(only with --threads 1; training sections)")
     args = parser.parse_args(argv)
     if args.suite == "gpu":
         args.device = args.device or "cuda"
         if not args.tiny and not (args.device.startswith("cuda") and torch.cuda.is_available()):
-            print(f"plas-bench: error: --suite gpu measures a CUDA device, and torch {torch.__version__} sees none "
-                  f"(torch.cuda.is_available() is {torch.cuda.is_available()}; device {args.device})",
+            print(f"plas-bench: error: --suite gpu measures a CUDA device, and torch {torch.__version__} "
+                  f"sees none (torch.cuda.is_available() is {torch.cuda.is_available()}; "
+                  f"device {args.device})",
                   file=sys.stderr)
             sys.exit(2)
     args.device = args.device or "cpu"
@@ -115,7 +123,8 @@ def main(argv: list[str] | None = None) -> None:
     flushed = False if args.no_flush_denormals else flush_denormals(True)
     sections = set(args.sections.split(","))
     device = torch.device(args.device)
-    print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, batch {args.batch_size}, "
+    print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, "
+          f"batch {args.batch_size}, "
           f"{paper_sizes()}; {machine()}; {args.clock} clock; subnormals flushed: "
           f"plas {flushed}, d3rlpy {args.d3rlpy_flush_denormals}", flush=True)
     results: dict = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": machine(),
@@ -128,7 +137,8 @@ def main(argv: list[str] | None = None) -> None:
                 results["d3rlpy"] = d3.info
             rows = bench_train(args, device, buffer, d3)
         print_train(args, rows)
-        results["train"] = [{"phase": ph, "candidate": nm, "median": r, "rates": rs} for ph, nm, r, rs in rows]
+        results["train"] = [{"phase": ph, "candidate": nm, "median": r, "rates": rs}
+                            for ph, nm, r, rs in rows]
     if "bounds" in sections:
         rows = bench_bounds(args, device, buffer)
         print_bounds(args, rows)
@@ -137,8 +147,8 @@ def main(argv: list[str] | None = None) -> None:
         # fresh batches for a long run: 1,000 pre-sampled ones, cycled (d3rlpy's own sampling left out)
         with d3rlpy_for(args, device, n_batches=1000) as d3:
             lg = bench_long(args, device, buffer, d3)
-        print(f"\n== along a run: steps/s per {min(1000, args.long_steps)} steps over the first {args.long_steps} "
-              "steps of each phase (alternating chunks of 500)")
+        print(f"\n== along a run: steps/s per {min(1000, args.long_steps)} steps over the first "
+              f"{args.long_steps} steps of each phase (alternating chunks of 500)")
         print_stretches(lg, 14)
         results["long"] = lg
     if "denormals" in sections:
@@ -150,11 +160,13 @@ def main(argv: list[str] | None = None) -> None:
     if "batched" in sections:
         b = bench_batched(args, device, buffer)
         ratio = print_batched(b)
-        results["batched"] = {name: {"median": r, "rates": rs} for name, (r, rs) in b.items()} | {"ratio": ratio}
+        results["batched"] = {name: {"median": r, "rates": rs}
+                              for name, (r, rs) in b.items()} | {"ratio": ratio}
     if "eval" in sections:
         e = bench_eval(args, device)
         ratio = print_eval(e)
-        results["eval"] = {name: {"median_s": s, "times": ts} for name, (s, ts) in e.items()} | {"speedup": ratio}
+        results["eval"] = {name: {"median_s": s, "times": ts}
+                           for name, (s, ts) in e.items()} | {"speedup": ratio}
     if "load" in sections:
         r = bench_load(args)
         print_load(r)

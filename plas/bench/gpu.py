@@ -152,8 +152,8 @@ def bench_phases(device, buffer, sizes: dict, timing: dict, clock: Clock) -> lis
 
 
 def bench_members(device, buffer, sizes: dict, timing: dict, clock: Clock) -> list[dict]:
-    """Member-steps/s of K policies trained as one batched model (plas-batched): one shared CVAE, except K = 12,
-    Figure 6's runs of one dataset (4 max latent actions x 3 seeds: 3 CVAEs, stacked decoders)."""
+    """Member-steps/s of K policies trained as one batched model (plas-batched): one shared CVAE, except
+    K = 12, Figure 6's runs of one dataset (4 max latent actions x 3 seeds: 3 CVAEs, stacked decoders)."""
     rows = _Rows(_members_label)
     for k in MEMBERS:
         n_cvaes = 3 if k == FIGURE6["members_per_process"] else 1
@@ -187,8 +187,8 @@ def _env(length: int) -> gym.Env:
 
 
 def bench_evaluation(device, sizes: dict, episodes: int, length: int, repeats: int) -> dict:
-    """Seconds of one evaluation (the lockstep Evaluator: one batched policy call per env step), and the part of
-    it that is the policy's calls (the same number of calls on the same batch size, without the envs)."""
+    """Seconds of one evaluation (the lockstep Evaluator: one batched policy call per env step), and the part
+    of it that is the policy's calls (the same number of calls on the same batch size, without the envs)."""
     torch.manual_seed(0)
     cvae = new_cvae(device, CVAEConfig(hidden=sizes["cvae"]))
     policy = policy_trainer(device, cvae, hidden=sizes["policy"]).policy
@@ -216,7 +216,7 @@ def bench_evaluation(device, sizes: dict, episodes: int, length: int, repeats: i
             "times": times, "policy_calls_seconds": calls, "policy_share": calls / seconds}
 
 
-# ---- the Figure 6 projection ---------------------------------------------------------------------------------
+# ---- the Figure 6 projection -------------------------------------------------------------------------------
 def project_figure6(cvae_steps_per_s: float, member_steps_per_s: float, eval_seconds: float | None,
                     f: dict = FIGURE6) -> dict:
     """Hours of the whole Figure 6 sweep on one device: the 36 CVAE phases one after another at a single run's
@@ -228,7 +228,8 @@ def project_figure6(cvae_steps_per_s: float, member_steps_per_s: float, eval_sec
     eval_h = None if eval_seconds is None else evaluations * eval_seconds / 3600
     return {"cvae_hours": cvae_h, "policy_hours": policy_h, "evaluations": evaluations, "eval_hours": eval_h,
             "training_hours": cvae_h + policy_h, "total_hours": cvae_h + policy_h + (eval_h or 0.0),
-            # the issue's goal: every run's 1e6 steps as member-steps within one hour (144 x 1e6 / 3600 = 40,000)
+            # the issue's goal: every run's 1e6 steps as member-steps within one hour
+            # (144 x 1e6 / 3600 = 40,000)
             "member_steps_per_s_for_one_hour": f["runs"] * (f["cvae_steps"] + f["policy_steps"]) / 3600}
 
 
@@ -238,8 +239,9 @@ def _pick(rows: list[dict], value: str, **match) -> float | None:
 
 
 def projections(phases: list[dict], members: list[dict], evaluation: dict | None) -> dict:
-    """The projection at the defaults on CUDA (fp32, CUDA graphs on; uncaptured where graphs were not measured)
-    and at the fastest mode measured (tf32 / bf16 change results: they are other settings, not free speed)."""
+    """The projection at the defaults on CUDA (fp32, CUDA graphs on; uncaptured where graphs were not
+    measured) and at the fastest mode measured (tf32 / bf16 change results: they are other settings, not
+    free speed)."""
     k = FIGURE6["members_per_process"]
     eval_s = evaluation.get("seconds") if evaluation else None
     out = {}
@@ -248,11 +250,13 @@ def projections(phases: list[dict], members: list[dict], evaluation: dict | None
         mem = _pick(members, "member_steps_per_s", members=k, precision="fp32", cuda_graph=graph)
         if cvae and mem:
             out["defaults"] = project_figure6(cvae, mem, eval_s) | {"cvae_steps_per_s": cvae,
-                                                                     "member_steps_per_s": mem, "cuda_graph": graph}
+                                                                     "member_steps_per_s": mem,
+                                                                     "cuda_graph": graph}
             break
     cvae, mem = _pick(phases, "steps_per_s", phase="cvae"), _pick(members, "member_steps_per_s", members=k)
     if cvae and mem:
-        out["fastest"] = project_figure6(cvae, mem, eval_s) | {"cvae_steps_per_s": cvae, "member_steps_per_s": mem}
+        out["fastest"] = project_figure6(cvae, mem, eval_s) | {"cvae_steps_per_s": cvae,
+                                                               "member_steps_per_s": mem}
     out["policy_hours_if_grouped_by"] = {
         str(r["members"]): FIGURE6["runs"] * FIGURE6["policy_steps"] / r["member_steps_per_s"] / 3600
         for r in members if "member_steps_per_s" in r and r["precision"] == "fp32"
@@ -260,14 +264,16 @@ def projections(phases: list[dict], members: list[dict], evaluation: dict | None
     return out
 
 
-# ---- the CUDA tests ------------------------------------------------------------------------------------------
+# ---- the CUDA tests ----------------------------------------------------------------------------------------
 def parse_counts(output: str) -> dict[str, int]:
     """pytest's closing line ("3 passed, 1 skipped in 4.2s") as counts."""
-    lines = [line for line in output.strip().splitlines() if re.search(r"\d+ (passed|failed|skipped|error)", line)]
+    lines = [line for line in output.strip().splitlines()
+             if re.search(r"\d+ (passed|failed|skipped|error)", line)]
     if not lines:
         return {}
     return {word.rstrip("s") if word.startswith(("error", "warning")) else word: int(n)
-            for n, word in re.findall(r"(\d+) (passed|failed|skipped|errors?|deselected|xfailed|xpassed|warnings?)",
+            for n, word in re.findall(r"(\d+) (passed|failed|skipped|errors?|"
+                                      r"deselected|xfailed|xpassed|warnings?)",
                                       lines[-1])}
 
 
@@ -289,7 +295,7 @@ def run_cuda_tests(timeout_s: float) -> dict:
             "counts": parse_counts(proc.stdout), "output_tail": (proc.stdout + proc.stderr)[-4000:]}
 
 
-# ---- the suite -------------------------------------------------------------------------------------------------
+# ---- the suite ---------------------------------------------------------------------------------------------
 def device_name(device: torch.device) -> str:
     if device.type == "cuda":
         p = torch.cuda.get_device_properties(device)
@@ -307,13 +313,14 @@ def _line(row: dict, label: str) -> str:
 def print_projection(proj: dict) -> None:
     for name, p in ((n, proj[n]) for n in ("defaults", "fastest") if n in proj):
         ev = "not measured" if p["eval_hours"] is None else f"{p['eval_hours']:.2f} h"
-        print(f"Figure 6 ({name}): CVAE phases {p['cvae_hours']:.2f} h (36 x 5e5 at {p['cvae_steps_per_s']:.0f} "
-              f"steps/s) + policy phases {p['policy_hours']:.2f} h (144 x 5e5 at {p['member_steps_per_s']:.0f} "
-              f"member-steps/s) = {p['training_hours']:.2f} h of training; evaluations ({p['evaluations']}, "
-              f"one after another) {ev}; total {p['total_hours']:.2f} h")
+        print(f"Figure 6 ({name}): CVAE phases {p['cvae_hours']:.2f} h "
+              f"(36 x 5e5 at {p['cvae_steps_per_s']:.0f} steps/s) + policy phases {p['policy_hours']:.2f} h "
+              f"(144 x 5e5 at {p['member_steps_per_s']:.0f} member-steps/s) = {p['training_hours']:.2f} h "
+              f"of training; evaluations ({p['evaluations']}, one after another) {ev}; "
+              f"total {p['total_hours']:.2f} h")
     if "defaults" in proj:
-        print(f"(one hour for the whole sweep needs {proj['defaults']['member_steps_per_s_for_one_hour']:.0f} "
-              "member-steps/s over both phases)")
+        print("(one hour for the whole sweep needs "
+              f"{proj['defaults']['member_steps_per_s_for_one_hour']:.0f} member-steps/s over both phases)")
 
 
 def run_suite(args) -> dict:
@@ -325,14 +332,16 @@ def run_suite(args) -> dict:
     timing = ({"warmup": 5, "seconds": 0.0, "min_steps": 2} if tiny else
               {"warmup": 20, "seconds": 1.0, "min_steps": 200})
     res: dict = {"suite": "gpu", "device": device_name(device), "torch": torch.__version__, "tiny": tiny,
-                 "sizes": paper_sizes() if not tiny else f"tiny {TINY}", "batch": BATCH, "budget_s": args.budget_s}
+                 "sizes": paper_sizes() if not tiny else f"tiny {TINY}", "batch": BATCH,
+                 "budget_s": args.budget_s}
 
     def save() -> None:
         res["wall_seconds"] = clock.elapsed()
         if args.json:
             Path(args.json).write_text(json.dumps(res, indent=1))
 
-    print(f"== gpu suite: {res['device']}, torch {torch.__version__}, {res['sizes']}, batch {BATCH}", flush=True)
+    print(f"== gpu suite: {res['device']}, torch {torch.__version__}, {res['sizes']}, batch {BATCH}",
+          flush=True)
     buffer = synthetic_buffer(device)
     print(f"\n== one run's steps/s ({res['sizes']})", flush=True)
     res["phases"] = bench_phases(device, buffer, sizes, timing, clock)
@@ -363,8 +372,8 @@ def run_suite(args) -> dict:
         print(f"\n== CUDA tests (pytest -m cuda, {left:.0f} s left)", flush=True)
         res["cuda_tests"] = run_cuda_tests(left)
         t = res["cuda_tests"]
-        print(t.get("skipped") or f"{t['counts']} in {t['seconds']:.0f} s" + (" (timed out)" if t.get("timed_out")
-                                                                             else ""))
+        print(t.get("skipped")
+              or f"{t['counts']} in {t['seconds']:.0f} s" + (" (timed out)" if t.get("timed_out") else ""))
     save()
     print(f"\nsuite done in {clock.elapsed():.0f} s" + (f"; results in {args.json}" if args.json else ""))
     return res

@@ -33,7 +33,8 @@ def _hydra_record(output_dir: str) -> str | None:
     return hydra_record_dir(output_dir)
 
 
-# conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run (plas.train.run_dir)
+# conf/config.yaml's hydra.output_subdir: Hydra writes its .hydra record only for a new run
+# (plas.train.run_dir)
 OmegaConf.register_new_resolver("plas_hydra_record", _hydra_record, replace=True, use_cache=False)
 
 
