@@ -142,6 +142,13 @@ def plas_env(tmp_path):
 PLAS = [sys.executable, "-m", "plas"]
 
 
+def search_args(data: Path, *extra: str) -> list[str]:
+    """The overrides of a small Optuna search over max latent action (`+sweep=optuna-mla`, debug sizes) on the
+    D4RL-layout file `data`, then `extra`."""
+    return ["-m", "+sweep=optuna-mla", "experiment=debug", "dataset=hopper-medium", f"dataset.path={data}",
+            "seed=0", "eval.episodes=1", *extra]
+
+
 @dataclass
 class Done:
     """How a command called in-process ended: its exit code (0 when main() returned) and what it printed."""

@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import optuna
 import pytest
 import sqlalchemy.exc
-from conftest import PLAS, write_d4rl_file
+from conftest import PLAS, search_args, write_d4rl_file
 from fault_helpers import Job, assert_no_traceback, fault_env, log_rows, resume_command, summary
 from hydra.core.utils import JobReturn, JobStatus
 from omegaconf import OmegaConf
@@ -342,13 +342,7 @@ def test_a_search_stopped_by_a_signal_requeues_its_trial_and_resumes_it(tmp_path
     data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5", n=300)
     sweep = tmp_path / "search"
     args = [
-        "-m",
-        "+sweep=optuna-mla",
-        "experiment=debug",
-        "dataset=hopper-medium",
-        f"dataset.path={data}",
-        "seed=0",
-        "eval.episodes=1",
+        *search_args(data),
         "cvae.steps=100",
         "policy.steps=600",
         "eval.every=200",

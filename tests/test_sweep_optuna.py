@@ -15,7 +15,7 @@ from pathlib import Path
 
 import optuna
 import pytest
-from conftest import PLAS, write_d4rl_file
+from conftest import PLAS, search_args, write_d4rl_file
 from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 from optuna.trial import TrialState
@@ -104,18 +104,7 @@ def search_cmd(tmp_path: Path, *extra: str) -> list[str]:
     data = tmp_path / "data" / "hopper.hdf5"
     if not data.is_file():
         write_d4rl_file(data)
-    return [
-        *PLAS,
-        "-m",
-        "+sweep=optuna-mla",
-        "experiment=debug",
-        "dataset=hopper-medium",
-        f"dataset.path={data}",
-        "seed=0",
-        "eval.episodes=1",
-        f"hydra.sweep.dir={tmp_path / 'search'}",
-        *extra,
-    ]
+    return [*PLAS, *search_args(data, f"hydra.sweep.dir={tmp_path / 'search'}", *extra)]
 
 
 def load(tmp_path: Path) -> optuna.Study:

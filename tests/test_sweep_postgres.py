@@ -10,7 +10,7 @@ from pathlib import Path
 
 import optuna
 import pytest
-from conftest import PLAS, write_d4rl_file
+from conftest import PLAS, search_args, write_d4rl_file
 from optuna.trial import TrialState
 
 from plas.sweeps.search import ERROR_ATTR, counts_towards_budget
@@ -28,13 +28,7 @@ def worker_cmd(tmp_path: Path, worker: str, storage: str, n_trials: int) -> list
     # each worker has its own sweep directory, as on separate machines; only the study is shared
     return [
         *PLAS,
-        "-m",
-        "+sweep=optuna-mla",
-        "experiment=debug",
-        "dataset=hopper-medium",
-        f"dataset.path={data}",
-        "seed=0",
-        "eval.episodes=1",
+        *search_args(data),
         "policy.steps=400",
         "eval.every=200",
         f"hydra.sweep.dir={tmp_path / worker}",
