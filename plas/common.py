@@ -31,8 +31,10 @@ def resolve_path(path) -> Path:
 
 
 def unwritable(directory: Path) -> str | None:
-    """Why files cannot be made in `directory` (made first where missing), or None when they can: the nearest
-    folder on its path that exists must be a directory that this process may write into."""
+    """Why files cannot be made in `directory`, or None when they can: the nearest folder on its path that
+    exists must be a directory that this process may write into, and a missing one must be makeable (tried:
+    a folder under /proc, say, passes the permission check and still cannot be made; what the try made is
+    removed again, deepest first)."""
     directory = Path(directory)
     for p in (directory, *directory.parents):
         if p.exists() or p.is_symlink():
@@ -40,7 +42,20 @@ def unwritable(directory: Path) -> str | None:
                 return f"{p} is not a directory"
             if not os.access(p, os.W_OK | os.X_OK):
                 return f"{p} is not writable"
-            return None
+            break
+    made = [p for p in (directory, *directory.parents) if not (p.exists() or p.is_symlink())]
+    if not made:
+        return None
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"{directory} cannot be made ({e.strerror or e})"
+    finally:
+        for p in made:
+            try:
+                p.rmdir()
+            except OSError:
+                pass
     return None
 
 

@@ -97,23 +97,12 @@ def check_checkpoint(state, path: Path, identity: dict, steps: int) -> None:
 
 def check_cache_dir(cfg: Config, key: str) -> None:
     """The CVAE cache must take the run's CVAE, unless it already holds it (a read-only shared cache then
-    serves): one line naming the setting before anything is written. A folder that cannot be made (under
-    /proc, say) is found by making it, and what was made for the test is removed again."""
+    serves): one line naming the setting before anything is written (also for a folder that cannot be made,
+    plas.common.unwritable)."""
     cache = resolve_path(cfg.cvae_cache_dir)
     if (cache / f"cvae-{key}.pt").is_file():
         return
     problem = unwritable(cache)
-    if problem is None:
-        made = [p for p in (cache, *cache.parents) if not p.exists()]
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            problem = f"cannot be made ({e.strerror or e})"
-        for p in made:  # (deepest first)
-            try:
-                p.rmdir()
-            except OSError:
-                pass
     if problem:
         raise SettingError(f"setting 'cvae_cache_dir' ({cache}): {problem}, and it does not hold this run's "
                            "CVAE")
