@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from plas.config import Config, settings_digest
 from plas.data.sources import fingerprint, load_transitions
 from plas.files import DamagedFile, check_torch
+from plas.train.prepare import dataset_node
 from plas.train.run_dir import POLICY, SUMMARY, RunRefused, load_summary
 from plas.utils import resolve_path
 
@@ -19,7 +20,7 @@ def _check_same_data(settings: Config | DictConfig, run_dir: Path, summary: dict
     completed run found where this command names a file of its own must have been trained on that file's
     content. (Files found by a pattern or made on first use are not read here: a skip never makes a
     dataset.)"""
-    ds = OmegaConf.structured(settings.dataset)
+    ds = dataset_node(settings)
     path = resolve_path(ds.path) if ds.path and not ds.sources and "{name}" not in ds.path else None
     if path is None or not path.is_file() or summary.get("data_fingerprint") is None:
         return
