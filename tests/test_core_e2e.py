@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import PLAS, write_d4rl_file
+from omegaconf import OmegaConf
 
 from plas.cli.train import main as train_main
 
@@ -151,6 +153,19 @@ def test_cfg_job_prints_resolved_settings(command):
     done = command(train_main, "--cfg", "job", "--resolve", "dataset=halfcheetah-medium-expert")
     assert done.code == 0, done.err
     assert "name: halfcheetah-medium-expert" in done.out and "max_latent_action: 0.5" in done.out
+
+
+@pytest.mark.parametrize("spelling", [["--cfg", "hydra"], ["-c", "hydra"], ["--cfg=hydra"]])
+def test_cfg_hydra_resolve_resolves_the_run_dir_against_the_settings(command, spelling):
+    """hydra.run.dir names the dataset (`${dataset.name}`): Hydra alone cannot resolve it from the hydra node,
+    plas resolves it against the run's settings and prints only the hydra node."""
+    done = command(train_main, *spelling, "--resolve", "dataset=hopper-medium-replay", "seed=3")
+    assert done.code == 0, done.err
+    printed = OmegaConf.create(done.out)
+    assert list(printed) == ["hydra"]
+    assert re.fullmatch(r"outputs/runs/hopper-medium-replay/[0-9_-]+_seed3", printed.hydra.run.dir)
+    unresolved = command(train_main, *spelling, "dataset=hopper-medium-replay")  # as Hydra prints it
+    assert "dir: outputs/runs/${dataset.name}/" in unresolved.out
 
 
 def test_console_script_is_installed(plas_env):

@@ -12,8 +12,9 @@ SIGTERM stop a run with status `interrupted` and one line with the command that 
 
 from __future__ import annotations
 
+import io
 import sys
-from contextlib import nullcontext
+from contextlib import nullcontext, redirect_stdout
 from pathlib import Path
 
 import hydra
@@ -76,6 +77,38 @@ def check_old_spellings(overrides: list[str]) -> None:
                 raise SettingError(f"dataset '{value.strip()}' is now spelled `{new}`")
 
 
+def hydra_cfg_resolved(argv: list[str]) -> list[str] | None:
+    """`plas --cfg hydra --resolve`: Hydra resolves the hydra node alone, where `hydra.run.dir`'s
+    `${dataset.name}` is not found. The command line that prints the whole config instead (the hydra node is
+    then resolved against the run's settings), or None for any other command line."""
+    parser = get_args_parser()
+    parser.error = lambda message: fail("plas", message)
+    args = parser.parse_args(argv)
+    if args.cfg != "hydra" or not args.resolve or args.package is not None:
+        return None
+    out, swapped = [], False
+    for i, arg in enumerate(argv):
+        before = argv[i - 1] if i else ""
+        if not swapped and arg == "hydra" and before in ("--cfg", "-c"):
+            arg, swapped = "all", True
+        elif not swapped and arg in ("--cfg=hydra", "-c=hydra"):
+            arg, swapped = arg.replace("hydra", "all"), True
+        out.append(arg)
+    return out if swapped else None
+
+
+def print_hydra_node(argv: list[str]) -> None:
+    """Run the app with `--cfg all --resolve` (argv from hydra_cfg_resolved) and print only its hydra node, as
+    `--cfg hydra` prints it."""
+    saved, sys.argv = sys.argv, [sys.argv[0], *argv]
+    try:
+        with redirect_stdout(io.StringIO()) as text:
+            run_app("plas", app)
+    finally:
+        sys.argv = saved
+    sys.stdout.write(OmegaConf.to_yaml({"hydra": OmegaConf.create(text.getvalue()).hydra}))
+
+
 def main() -> None:
     """`plas [OVERRIDES]`: the overrides checked against the schema, then the Hydra app."""
     overrides = schema_overrides(sys.argv[1:])
@@ -85,6 +118,9 @@ def main() -> None:
             check_overrides(overrides)
         except SettingError as e:
             fail("plas", str(e))
+    if (printing := hydra_cfg_resolved(sys.argv[1:])) is not None:
+        print_hydra_node(printing)
+        return
     helping = any(arg in ("--help", "-h", "--hydra-help") for arg in sys.argv[1:])
     with interrupt.handling(), listing_groups_once() if helping else nullcontext():
         try:

@@ -22,7 +22,7 @@ SOURCE_DIR = Path(__file__).resolve().parents[2]  # the checkout plas runs from 
 
 def now() -> str:
     """The time as ISO 8601 with its UTC offset."""
-    return datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="seconds")
+    return datetime.datetime.now(datetime.UTC).astimezone().isoformat(timespec="seconds")
 
 
 def _git(*args: str) -> str | None:
