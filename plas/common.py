@@ -14,15 +14,25 @@ import socket
 import tempfile
 import time
 from contextlib import contextmanager
+from importlib.util import find_spec
 from pathlib import Path
 
 from hydra.utils import to_absolute_path
+
+PKG = "pkg://"
 
 
 def resolve_path(path) -> Path:
     """A path from the settings: relative ones are taken from the directory the command was launched in
     (Hydra's original cwd inside an app, the current directory elsewhere); `~` and `~user` are expanded
-    first."""
+    first. `pkg://PACKAGE/FILE` (Hydra's spelling for a package's files) is a file shipped inside an installed
+    package, e.g. the quickstart's dataset, `pkg://plas/data/shipped/hopper-quickstart-replay-20k.hdf5`."""
+    if str(path).startswith(PKG):
+        package, _, rest = str(path)[len(PKG):].partition("/")
+        spec = find_spec(package) if package.isidentifier() else None
+        if spec is None or not spec.submodule_search_locations:
+            return Path(str(path))  # no such package: a path that is not found, named as it was given
+        return Path(next(iter(spec.submodule_search_locations))) / rest
     path = Path(str(path)).expanduser()
     try:
         return Path(to_absolute_path(str(path)))

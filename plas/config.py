@@ -126,6 +126,10 @@ class CVAEConfig:
     hidden: list[int] = setting(
         factory=lambda: [750, 750], rule=LAYERS,
         doc="hidden layer sizes of the encoder and of the decoder (the network group: paper = this default)")
+    size_rule: str | None = setting(
+        None, "null: cvae.hidden as set; `appendix`: the appendix's rule from the data's size instead, "
+              "(750, 750) for 1e6 transitions or more, (128, 128) below (network=by-size)",
+        Rule(lambda v: v in (None, "appendix"), "must be null or appendix"))
     lr: float = setting(1e-4, "Adam learning rate", POSITIVE)
     steps: int = setting(500_000, "gradient steps", NON_NEGATIVE)
     batch_size: int = setting(100, "transitions per gradient step", AT_LEAST_ONE)

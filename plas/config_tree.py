@@ -81,6 +81,11 @@ NOT_IN_DIGEST = ("seed", "device", "flush_denormals", "log", "checkpoint", "logg
                  "policy.cuda_graph", "dataset.path", "dataset.sources.path", "hydra", "sweep")
 
 
+# Keys added to the schema after runs were made with it: each counts in the digest only where it is not at its
+# default, so that the digests (and sweep directories) of runs made before it stay what they were.
+ADDED_LATER = {"cvae.size_rule": None}
+
+
 def _drop(tree: Any, parts: list[str]) -> None:
     """Delete the key `parts` from a container tree; a list on the way applies it to each item."""
     for node in tree if isinstance(tree, list) else [tree]:
@@ -100,6 +105,10 @@ def settings_digest(cfg: Any, exclude: Sequence[str] = ()) -> str:
     tree = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
     for key in (*NOT_IN_DIGEST, *exclude):
         _drop(tree, key.split("."))
+    for key, default in ADDED_LATER.items():
+        section, _, name = key.rpartition(".")
+        if tree.get(section, {}).get(name, default) == default:
+            _drop(tree, key.split("."))
     text = json.dumps(tree, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -1,29 +1,22 @@
 # @package _global_
-# A small medium-replay-style Hopper dataset that plas makes itself on first use (nothing to download), with
-# D4RL's recipe: the whole replay buffer of a brief (20,000-step) SB3 SAC run (plas-collect's settings,
-# docs/DATASETS.md), in D4RL's layout. Later runs reuse the file; delete it to collect again. (The 8,000-step
-# buffer used before had too little coverage for PLAS to improve on its decoder: it ended level with it.)
+# The quickstart's dataset, shipped with plas (4 MB, nothing to download or collect): a small medium-replay-style
+# Hopper-v5 file made with D4RL's recipe, the whole replay buffer of a brief (20,000-step) stable-baselines3 SAC
+# run, in D4RL's layout. Made under the locked installs (requirements/lock.txt) by
+#   plas-collect env=hopper level=medium-replay seed=0 'agent.net_arch=[64,64]' agent.learning_starts=1000
+#     eval.every=2000 eval.episodes=3 checkpoint.every=2000 medium.max_steps=20000 medium.at_budget=use
+#     out=hopper-quickstart-replay-20k.hdf5
+# (20,000 SAC steps stopped short of D4RL's medium return: the data at that budget is the "medium point");
+# its fingerprints: plas/data/shipped/hopper-quickstart-replay-20k.json (tests/test_quickstart_data.py, slow,
+# makes it again and compares them).
 defaults:
-  - /source: d4rl            # the file named here (it is made here, not by plas-collect)
+  - /source: d4rl            # the file named here
   - _self_
 dataset:
   name: hopper-quickstart-replay-20k
   env_id: Hopper-v5
-  path: ${data_dir}/hopper-quickstart-replay-20k.hdf5
+  path: pkg://plas/data/shipped/hopper-quickstart-replay-20k.hdf5
   max_episode_steps: 1000
   obs_dim: 11
   action_dim: 3
   ref_min_score: -20.272305  # D4RL's hopper reference returns
   ref_max_score: 3234.3
-  generate:                  # made when dataset.path is missing
-    level: medium-replay     # the SAC run's replay data up to its "medium" point
-    seed: 0
-    collect:                 # plas-collect settings (conf/collect.yaml) for this file
-      env: hopper
-      agent: {net_arch: [64, 64], learning_starts: 1000}
-      eval: {every: 2000, episodes: 3}
-      checkpoint: {every: 2000}
-      medium:
-        max_steps: 20000     # a brief run: it stops here, well short of D4RL's medium return
-        at_budget: use       # the policy and the replay data at 20,000 steps are the "medium point"
-      progress: true

@@ -11,41 +11,14 @@ SHA-256 over its arrays in sorted key order, and `plas.data.sources.fingerprint`
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
 
-import h5py
-import numpy as np
-
-from plas.data.d4rl import read_hdf5, to_transitions
-from plas.data.sources import fingerprint
+from plas.data.fingerprints import COMPARED, measure
 
 RECORD = Path(__file__).resolve().parent / "data_fingerprints.json"
 NAMES = ("hopper-medium-replay", "hopper-medium-small", "hopper-expert-small", "hopper-medium-expert-small")
-COMPARED = ("arrays_sha256", "qlearning_fingerprint")
-
-
-def _scalar(value):
-    value = value.decode() if isinstance(value, bytes) else value
-    return value.item() if hasattr(value, "item") else value
-
-
-def measure(path: Path) -> dict:
-    raw = read_hdf5(path)
-    transitions = to_transitions(raw, "qlearning", 1000, str(path))
-    arrays = hashlib.sha256()
-    with h5py.File(path) as f:
-        for key in sorted(f.keys()):
-            if isinstance(f[key], h5py.Dataset):
-                arrays.update(key.encode())
-                arrays.update(np.ascontiguousarray(f[key][()]).tobytes())
-        meta = {k: _scalar(f["metadata"][k][()]) for k in f["metadata"]} if "metadata" in f else {}
-    keep = ("behaviour_return_mean", "episodes", "env_id", "level", "seed")
-    return {"file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "arrays_sha256": arrays.hexdigest(),
-            "qlearning_fingerprint": fingerprint(transitions), "rows": int(len(raw["observations"])),
-            "qlearning_transitions": len(transitions), "metadata": {k: meta[k] for k in keep if k in meta}}
 
 
 def main() -> int:

@@ -15,7 +15,9 @@ import torch
 from plas.config import CVAEConfig, PolicyConfig
 from plas.train.speed import ACTION_DIM, STATE_DIM, N
 
-D3RLPY_VENV = Path(os.environ.get("PLAS_D3RLPY_VENV", "/work/d3rlpy-venv"))
+# d3rlpy's own venv: $PLAS_D3RLPY_VENV, else in the user's cache folder (never inside the project's venv)
+D3RLPY_VENV = Path(os.environ.get("PLAS_D3RLPY_VENV") or Path(
+    os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "plas" / "d3rlpy-2.8.1-venv")
 DRIVER = Path(__file__).with_name("d3rlpy_driver.py")
 PREFIX = "D3RLPY "
 

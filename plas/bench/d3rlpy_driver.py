@@ -1,6 +1,6 @@
 """d3rlpy's side of the benchmark, run by d3rlpy's own interpreter by path (it does not import plas):
 
-    /work/d3rlpy-venv/bin/python plas/bench/d3rlpy_driver.py '{"threads": 1, "clock": "cpu", ...}'
+    ~/.cache/plas/d3rlpy-2.8.1-venv/bin/python plas/bench/d3rlpy_driver.py '{"threads": 1, ...}'
 
 Builds d3rlpy's PLAS / PLASWithPerturbation at the sizes it is given on synthetic data of the benchmark's
 shape, then serves "run PHASE N" requests on stdin (one reply line each, prefixed "D3RLPY ") so that its

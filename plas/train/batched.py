@@ -16,7 +16,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from plas.config import VARYING, Config, compose  # (VARYING: the settings plas-batched members may differ in)
+# (VARYING: the settings plas-batched members may differ in)
+from plas.config import VARYING, Config, compose, settings_digest
 from plas.train.console import console_log
 from plas.train.prepare import RunInputs, typed
 from plas.train.run_dir import CONSOLE
@@ -90,7 +91,7 @@ def run_batched(cfgs: list[DictConfig | Config], run_dirs: list[Path],
     composed config is saved as the member's .hydra/config.yaml as it is (its interpolations unresolved)."""
     settings = [typed(c) for c in cfgs]
     inputs = RunInputs(settings[0])  # validates member 0; the others differ only in seed / mla / epsilon
-    runs = [Run(s, Path(d), inputs, group_dir=Path(d).parent)
+    runs = [Run(inputs.sized(s), Path(d), inputs, group_dir=Path(d).parent, digest=settings_digest(s))
             for s, d in zip(settings, run_dirs, strict=True)]
     for r in runs:  # before any directory is made
         r.check(resume=False)

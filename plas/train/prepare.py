@@ -6,14 +6,42 @@ typed fields. The data layer (plas.data) reads its section as a DictConfig (`dat
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
+import h5py
 from omegaconf import DictConfig, OmegaConf
 
 from plas.config import Config, SettingError, to_config, validate
 from plas.data.sources import fingerprint, load_transitions, reference_returns
 from plas.data.transitions import DatasetError, check_reward_scale
 from plas.envs.evaluator import env_dims, make_env
+
+# The appendix (MuJoCo hyper-parameters): a (750, 750) CVAE by default, "for datasets smaller than 1e6
+# transitions such as the medium-replay datasets, we use (128, 128)". Counted as D4RL counts a dataset's
+# transitions: the rows of its files (qlearning then drops the last step of each time-limited episode, so a
+# 1e6-row file trains on fewer than 1e6).
+LARGE_DATA = 1_000_000
+
+
+def appendix_cvae_width(rows: int) -> list[int]:
+    """The appendix's CVAE hidden sizes for a dataset of `rows` transitions."""
+    return [750, 750] if rows >= LARGE_DATA else [128, 128]
+
+
+def dataset_rows(files: list[str], transitions: int) -> int:
+    """The rows of the dataset's HDF5 files (their `observations`); a source that is not one (a Minari
+    folder) counts its transitions."""
+    rows = 0
+    for name in files:
+        path = Path(name)
+        if path.is_file():
+            with h5py.File(path, "r") as f:
+                rows += len(f["observations"])
+        else:
+            return transitions
+    return rows
 
 
 def typed(cfg: DictConfig | Config) -> Config:
@@ -45,6 +73,21 @@ class RunInputs:
         if self.evaluate:
             self._check_env(settings)
         self.fingerprint = fingerprint(self.data)
+        self._said: list[int] | None = None
+
+    def sized(self, settings: Config) -> Config:
+        """The settings a run trains with: `cvae.size_rule: appendix` replaces cvae.hidden by the appendix's
+        width for this data's size (said once per width; settings without the rule are returned as they
+        are). The settings digest stays that of the settings as given: the rule, not the width it picks."""
+        if settings.cvae.size_rule != "appendix":
+            return settings
+        rows = dataset_rows(self.files, len(self.data))
+        hidden = appendix_cvae_width(rows)
+        if hidden != self._said:
+            print(f"[plas] cvae.size_rule=appendix: {rows} transitions in the data, so cvae.hidden={hidden}",
+                  flush=True)
+            self._said = hidden
+        return dataclasses.replace(settings, cvae=dataclasses.replace(settings.cvae, hidden=hidden))
 
     def _check_env(self, settings: Config) -> None:
         ds = settings.dataset

@@ -198,6 +198,8 @@ class Run:
             "last_k_normalized_score": float(np.mean(norm)) if norm else None,
             "cvae_reused": st.cvae_reused, "cvae_key": st.cvae_key, "policy_steps_done": st.step,
             "policy_steps": cfg.policy.steps, "cvae_steps": cfg.cvae.steps,
+            # the width cvae.size_rule picked from the data's size (only where the rule is set)
+            **({"cvae_hidden": list(cfg.cvae.hidden)} if cfg.cvae.size_rule else {}),
             "transitions": len(self.inputs.data), "dataset_files": self.inputs.files,
             "decoder_baseline": self.baseline, "data_behaviour": self.behaviour,
             "wall_seconds": round(time.time() - self.start, 3), "device": str(self.device), "error": st.error,
@@ -448,7 +450,7 @@ def run(cfg: DictConfig | Config, run_dir: Path, on_eval=None, group_dir: Path |
             done = completed(run_dir, cfg, digest=digest)  # (another process may have completed it meanwhile)
             if done is None:
                 inputs = RunInputs(cfg)
-                job = Run(cfg, run_dir, inputs, on_eval, group_dir, digest)
+                job = Run(inputs.sized(cfg), run_dir, inputs, on_eval, group_dir, digest)
                 job.check()
                 if cfg.flush_denormals:
                     flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
