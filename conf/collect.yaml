@@ -2,6 +2,10 @@
 #   plas-collect env=hopper level=medium-replay
 #   plas-collect env=walker2d level=medium size=small
 # Every key below can be set on the command line (key=value); this file is the only source of defaults.
+defaults:
+  - _self_
+  # Hydra's job logging to the console only: its file (logs/.../collect.log) stayed empty
+  - override hydra/job_logging: stdout
 env: hopper            # a key of `envs` below
 level: medium-replay   # random | medium | medium-replay | expert | medium-expert
 size: full             # full (D4RL's sizes) | small (quick work); medium-replay's size is set by training

@@ -17,7 +17,7 @@ pytest.importorskip("stable_baselines3")
 
 from conftest import dataset_config, write_d4rl_file  # noqa: E402
 
-from plas.config import compose  # noqa: E402
+from plas.config import GenerateConfig, compose  # noqa: E402
 from plas.data.collect import recipe  # noqa: E402
 from plas.data.collect.recipe import CollectError, collect, load_config  # noqa: E402
 from plas.data.d4rl import read_hdf5
@@ -211,17 +211,21 @@ def test_medium_expert_is_medium_then_expert_with_boundaries_kept(tmp_path):
     assert [s["level"] for s in sources] == ["medium", "expert"]
 
 
-def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
+def generating_dataset(tmp_path):
+    """The quickstart's dataset section with a `generate.collect` block at toy sizes, for a missing file."""
     cfg = compose(["dataset=quickstart", f"data_dir={tmp_path}"]).dataset
-    OmegaConf.set_struct(cfg, False)  # plas-collect settings the quickstart file does not name
-    gen = cfg.generate.collect
-    OmegaConf.update(
-        gen, "agent", {"net_arch": [16, 16], "learning_starts": 50, "batch_size": 32}, merge=True
-    )
-    OmegaConf.update(gen, "medium", {"max_steps": 200}, merge=True)
-    OmegaConf.update(gen, "eval", {"every": 100, "episodes": 1}, merge=True)
-    gen.progress = False
+    cfg.generate = GenerateConfig(level="medium-replay", seed=0, collect={
+        "env": "hopper", "agent": {"net_arch": [16, 16], "learning_starts": 50, "batch_size": 32},
+        "eval": {"every": 100, "episodes": 1}, "checkpoint": {"every": 100},
+        "medium": {"max_steps": 200, "at_budget": "use"}, "progress": False})
     cfg.path = str(tmp_path / "qs.hdf5")
+    return cfg
+
+
+def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
+    """A dataset config with a `generate.collect` block (the quickstart's recipe before its file was shipped,
+    at toy sizes) makes its missing file once, with plas-collect's recipe."""
+    cfg = generating_dataset(tmp_path)
     data, files = load_transitions(cfg)
     assert files == [cfg.path] and len(data) > 150
     assert "making it with plas-collect's recipe" in capsys.readouterr().out
@@ -229,11 +233,12 @@ def test_generate_collects_the_quickstart_style_dataset_once(tmp_path, capsys):
     assert meta["level"] == "medium-replay" and meta["agent_training_steps"] == 200
     load_transitions(cfg)  # cached: no second collection
     assert "making it" not in capsys.readouterr().out
+    assert not list(tmp_path.rglob("*.log")), "Hydra's empty job log file"
 
 
 def test_generate_for_a_dataset_of_another_env_fails_with_one_line(tmp_path):
-    cfg = compose(["dataset=quickstart", f"data_dir={tmp_path}"]).dataset
-    cfg.path, cfg.env_id = str(tmp_path / "qs.hdf5"), "Walker2d-v5"
+    cfg = generating_dataset(tmp_path)
+    cfg.env_id = "Walker2d-v5"
     with pytest.raises(DatasetError) as err:
         load_transitions(cfg)
     msg = str(err.value)
