@@ -43,6 +43,8 @@ def test_run_writes_its_files_and_a_second_run_reuses_the_cvae(tmp_path, plas_en
     for name in (".hydra/config.yaml", ".hydra/overrides.yaml", "eval.csv", "train_log.jsonl", "summary.json",
                  "checkpoints/policy.pt", "checkpoints/final_policy.pt"):
         assert (run1 / name).is_file(), name
+    # the run's console log only: no Hydra job log (train.log), empty or not, in the run or where it started
+    assert [p.name for p in tmp_path.rglob("*.log")] == ["console.log"]
     rows = list(csv.DictReader(open(run1 / "eval.csv")))
     assert [int(r["step"]) for r in rows] == [25, 50]
     assert set(rows[0]) >= {"step", "return_mean", "return_std", "normalized_score"}

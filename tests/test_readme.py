@@ -112,3 +112,8 @@ def test_the_readme_quickstart_table_is_generated_from_the_committed_runs():
     for key, block in make.generated().items():
         start, end = make.section(text, key)
         assert text[start:end] == block, f"README's quickstart {key} is not what docs/quickstart/ gives"
+
+
+def test_the_readme_links_lead_to_files_of_the_repository():
+    links = re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", README.read_text())
+    assert links and not [link for link in links if not (ROOT / link).exists()]
