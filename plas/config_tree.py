@@ -150,3 +150,23 @@ def _sweep_digest_resolver(*, _root_: DictConfig) -> str:
 
 if not OmegaConf.has_resolver(SWEEP_DIGEST):
     OmegaConf.register_new_resolver(SWEEP_DIGEST, _sweep_digest_resolver)
+
+
+# ---- an Optuna search's seeds ------------------------------------------------------------------------------
+SEEDS_LABEL = "plas.seeds_label"  # sweeps/sweep/optuna-mla.yaml names its study with it
+
+
+def trial_seeds(seed: int, seeds_per_trial: int) -> list[int]:
+    """The seeds every trial of an Optuna search trains on (`hydra.sweeper.seeds_per_trial` K): seed,
+    seed + 1, ..., seed + K - 1."""
+    return [int(seed) + k for k in range(int(seeds_per_trial))]
+
+
+def seeds_label(seed: Any, seeds_per_trial: Any = 1) -> str:
+    """'seed0' for one seed per trial (the name a study had before seeds_per_trial), 'seeds0-2' for three."""
+    seeds = trial_seeds(int(seed), int(seeds_per_trial))
+    return f"seed{seeds[0]}" if len(seeds) == 1 else f"seeds{seeds[0]}-{seeds[-1]}"
+
+
+if not OmegaConf.has_resolver(SEEDS_LABEL):
+    OmegaConf.register_new_resolver(SEEDS_LABEL, seeds_label)

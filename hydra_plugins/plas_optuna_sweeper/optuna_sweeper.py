@@ -29,6 +29,15 @@ class PlasOptunaSweeperConf:
     direction: str = "maximize"
     # a summary.json key: final_normalized_score, last_k_normalized_score, final_return, last_k_return
     objective: str = "final_normalized_score"
+    # K: each trial trains its configuration on the seeds seed, seed + 1, ..., seed + K - 1 (the same for
+    # every trial: paired, recorded in the study) as the members of one batched process (plas.train.batched),
+    # each member an ordinary run directory trial-NNNN/seed=S; 1 = a trial is one run in trial-NNNN (as
+    # before)
+    seeds_per_trial: int = 1
+    # with K > 1, what the trial reports (each evaluation, for the pruner) and is judged by: the members'
+    # mean, or lcb, the one-sided Student-t bound at `confidence` (plas/sweeps/aggregate.py; needs scipy)
+    objective_aggregate: str = "mean"
+    confidence: float = 0.9
     # the study's target number of finished trials (COMPLETE, PRUNED, FAIL), all workers together
     n_trials: int = 20
     # trials launched together (one launcher batch); with joblib/submitit they run in parallel

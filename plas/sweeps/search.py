@@ -7,11 +7,13 @@ trials the URL without the password, and passes the password to them in the envi
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import logging
 import os
 import random
+import shlex
 import socket
 import threading
 import time
@@ -32,6 +34,8 @@ from optuna.trial import TrialState
 from sqlalchemy.engine import make_url
 
 from plas.config import sweep_digest
+from plas.config_tree import trial_seeds
+from plas.sweeps.aggregate import AGGREGATES, aggregate, describe, has_scipy
 from plas.train.interrupt import Interrupted
 from plas.train.loop import Pruned
 from plas.train.run_dir import configuration
@@ -75,6 +79,15 @@ WORKER_ATTR = "plas_worker"  # the sweeper process that launched it (WORKER)
 # What a study searches with, recorded when it is created and checked when it is continued: the digest of the
 # settings its trials share (all but the searched keys) and the objective.
 IDENTITY_ATTRS = ("plas_settings_digest", "plas_objective")
+# A study whose trials train on K > 1 seeds (hydra.sweeper.seeds_per_trial) records them too: every trial of
+# it trains on these seeds (paired), and a continued study with others is refused. (A one-seed study records
+# none, as before.)
+SEEDS_ATTR = "plas_seeds"
+# each member's score (plas_seed<S>) and their aggregate (plas_mean, ...), per trial of K > 1 seeds;
+# trials.csv names them seed<S>, mean, std, lcb, ci_low, ci_high
+MEMBER_ATTR = "plas_seed"
+AGGREGATE_ATTRS = ("mean", "std", "lcb", "ci_low", "ci_high")
+BEST_FILE = "best.yaml"  # in the sweep directory, for a study of K > 1 seeds: the winner's overrides
 CONFIGURATION_ATTR = "plas_configuration"  # each trial's run: '<settings digest>/<data fingerprint>'
 # What one run of a trial records about itself: its re-run (the same trial again) starts without them.
 RUN_ATTRS = (ERROR_ATTR, INTERRUPTED_ATTR, WORKER_ATTR, CONFIGURATION_ATTR)
@@ -317,13 +330,21 @@ def requeue(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> int | None:
 def check_study_identity(study: optuna.Study, identity: dict[str, str], name: str, url: str) -> None:
     """A continued study must search with the same settings and objective (IDENTITY_ATTRS): a 50-step debug
     search is never added to a 3,000-step study of the same name. A new study records them."""
-    have = {k: study.user_attrs.get(k) for k in IDENTITY_ATTRS}
-    if have == identity:
+    keys = (*IDENTITY_ATTRS, SEEDS_ATTR)
+    have = {k: study.user_attrs.get(k) for k in keys}
+    if have == {k: identity.get(k) for k in keys}:
         return
     if all(v is None for v in have.values()) and not study.get_trials(deepcopy=False):
         for k, v in identity.items():
             study.set_user_attr(k, v)
         return
+    if have[SEEDS_ATTR] != identity.get(SEEDS_ATTR):
+        def seeds(v):
+            return "one seed per trial" if v is None else f"seeds {', '.join(map(str, v))}"
+        raise SearchError(f"study '{name}' in {url} trains every trial on {seeds(have[SEEDS_ATTR])}; "
+                          f"this command on {seeds(identity.get(SEEDS_ATTR))}: a study keeps its seeds (its "
+                          "trials are paired); give the study's seed and hydra.sweeper.seeds_per_trial, or "
+                          "set a new hydra.sweeper.study_name")
     theirs = ", ".join(f"{k} {have[k]}" for k in IDENTITY_ATTRS)
     mine = ", ".join(f"{k} {identity[k]}" for k in IDENTITY_ATTRS)
     raise SearchError(f"study '{name}' in {url} was searched with {theirs}; this command has {mine}: its "
@@ -354,9 +375,43 @@ class Search:
         self.in_flight: set[int] = set()  # trial ids asked by this sweeper and not told yet
         self.requeued: list[str] = []  # what an interruption re-queued, for the last line
         self._stop = threading.Event()
+        self.k = int(getattr(sweeper, "seeds_per_trial", 1) or 1)
+        self.how = str(getattr(sweeper, "objective_aggregate", "mean"))
+        self.level = float(getattr(sweeper, "confidence", 0.9))
+        self.seeds = self._check_seeds(cfg)
+        objective = str(sweeper.objective) if self.k == 1 else describe(self.how, self.level,
+                                                                          str(sweeper.objective))
         self.identity = {IDENTITY_ATTRS[0]: sweep_digest(sweeper.params, arguments,
                                                          str(cfg.hydra.job.config_name)),
-                         IDENTITY_ATTRS[1]: str(sweeper.objective)}
+                         IDENTITY_ATTRS[1]: objective}
+        if self.k > 1:
+            self.identity[SEEDS_ATTR] = self.seeds
+
+    def _check_seeds(self, cfg: DictConfig) -> list[int]:
+        """The seeds every trial trains on; the settings of K seeds checked before anything is written."""
+        if self.k < 1:
+            raise SearchError(f"setting 'hydra.sweeper.seeds_per_trial' must be >= 1, got {self.k}")
+        if self.how not in AGGREGATES:
+            raise SearchError(f"setting 'hydra.sweeper.objective_aggregate' must be one of "
+                              f"{', '.join(AGGREGATES)}, got {self.how!r}")
+        if not 0 < self.level < 1:
+            raise SearchError(f"setting 'hydra.sweeper.confidence' must be between 0 and 1, got {self.level}")
+        if self.how == "lcb" and self.k < 2:
+            raise SearchError("setting 'hydra.sweeper.objective_aggregate=lcb' needs "
+                              "hydra.sweeper.seeds_per_trial >= 2 (a bound over one seed has no spread)")
+        if self.how == "lcb" and not has_scipy():
+            raise SearchError("setting 'hydra.sweeper.objective_aggregate=lcb' needs scipy (its t quantile): "
+                              "pip install 'plas[analysis]'")
+        if self.k > 1 and "seed" in self.space:
+            raise SearchError("search parameter 'seed': with hydra.sweeper.seeds_per_trial > 1 every trial "
+                              "trains on the seeds seed, ..., seed + K - 1; give one seed=N")
+        return trial_seeds(int(cfg.seed), self.k)
+
+    def _seeds_said(self) -> str:
+        if self.k == 1:
+            return ""
+        return (f"; each trial on seeds {', '.join(map(str, self.seeds))} (one batched process), judged by "
+                f"{self.identity[IDENTITY_ATTRS[1]]}")
 
     def _claim_sweep_dir(self) -> None:
         """The sweep directory holds one study's trial directories (trial-NNNN): a second study there would
@@ -421,7 +476,7 @@ class Search:
                   f"{self.identity[IDENTITY_ATTRS[0]]}) in {self.shown} up to {s.n_trials} trials, "
                   f"{s.n_jobs} at a time, searching {', '.join(f'{k}={d}' for k, d in self.space.items())}"
                   f"{' with ' + ' '.join(self.fixed) if self.fixed else ''}; sampler {s.sampler.name}, "
-                  f"pruner {s.pruner.name}; nothing was run", flush=True)
+                  f"pruner {s.pruner.name}{self._seeds_said()}; nothing was run", flush=True)
             return []
         self.sweep_dir.mkdir(parents=True, exist_ok=True)  # the default SQLite file lives there
         self._claim_sweep_dir()
@@ -439,8 +494,8 @@ class Search:
         self._check_same_space(study)
         self._record_sweep_dir()
         print(f"[plas-optuna] study '{s.study_name}' in {self.shown}: {len(study.trials)} trials so far, "
-              f"target {s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}",
-              flush=True)
+              f"target {s.n_trials}; searching {', '.join(f'{k}={d}' for k, d in self.space.items())}"
+              f"{self._seeds_said()}", flush=True)
         hb = None
         if s.heartbeat_interval:
             hb = threading.Thread(target=self._heartbeats, daemon=True)
@@ -551,6 +606,10 @@ class Search:
                 return
         if ret.status != JobStatus.COMPLETED:
             error = f"{type(ret._return_value).__name__}: {ret._return_value}"  # the job's exception
+        elif "members" in summary:
+            error = self._tell_members(study, trial, summary)
+            if error is None:
+                return
         else:
             if configuration(summary):
                 trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
@@ -573,20 +632,97 @@ class Search:
         print(f"[plas-optuna] trial {trial.number} {trial.params}: failed ({error.splitlines()[0][:300]})",
               flush=True)
 
+    def _tell_members(self, study: optuna.Study, trial: optuna.trial.Trial, summary: dict) -> str | None:
+        """A trial of K seeds: its members' scores and their aggregate told (None), or why it failed."""
+        objective = str(self.s.objective)
+        if configuration(summary):
+            trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
+        status = summary.get("status")
+        if status == "pruned":
+            study.tell(trial, state=TrialState.PRUNED, skip_if_finished=True)
+            print(f"[plas-optuna] trial {trial.number} {trial.params}: pruned", flush=True)
+            return None
+        if status != "completed":
+            return summary.get("error") or f"status {status!r}"
+        scores = {m["seed"]: m.get(objective) for m in summary["members"]}
+        missing = [s for s, v in scores.items() if v is None]
+        if missing:
+            return (f"the member run(s) of seed {', '.join(map(str, missing))} have no '{objective}' (no "
+                    "evaluation, or no reference returns for normalising)")
+        for seed, value in scores.items():
+            trial.set_user_attr(f"{MEMBER_ATTR}{seed}", float(value))
+        agg = aggregate([float(v) for v in scores.values()], self.how, self.level, self._maximize(study))
+        for key in AGGREGATE_ATTRS:
+            trial.set_user_attr(f"plas_{key}", agg[key])
+        study.tell(trial, float(agg["value"]), skip_if_finished=True)
+        print(f"[plas-optuna] trial {trial.number} {trial.params}: {self.identity[IDENTITY_ATTRS[1]]} = "
+              f"{agg['value']:.3f} (seeds {', '.join(f'{s}: {v:.3f}' for s, v in scores.items())})",
+              flush=True)
+        return None
+
+    @staticmethod
+    def _maximize(study: optuna.Study) -> bool:
+        return study.direction == optuna.study.StudyDirection.MAXIMIZE
+
     def _report(self, study: optuna.Study) -> None:
         df = study.trials_dataframe(attrs=("number", "value", "state", "params", "user_attrs", "duration"))
         column = f"user_attrs_{DIR_ATTR}"
         if column in df:  # each trial's run directory, beside its number
             df.insert(1, "dir", [self._shown_dir(d) if isinstance(d, str) else "" for d in df.pop(column)])
+        if self.k > 1:  # each member's score and the aggregate beside the trial's value
+            names = {f"user_attrs_{MEMBER_ATTR}{s}": f"seed{s}" for s in self.seeds}
+            names.update({f"user_attrs_plas_{key}": key for key in AGGREGATE_ATTRS})
+            df = df.rename(columns=names)
+            front = [c for c in df.columns if c in ("number", "dir", "value")]
+            ours = [c for c in names.values() if c in df.columns]
+            df = df[front + ours + [c for c in df.columns if c not in front + ours]]
         df.to_csv(self.sweep_dir / "trials.csv", index=False)
         where = f"all trials in {self.sweep_dir / 'trials.csv'}"
         best = best_configuration(study)
         if best is None:
             print(f"[plas-optuna] no completed trial yet; {where}", flush=True)
             return
+        if self.k > 1:
+            self._report_best(study, best, where)
+            return
         print(f"[plas-optuna] best of {best['configurations']} configurations ({best['trials']} completed "
               f"trials): {best['params']} -> {best['value']:.3f} (mean of its {best['n']} trial(s), "
               f"{best['numbers']}; configuration {best['configuration']}); {where}", flush=True)
+
+
+    def winner_overrides(self, params: dict) -> list[str]:
+        """The overrides that run the winning settings with `plas` (the search's fixed overrides, its preset
+        and seed left out, and the winner's values)."""
+        keep = [o for o in self.fixed if o.split("=", 1)[0].lstrip("+~") not in ("sweep", "seed")]
+        return keep + [f"{k}={_override_value(v)}" for k, v in params.items()]
+
+    def _report_best(self, study: optuna.Study, best: dict, where: str) -> None:
+        """best.yaml (the winner's overrides, its members' scores, the command that reruns it on fresh seeds)
+        and the search's last lines."""
+        overrides = self.winner_overrides(best["params"])
+        fresh = trial_seeds(max(self.seeds) + 1, self.k)
+        rerun = " ".join(["plas", "-m", *(shlex.quote(o) for o in overrides),
+                          f"seed={','.join(map(str, fresh))}"])
+        trial = study.trials[int(best["numbers"].split(",")[0].lstrip("#"))]
+        members = {s: trial.user_attrs.get(f"{MEMBER_ATTR}{s}") for s in self.seeds}
+        record = {"study_name": str(self.s.study_name), "objective": self.identity[IDENTITY_ATTRS[1]],
+                  "direction": str(self.s.direction), "value": best["value"], "trials": best["numbers"],
+                  "seeds": self.seeds, "members": members,
+                  **{key: trial.user_attrs.get(f"plas_{key}") for key in AGGREGATE_ATTRS},
+                  "confidence": self.level, "params": best["params"], "overrides": overrides,
+                  "rerun_on_fresh_seeds": rerun}
+        (self.sweep_dir / BEST_FILE).write_text(
+            "# The best configuration of the study: its overrides run it with `plas OVERRIDES seed=N`\n"
+            "# or `plas -m OVERRIDES seed=...`; rerun_on_fresh_seeds confirms it out of sample.\n"
+            + OmegaConf.to_yaml(OmegaConf.create(record)))
+        scores = ", ".join(f"{s}: {v:.3f}" for s, v in members.items() if v is not None)
+        interval = ("" if record["ci_low"] is None else
+                    f", {self.level:.0%} interval [{record['ci_low']:.3f}, {record['ci_high']:.3f}]")
+        print(f"[plas-optuna] best of {best['configurations']} configurations ({best['trials']} completed "
+              f"trials): {best['params']} -> {self.identity[IDENTITY_ATTRS[1]]} {best['value']:.3f} "
+              f"({best['numbers']}; seeds {scores}{interval}); {where}; its overrides in "
+              f"{self.sweep_dir / BEST_FILE}", flush=True)
+        print(f"[plas-optuna] rerun the winner on fresh seeds: {rerun}", flush=True)
 
 
 def best_configuration(study: optuna.Study) -> dict | None:
@@ -613,12 +749,7 @@ def trial_hook(hc: DictConfig) -> Callable[[int, dict, int], None] | None:
     sw = hc.sweeper
     if sw.get("_target_") != SWEEPER_TARGET or sw.get("trial_id") is None:
         return None
-    # The same pruner as the sweeper's: a study loaded without one silently gets Optuna's default
-    # MedianPruner.
-    study = optuna.load_study(study_name=str(sw.study_name), storage=make_storage(str(sw.storage)),
-                              pruner=make_pruner(sw.pruner))
-    trial = optuna.trial.Trial(study, int(sw.trial_id))
-    column = "return_mean" if str(sw.objective).endswith("return") else "normalized_score"
+    study, trial, column = _job_trial(hc)
 
     def on_eval(step: int, row: dict, index: int) -> None:
         # Pruner steps count evaluations (index 1, 2, ...; it continues after a resume), so n_warmup_steps and
@@ -632,3 +763,60 @@ def trial_hook(hc: DictConfig) -> Callable[[int, dict, int], None] | None:
                                f"(policy step {step}, {column} {value:.3f})")
 
     return on_eval
+
+
+def _job_trial(hc: DictConfig) -> tuple[optuna.Study, optuna.trial.Trial, str]:
+    """The job's study (with the sweeper's pruner: a study loaded without one silently gets Optuna's default
+    MedianPruner), its trial, and the eval.csv column its objective is made of."""
+    sw = hc.sweeper
+    study = optuna.load_study(study_name=str(sw.study_name), storage=make_storage(str(sw.storage)),
+                              pruner=make_pruner(sw.pruner))
+    trial = optuna.trial.Trial(study, int(sw.trial_id))
+    return study, trial, "return_mean" if str(sw.objective).endswith("return") else "normalized_score"
+
+
+class MemberReports:
+    """A trial of K seeds trained as one batched process: at each evaluation, once every member has been
+    evaluated, the trial reports the aggregate of their scores (the study's objective_aggregate: mean or
+    lcb) and raises plas.train.loop.Pruned when the pruner says stop, so the pruner compares
+    configurations, not seeds. (Where a member stopped early, diverged, the trial fails: nothing more is
+    reported; where some members were already complete, a re-run trial, its earlier reports stand.)"""
+
+    def __init__(self, trial, pruner_name: str, column: str, how: str, level: float, maximize: bool,
+                 seeds: list[int]):
+        self.trial, self.pruner_name, self.column = trial, pruner_name, column
+        self.how, self.level, self.maximize, self.seeds = how, level, maximize, seeds
+        self.values: dict[int, dict[int, float | None]] = {}  # evaluation index -> member -> score
+        self.runs: list = []
+
+    def watch(self, runs: list) -> None:
+        """plas.train.batched.run_batched's watch: each member's evaluations come here."""
+        self.runs = runs
+        if len(runs) != len(self.seeds):
+            return  # a re-run with some members complete: the study holds their reports already
+        for k, run in enumerate(runs):
+            run.on_eval = functools.partial(self.on_eval, k)
+
+    def on_eval(self, k: int, step: int, row: dict, index: int) -> None:
+        values = self.values.setdefault(index, {})
+        values[k] = row.get(self.column)
+        if len(values) < len(self.runs):
+            return  # the other members' evaluations at this step come next
+        del self.values[index]
+        if any(v is None for v in values.values()) or any(r.state.status != "running" for r in self.runs):
+            return
+        value = aggregate([float(values[j]) for j in range(len(self.runs))], self.how, self.level,
+                          self.maximize)["value"]
+        self.trial.report(float(value), index)
+        if self.trial.should_prune():
+            raise Pruned(step, f"pruned by {self.pruner_name} after evaluation {index} (policy step {step}, "
+                               f"{describe(self.how, self.level, self.column)} over seeds "
+                               f"{', '.join(map(str, self.seeds))} {value:.3f})")
+
+
+def member_reports(hc: DictConfig, seeds: list[int]) -> MemberReports:
+    """For a job of the Optuna sweeper whose trial trains K seeds: its MemberReports."""
+    sw = hc.sweeper
+    study, trial, column = _job_trial(hc)
+    return MemberReports(trial, type(study.pruner).__name__, column, str(sw.objective_aggregate),
+                         float(sw.confidence), str(sw.direction) == "maximize", seeds)

@@ -12,6 +12,7 @@ same order, the same loop (`plas.train.loop`), with per-member logging, divergen
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -84,14 +85,19 @@ def compose_members(overrides: list[str], member_spec: list[str]) -> tuple[list[
 
 
 def run_batched(cfgs: list[DictConfig | Config], run_dirs: list[Path],
-                overrides: list[list[str]] | None = None) -> list[dict]:
+                overrides: list[list[str]] | None = None,
+                watch: Callable[[list[Run]], None] | None = None) -> list[dict]:
     """Train the members together; member k's directory gets the files of an ordinary run (no resume of an
     interrupted batched policy phase: it starts again; the CVAE phase resumes/reuses through the cache). A
-    composed config is saved as the member's .hydra/config.yaml as it is (its interpolations unresolved)."""
+    composed config is saved as the member's .hydra/config.yaml as it is (its interpolations unresolved).
+    watch(runs), if given, sees the members' Runs before anything is written (an Optuna trial of K seeds sets
+    their on_eval there: plas.sweeps.search.MemberReports)."""
     settings = [typed(c) for c in cfgs]
     inputs = RunInputs(settings[0])  # validates member 0; the others differ only in seed / mla / epsilon
     runs = [Run(s, Path(d), inputs, group_dir=Path(d).parent)
             for s, d in zip(settings, run_dirs, strict=True)]
+    if watch is not None:
+        watch(runs)
     for r in runs:  # before any directory is made
         r.check(resume=False)
     if settings[0].flush_denormals:
