@@ -2,8 +2,8 @@
 
 On a Hopper dataset made here (`plas-collect env=hopper level=random size=small`: 50,000 transitions of
 uniform random actions, 20 s), R repeated searches of each kind over max latent action
-(`+sweep=optuna-mla`, TPE over interval(0.25, 3), no pruner, so every search spends exactly its budget), each repeat r with its own sampler
-seed (r) and its own training seeds:
+(`+sweep=optuna-mla`, TPE over interval(0.25, 3), no pruner, so every search spends exactly its budget),
+each repeat r with its own sampler seed (r) and its own training seeds:
 
   1-seed: n_trials = 3 * T trials of one seed (seed r), hydra.sweeper.seeds_per_trial=1
   3-seed: n_trials = T trials of three seeds (seeds 3r, 3r + 1, 3r + 2), hydra.sweeper.seeds_per_trial=3
