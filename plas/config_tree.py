@@ -163,8 +163,9 @@ def trial_seeds(seed: int, seeds_per_trial: int) -> list[int]:
 
 
 def seeds_label(seed: Any, seeds_per_trial: Any = 1) -> str:
-    """'seed0' for one seed per trial (the name a study had before seeds_per_trial), 'seeds0-2' for three."""
-    seeds = trial_seeds(int(seed), int(seeds_per_trial))
+    """'seed0' for one seed per trial (the name a study had before seeds_per_trial), 'seeds0-2' for three (a
+    count below 1 is the sweeper's to refuse)."""
+    seeds = trial_seeds(int(seed), max(1, int(seeds_per_trial)))
     return f"seed{seeds[0]}" if len(seeds) == 1 else f"seeds{seeds[0]}-{seeds[-1]}"
 
 

@@ -375,7 +375,8 @@ class Search:
         self.in_flight: set[int] = set()  # trial ids asked by this sweeper and not told yet
         self.requeued: list[str] = []  # what an interruption re-queued, for the last line
         self._stop = threading.Event()
-        self.k = int(getattr(sweeper, "seeds_per_trial", 1) or 1)
+        k = getattr(sweeper, "seeds_per_trial", 1)
+        self.k = 1 if k is None else int(k)
         self.how = str(getattr(sweeper, "objective_aggregate", "mean"))
         self.level = float(getattr(sweeper, "confidence", 0.9))
         self.seeds = self._check_seeds(cfg)
