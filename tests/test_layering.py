@@ -62,6 +62,8 @@ HEAVY_EXTRAS = {
               "itself",
     "stable_baselines3": "the collect extra (the SAC behaviour agent)",
     "rliable": "the analysis extra (pulls arch and scipy); needs a compatibility shim at import",
+    "scipy": "the analysis extra; an Optuna search's lcb aggregate needs only its t quantile "
+             "(plas.sweeps.aggregate)",
     "d3rlpy": "the benchmark's comparison, installed in a virtual environment of its own",
     "psycopg2": "the sweeps extra (PostgreSQL storage for shared Optuna studies)",
     "onnxruntime": "the export extra (checks an exported ONNX file)",

@@ -406,7 +406,7 @@ class Search:
         if self.k > 1 and "seed" in self.space:
             raise SearchError("search parameter 'seed': with hydra.sweeper.seeds_per_trial > 1 every trial "
                               "trains on the seeds seed, ..., seed + K - 1; give one seed=N")
-        return trial_seeds(int(cfg.seed), self.k)
+        return trial_seeds(int(cfg.seed), self.k) if self.k > 1 else []  # (a one-seed study records none)
 
     def _seeds_said(self) -> str:
         if self.k == 1:
