@@ -4,6 +4,7 @@ whatever happens (other jobs' rows are kept)."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import sys
@@ -21,7 +22,7 @@ from plas.train.completion import completed
 from plas.train.interrupt import Interrupted
 from plas.train.outcome import ending
 from plas.train.prepare import typed
-from plas.train.run_dir import SUMMARY, read_summary
+from plas.train.run_dir import SUMMARY, RunDirectory, read_summary
 
 
 class TrialRefused(Exception):
@@ -110,8 +111,12 @@ def seeds_trial(cfg: DictConfig, hc, trial_dir: Path) -> dict:
                 done[k] = summary
         todo = [k for k in range(len(seeds)) if k not in done]
         reports = member_reports(hc, seeds)
-        trained = run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
-                              [[*own, f"seed={seeds[k]}"] for k in todo], watch=reports.watch) if todo else []
+        with contextlib.ExitStack() as held:  # each member's directory held, as by a `plas` run (RunBusy)
+            for k in todo:
+                held.enter_context(RunDirectory(dirs[k]).held())
+            trained = (run_batched([cfgs[k] for k in todo], [dirs[k] for k in todo],
+                                   [[*own, f"seed={seeds[k]}"] for k in todo], watch=reports.watch)
+                       if todo else [])
     except Interrupted as e:  # the sweeper re-queues the trial; the same command resumes the search
         e.run_dir, e.dir_key = group_dir, "hydra.sweep.dir"
         raise
