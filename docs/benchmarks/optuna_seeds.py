@@ -10,8 +10,9 @@ each repeat r with its own sampler seed (r) and its own training seeds:
 
 (the same member-steps: 3 * T policy phases each). Reported: each search's winner, how often the repeats pick
 the same winner (the winner's nearest value of the paper's grid 0.5 / 1 / 2 / 3), the seconds per trial from
-trials.csv (trials after the first, whose CVAEs are then cached), and one K = 3 batched process against K
-separate `plas` processes of the same settings.
+trials.csv (trials after the first, whose CVAEs are then cached), each winner's mean score on three fresh
+seeds (100, 101, 102: one plas-batched process per winner), and one K = 3 batched process against K separate
+`plas` processes of the same settings. Rerunning the command reads the searches already done.
 
     OMP_NUM_THREADS=1 python docs/benchmarks/optuna_seeds.py --out /tmp/optuna-seeds   # ~25 min on one core
 """
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import collections
 import csv
+import json
 import os
 import statistics
 import subprocess
@@ -29,6 +31,7 @@ import time
 from pathlib import Path
 
 GRID = (0.5, 1.0, 2.0, 3.0)
+FRESH = "100,101,102"  # the seeds every search's winner is confirmed on (no search trained on them)
 
 
 def settings(data: Path, policy_steps: int, cvae_steps: int) -> list[str]:
@@ -53,13 +56,32 @@ def search(out: Path, common: list[str], env: dict, kind: int, r: int, trials: i
            f"hydra.sweep.dir={folder}", f"hydra.sweeper.seeds_per_trial={kind}",
            f"hydra.sweeper.n_trials={trials}",
            f"hydra.sweeper.sampler.seed={r}", "hydra/sweeper/pruner=none"]
-    wall, _ = run(cmd, env)
-    rows = list(csv.DictReader((folder / "trials.csv").open()))
-    best = max((row for row in rows if row["state"] == "COMPLETE"), key=lambda row: float(row["value"]))
+    if len(complete(folder)) < trials:  # (a search done by an earlier invocation is read, not run again)
+        run(cmd, env)
+    rows = complete(folder)
+    best = max(rows, key=lambda row: float(row["value"]))
     durations = [parse_duration(row["duration"]) for row in rows]
-    return {"kind": kind, "r": r, "wall": wall, "winner": float(best["params_policy.max_latent_action"]),
+    return {"kind": kind, "r": r, "winner": float(best["params_policy.max_latent_action"]),
             "value": float(best["value"]), "seconds_per_trial": statistics.median(durations[1:] or durations),
-            "first_trial": durations[0]}
+            "trial_seconds": sum(durations)}
+
+
+def complete(folder: Path) -> list[dict]:
+    try:
+        return [row for row in csv.DictReader((folder / "trials.csv").open()) if row["state"] == "COMPLETE"]
+    except FileNotFoundError:
+        return []
+
+
+def confirm(out: Path, common: list[str], env: dict, res: dict, seeds: str) -> float:
+    """The winner's mean final normalised score on fresh seeds (one plas-batched process; members done by an
+    earlier invocation are not trained again)."""
+    folder = out / "confirm" / f"k{res['kind']}" / f"r{res['r']}"
+    run(["plas-batched", "--members", f"seed={seeds}", "--out", str(folder), *common,
+         f"policy.max_latent_action={res['winner']!r}"], env)
+    scores = [json.loads((folder / str(k) / "summary.json").read_text())["final_normalized_score"]
+              for k in range(len(seeds.split(",")))]
+    return statistics.mean(scores)
 
 
 def parse_duration(text: str) -> float:
@@ -107,14 +129,16 @@ def main() -> None:
     for r in range(args.repeats):
         for kind, trials in ((1, 3 * args.trials), (3, args.trials)):
             res = search(out, common, env, kind, r, trials)
+            res["fresh"] = confirm(out, common, env, res, FRESH)
             results.append(res)
             print(f"{kind}-seed search {r}: winner max latent action {res['winner']:.3f} (value "
-                  f"{res['value']:.2f}), {res['wall']:.0f} s, {res['seconds_per_trial']:.1f} s per trial",
-                  flush=True)
+                  f"{res['value']:.2f}; on seeds {FRESH}: {res['fresh']:.2f}), {res['trial_seconds']:.0f} s "
+                  f"of trials, {res['seconds_per_trial']:.1f} s per trial", flush=True)
 
     print("\n| trials | searches | winners (max latent action) | winner's nearest of 0.5/1/2/3 | "
-          "most common | s per trial (median) | s per search |")
-    print("|---|---|---|---|---|---|---|")
+          f"most common | winners' mean score on seeds {FRESH} | s per trial (median) | "
+          "s of trials per search |")
+    print("|---|---|---|---|---|---|---|---|")
     for kind, trials in ((1, 3 * args.trials), (3, args.trials)):
         mine = [x for x in results if x["kind"] == kind]
         bins = collections.Counter(nearest(x["winner"]) for x in mine)
@@ -122,9 +146,9 @@ def main() -> None:
         winners = ", ".join(f"{x['winner']:.2f}" for x in mine)
         grid = ", ".join(f"{nearest(x['winner']):g}" for x in mine)
         print(f"| {trials} x {kind} seed{'s' if kind > 1 else ''} | {len(mine)} | {winners} | {grid} | "
-              f"{value:g}: {count} of {len(mine)} | "
+              f"{value:g}: {count} of {len(mine)} | {statistics.mean(x['fresh'] for x in mine):.2f} | "
               f"{statistics.median(x['seconds_per_trial'] for x in mine):.1f} | "
-              f"{statistics.mean(x['wall'] for x in mine):.0f} |")
+              f"{statistics.mean(x['trial_seconds'] for x in mine):.0f} |")
 
 
 if __name__ == "__main__":
