@@ -304,3 +304,28 @@ def test_tpe_trials_of_two_seeds_through_another_launcher(tmp_path, command, lau
         assert t.value == pytest.approx(sum(values) / 2, rel=1e-12)
     if launcher == "submitit_local":
         assert list(sweep.rglob(".submitit"))
+
+
+@pytest.mark.slow
+def test_a_real_three_seed_trial_is_pruned_on_its_aggregate_with_every_member(tmp_path, command):
+    # a threshold far above any score, judged from evaluation 1: the trial stops there, all members with it
+    data, sweep = data_file(tmp_path), tmp_path / "search"
+    args = search_args(data, f"hydra.sweep.dir={sweep}", "hydra.sweeper.seeds_per_trial=3",
+                       "hydra/sweeper/sampler=grid", "policy.max_latent_action=choice(1)",
+                       "hydra.sweeper.n_trials=1", "hydra/sweeper/pruner=threshold",
+                       "hydra.sweeper.pruner.lower=1e6", "hydra.sweeper.pruner.n_warmup_steps=1")
+    done = command(train_main, *args, cwd=tmp_path, env=env_of(tmp_path))
+    assert done.code == 0, done.err[-3000:]
+    study = optuna.load_study(study_name=optuna.get_all_study_names(f"sqlite:///{sweep / 'optuna.db'}")[0],
+                              storage=f"sqlite:///{sweep / 'optuna.db'}")
+    [trial] = study.trials
+    assert trial.state == TrialState.PRUNED
+    scores = []
+    for seed in (0, 1, 2):
+        member = sweep / "trial-0000" / f"seed={seed}"
+        s = json.loads((member / "summary.json").read_text())
+        assert s["status"] == "pruned" and s["policy_steps_done"] == 25 and "ThresholdPruner" in s["error"]
+        [row] = evals(member)
+        scores.append(row["normalized_score"])
+    assert trial.intermediate_values == {1: pytest.approx(sum(scores) / 3, rel=1e-12)}
+    assert "no completed trial yet" in done.out and not (sweep / "best.yaml").exists()
