@@ -24,6 +24,7 @@ import collections
 import csv
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -115,8 +116,11 @@ def main() -> None:
     print(f"# {args.repeats} repeats; budget {3 * args.trials} policy phases of {args.policy_steps} steps "
           f"per search; {' '.join(common[2:])}", flush=True)
 
-    # one K = 3 batched process against three separate `plas` processes (the CVAEs cached first)
+    # one K = 3 batched process against three separate `plas` processes (the CVAEs cached first; the runs
+    # trained afresh at every invocation: a completed run would be skipped)
     fixed = [*common, "policy.max_latent_action=1"]
+    for folder in ("batched", "separate"):
+        shutil.rmtree(out / folder, ignore_errors=True)
     run(["plas-batched", "--members", "seed=900,901,902", "--out", str(out / "warm"), *fixed], env)
     batched, _ = run(["plas-batched", "--members", "seed=900,901,902", "--out", str(out / "batched"),
                       *fixed], env)
