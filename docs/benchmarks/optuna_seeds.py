@@ -14,7 +14,7 @@ trials.csv (trials after the first, whose CVAEs are then cached), each winner's 
 seeds (100, 101, 102: one plas-batched process per winner), and one K = 3 batched process against K separate
 `plas` processes of the same settings. Rerunning the command reads the searches already done.
 
-    OMP_NUM_THREADS=1 python docs/benchmarks/optuna_seeds.py --out /tmp/optuna-seeds   # ~25 min on one core
+    OMP_NUM_THREADS=1 python docs/benchmarks/optuna_seeds.py --out /tmp/optuna-seeds   # docs/SWEEPS.md
 """
 
 from __future__ import annotations
