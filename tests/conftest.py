@@ -17,6 +17,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 from postgres_helpers import postgres_server, postgres_url, postgres_with_password  # noqa: F401 (fixtures)
+from slurm_cluster import slurm_cluster  # noqa: F401 (a fixture)
 
 from plas.algo import make_cvae_trainer, make_policy_trainer
 from plas.config import CVAEConfig, DatasetConfig, PerturbationConfig, PolicyConfig

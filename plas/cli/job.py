@@ -20,6 +20,7 @@ from plas.common import is_locked
 from plas.config import Config
 from plas.data.sources import behaviour_line
 from plas.sweeps.job import multirun_job
+from plas.sweeps.submitit_job import submitit_signals
 from plas.train.console import console_log
 from plas.train.interrupt import Interrupted
 from plas.train.outcome import ending
@@ -32,7 +33,8 @@ def job(cfg: DictConfig) -> dict:
     """The app's job: a single run, or one job of a multirun (Optuna reporting and the sweep's summary
     table)."""
     if HydraConfig.get().mode == RunMode.MULTIRUN:
-        return multirun_job(cfg, task)
+        with submitit_signals():  # a submitit (Slurm) job: plas, not submitit, answers SIGTERM and its warning
+            return multirun_job(cfg, task)
     return task(cfg)
 
 

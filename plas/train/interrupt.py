@@ -80,12 +80,13 @@ def _handler(signum: int, frame) -> None:
 
 
 @contextmanager
-def handling() -> Iterator[None]:
-    """SIGINT and SIGTERM raise Interrupted (or wait for the end of a training step) for the block."""
+def handling(extra: tuple[int, ...] = ()) -> Iterator[None]:
+    """SIGINT and SIGTERM (and the `extra` signals: a submitit job's warning, plas.sweeps.submitit_job) raise
+    Interrupted (or wait for the end of a training step) for the block."""
     global _state
     _state = _State()
     try:
-        previous = {s: signal.signal(s, _handler) for s in SIGNALS
+        previous = {s: signal.signal(s, _handler) for s in (*SIGNALS, *extra)
                     if not (s == signal.SIGHUP and signal.getsignal(s) == signal.SIG_IGN)}
     except ValueError:  # not the main thread: leave the signals alone
         yield
