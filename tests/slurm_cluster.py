@@ -1,5 +1,5 @@
-"""The tests' Slurm: a real one-node cluster (this machine as controller and compute node) started for the test
-session, as root, with every file of it in one private folder: munge with a fresh key on its own socket,
+"""The tests' Slurm: a real one-node cluster (this machine as controller and compute node) started for the
+test session, as root, with every file of it in one private folder: munge with a fresh key on its own socket,
 slurmctld and slurmd on free loopback ports, and the accounting that `sacct` reads (slurmdbd on a throw-away
 MariaDB), which submitit polls a job's state with. The daemons are stopped by their pid files at the end and
 the folder removed.
@@ -90,8 +90,8 @@ class Cluster:
         self._slurm()
 
     def _run(self, *command: str, timeout: float = 120) -> subprocess.CompletedProcess:
-        r = subprocess.run([_which(command[0]), *command[1:]], capture_output=True, text=True, timeout=timeout,
-                           env={**os.environ, **self.env}, stdin=subprocess.DEVNULL)
+        r = subprocess.run([_which(command[0]), *command[1:]], capture_output=True, text=True,
+                           timeout=timeout, env={**os.environ, **self.env}, stdin=subprocess.DEVNULL)
         if r.returncode != 0:
             raise subprocess.CalledProcessError(r.returncode, command, r.stdout, r.stderr)
         return r
@@ -109,8 +109,8 @@ class Cluster:
 
     def _database(self) -> None:
         data = self.path("db", "data")
-        self._run("mariadb-install-db", f"--datadir={data}", "--user=root", "--auth-root-authentication-method=normal",
-                  "--skip-test-db", timeout=300)
+        self._run("mariadb-install-db", f"--datadir={data}", "--user=root",
+                  "--auth-root-authentication-method=normal", "--skip-test-db", timeout=300)
         log = self.path("log", "mariadbd.log")
         subprocess.Popen([_which("mariadbd"), "--no-defaults", f"--datadir={data}", "--user=root",
                           f"--socket={self.path('db', 'socket')}", f"--port={self.ports['db']}",
@@ -278,7 +278,7 @@ def _memory_mb() -> int:
 
 @pytest.fixture(scope="session")
 def slurm_cluster():
-    """The session's one-node Slurm; where it cannot be had the test skips (fails with PLAS_REQUIRE_SLURM=1)."""
+    """The session's one-node Slurm; where it cannot be had the test skips (PLAS_REQUIRE_SLURM=1: fails)."""
     reason = why_not()
     if reason is not None:
         if os.environ.get("PLAS_REQUIRE_SLURM") == "1":

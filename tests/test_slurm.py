@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -24,12 +25,13 @@ from conftest import PLAS, search_args, write_d4rl_file
 from plas.files import read_json
 
 # the two datasets' D4RL files, made by the tests in D4RL's layout: (env, obs_dim, act_dim)
-D4RL = {"hopper-medium": ("hopper_medium-v2.hdf5", 11, 3), "walker2d-medium": ("walker2d_medium-v2.hdf5", 17, 6)}
+D4RL = {"hopper-medium": ("hopper_medium-v2.hdf5", 11, 3),
+        "walker2d-medium": ("walker2d_medium-v2.hdf5", 17, 6)}
 # what a run's summary.json holds that must be equal between two runs of the same settings (not when or where
 # it ran)
 SAME = ("status", "dataset", "seed", "max_latent_action", "settings_digest", "data_fingerprint", "cvae_key",
-        "final_return", "final_normalized_score", "last_k_return", "last_k_normalized_score", "policy_steps_done",
-        "error")
+        "final_return", "final_normalized_score", "last_k_return", "last_k_normalized_score",
+        "policy_steps_done", "error")
 
 
 @pytest.fixture
@@ -71,7 +73,7 @@ def run_dirs(sweep: Path) -> dict[str, Path]:
 
 
 def job_ids(sweep: Path) -> list[str]:
-    """The Slurm job ids submitit submitted for the sweep (an array's tasks: ID_N), from its .submitit folder."""
+    """The Slurm job ids submitit submitted for the sweep (an array's tasks: ID_N), from .submitit/."""
     return sorted(p.name.removesuffix("_submitted.pkl") for p in sweep.glob(".submitit/*/*_submitted.pkl"))
 
 
@@ -88,8 +90,14 @@ def same(summary: dict) -> dict:
 
 
 def job_log(sweep: Path, job_id: str) -> str:
-    """The job's stderr log under .submitit/ (all its runs: Slurm appends)."""
-    return "".join(p.read_text(errors="replace") for p in sweep.glob(f".submitit/{job_id}/*_log.err"))
+    """The job's logs under .submitit/, stderr then stdout (all its runs: Slurm appends)."""
+    return "".join(p.read_text(errors="replace") for suffix in ("err", "out")
+                   for p in sweep.glob(f".submitit/{job_id}/*_log.{suffix}"))
+
+
+def wait_state(cluster, job_id: str, state: str) -> None:
+    """Wait until sacct gives the job this state (submitit has a job's result before its process ends)."""
+    cluster.wait_for(lambda: cluster.jobs(job_id).get(job_id) == state, f"job {job_id} to be {state}")
 
 
 def release_when_held(cluster, job_id: str) -> bool:
@@ -121,10 +129,39 @@ def wait_in_policy_phase(cluster, run_dir_of, step: int, timeout: float = 600) -
 def reference(tmp_path: Path, env: dict, *extra: str) -> Path:
     """The same job run without interruption (the basic launcher, its own CVAE cache): its run directory."""
     sweep = tmp_path / "reference"
-    r = run(sweep_cmd(sweep, *extra, launcher="basic"), {**env, "PLAS_CVAE_CACHE": str(tmp_path / "ref-cache")})
+    r = run(sweep_cmd(sweep, *extra, launcher="basic"),
+            {**env, "PLAS_CVAE_CACHE": str(tmp_path / "ref-cache")})
     assert r.returncode == 0, r.stderr[-3000:]
     [d] = run_dirs(sweep).values()
     return d
+
+
+def test_plas_takes_over_only_submitits_own_warning_handler(monkeypatch):
+    import signal
+
+    from plas.sweeps.submitit_job import submitit_warning
+
+    class SignalHandler:  # the name and method submitit's handler has (submitit.core.job_environment)
+        def checkpoint_and_try_requeue(self, signum, frame):
+            pass
+
+    saved = signal.getsignal(signal.SIGUSR2), signal.getsignal(signal.SIGUSR1)
+    try:
+        signal.signal(signal.SIGUSR2, SignalHandler().checkpoint_and_try_requeue)
+        monkeypatch.delenv("SUBMITIT_EXECUTOR", raising=False)
+        assert submitit_warning() is None  # not a submitit job
+        monkeypatch.setenv("SUBMITIT_EXECUTOR", "slurm")
+        assert submitit_warning() == signal.SIGUSR2
+        monkeypatch.setenv("SUBMITIT_PREEMPT_SIGNAL", "USR1")  # submitit's own setting for another signal
+        assert submitit_warning() is None  # (its handler is not on SIGUSR1)
+        signal.signal(signal.SIGUSR1, SignalHandler().checkpoint_and_try_requeue)
+        assert submitit_warning() == signal.SIGUSR1
+        monkeypatch.delenv("SUBMITIT_PREEMPT_SIGNAL")
+        signal.signal(signal.SIGUSR2, signal.SIG_DFL)  # someone else's handler: left alone
+        assert submitit_warning() is None
+    finally:
+        signal.signal(signal.SIGUSR2, saved[0])
+        signal.signal(signal.SIGUSR1, saved[1])
 
 
 # ---- a grid sweep (the default run: two datasets, one seed; the slow set: two seeds) -------------------
@@ -139,9 +176,8 @@ def test_a_grid_sweep_on_slurm_equals_the_same_sweep_through_the_basic_launcher(
     assert "Bypassing sacct error" not in r.stdout + r.stderr  # the cluster's accounting answers submitit
     ids = job_ids(sweep)
     assert len(ids) == n and len({i.split("_")[0] for i in ids}) == 1  # one array
-    # (submitit has each job's result before its process has ended)
-    slurm_cluster.wait_for(lambda: all(slurm_cluster.jobs(i).get(i) == "COMPLETED" for i in ids),
-                           "the jobs to be COMPLETED")
+    for i in ids:
+        wait_state(slurm_cluster, i, "COMPLETED")
     basic = tmp_path / "basic"
     r2 = run(sweep_cmd(basic, *grid, launcher="basic"),
              {**slurm_env, "PLAS_CVAE_CACHE": str(tmp_path / "basic-cache")})
@@ -168,15 +204,17 @@ def test_a_job_requeued_in_its_policy_phase_checkpoints_that_step_and_resumes_wi
     tmp_path, slurm_env, slurm_cluster
 ):
     # checkpoint.every beyond the run: the only checkpoint is the one the signal asks for
-    extra = ("dataset=hopper-medium", "seed=0", "policy.steps=6000", "eval.every=500", "checkpoint.every=100000")
+    extra = ("dataset=hopper-medium", "seed=0", "policy.steps=6000", "eval.every=500",
+             "checkpoint.every=100000")
     sweep = tmp_path / "sweep"
     proc = start(sweep_cmd(sweep, *extra), slurm_env, tmp_path / "launch")
     run_dir = wait_in_policy_phase(slurm_cluster, lambda: next(iter(sweep.rglob("train_log.jsonl")), None) and
                                    next(iter(sweep.rglob("train_log.jsonl"))).parent, 500)
     [job] = job_ids(sweep)
-    slurm_cluster.scontrol("requeue", job)  # what a pre-emption with PreemptMode=REQUEUE does: SIGTERM, re-queue
+    slurm_cluster.scontrol("requeue", job)  # as a pre-emption with PreemptMode=REQUEUE: SIGTERM, re-queue
     slurm_cluster.wait_for(lambda: (run_dir / "summary.json").is_file() and
-                           read_json(run_dir / "summary.json")["status"] == "interrupted", "the run interrupted")
+                           read_json(run_dir / "summary.json")["status"] == "interrupted",
+                           "the run interrupted")
     stopped = read_json(run_dir / "summary.json")
     assert stopped["error"].startswith("interrupted by SIGTERM after policy step ")
     assert stopped["error"].endswith("(checkpointed)")
@@ -184,7 +222,8 @@ def test_a_job_requeued_in_its_policy_phase_checkpoints_that_step_and_resumes_wi
     assert 500 <= step < 6000
     assert (run_dir / "checkpoints" / "policy.pt").is_file()
     slurm_cluster.wait_for(lambda: release_when_held(slurm_cluster, job) or
-                           slurm_cluster.jobs(job).get(job) in ("RUNNING", "COMPLETED"), "the job to start again")
+                           slurm_cluster.jobs(job).get(job) in ("RUNNING", "COMPLETED"),
+                           "the job to start again")
     code, out, err = ended(proc, tmp_path / "launch")
     assert code == 0, err[-3000:]
     log = job_log(sweep, job)
@@ -196,7 +235,7 @@ def test_a_job_requeued_in_its_policy_phase_checkpoints_that_step_and_resumes_wi
     assert f"policy phase: resuming from step {step}" in console
     done = read_json(run_dir / "summary.json")
     assert done["status"] == "completed" and done["policy_steps_done"] == 6000
-    assert slurm_cluster.jobs(job)[job] == "COMPLETED"
+    wait_state(slurm_cluster, job, "COMPLETED")
     # the evaluations and log rows of an uninterrupted run, none twice
     evals, train_log = rows(run_dir)
     assert len({(r["phase"], r["step"]) for r in train_log}) == len(train_log)
@@ -207,7 +246,7 @@ def test_a_job_requeued_in_its_policy_phase_checkpoints_that_step_and_resumes_wi
     slurm_cluster.scontrol("requeue", job)
     slurm_cluster.wait_for(lambda: release_when_held(slurm_cluster, job) or
                            job_log(sweep, job).count("already completed; skipping") == 1, "the re-run's skip")
-    slurm_cluster.wait_for(lambda: slurm_cluster.jobs(job).get(job) == "COMPLETED", "the re-run to end")
+    wait_state(slurm_cluster, job, "COMPLETED")
     assert ((run_dir / "summary.json").read_bytes(), (run_dir / "train_log.jsonl").read_bytes()) == before
 
 
@@ -218,7 +257,8 @@ def test_a_job_warned_before_its_time_limit_checkpoints_is_requeued_by_submitit_
 ):
     # one minute a job, warned 15 s before (Slurm sends it at its next check, up to 30 s earlier): a run of
     # more than a minute's training needs several
-    extra = ("dataset=hopper-medium", "seed=0", "policy.steps=12000", "eval.every=2000", "checkpoint.every=100000")
+    extra = ("dataset=hopper-medium", "seed=0", "policy.steps=12000", "eval.every=2000",
+             "checkpoint.every=100000")
     sweep = tmp_path / "sweep"
     proc = start(sweep_cmd(sweep, *extra, "hydra.launcher.timeout_min=1", "hydra.launcher.signal_delay_s=15",
                            "hydra.launcher.max_num_timeout=20"), slurm_env, tmp_path / "launch")
@@ -232,12 +272,179 @@ def test_a_job_warned_before_its_time_limit_checkpoints_is_requeued_by_submitit_
     assert code == 0, err[-3000:]
     log = job_log(sweep, job)
     warned = log.count("(submitit re-queues the job: it resumes from there)")
-    assert warned >= 1 and log.count("Requeued job") == warned, log[-3000:]
+    requeued = re.findall(r"submitit INFO .* - Requeued job \S+ \((\d+) remaining timeouts\)", log)
+    assert warned >= 1 and len(requeued) == warned, log[-3000:]  # each warning: one re-queue, by submitit
+    assert [int(n) for n in requeued] == list(range(19, 19 - warned, -1))  # counted against max_num_timeout
     assert "interrupted by SIGUSR2" in log and "Job not requeued" not in log
     [run_dir] = run_dirs(sweep).values()
     done = read_json(run_dir / "summary.json")
     assert done["status"] == "completed" and done["policy_steps_done"] == 12000
-    assert slurm_cluster.jobs(job)[job] == "COMPLETED"
+    wait_state(slurm_cluster, job, "COMPLETED")
     evals, train_log = rows(run_dir)
     assert len({(r["phase"], r["step"]) for r in train_log}) == len(train_log)
     assert (evals, train_log) == rows(reference(tmp_path, slurm_env, *extra))
+
+
+# ---- cancellation ----------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_scancel_leaves_the_run_interrupted_with_the_resume_command_and_the_same_command_completes_it(
+    tmp_path, slurm_env, slurm_cluster
+):
+    # one job at a time: hopper's completes, walker2d's is cancelled in its policy phase
+    extra = ("dataset=hopper-medium,walker2d-medium", "seed=0", "policy.steps=6000", "eval.every=500",
+             "checkpoint.every=100000", "hydra.launcher.array_parallelism=1")
+    sweep = tmp_path / "sweep"
+    cmd = sweep_cmd(sweep, *extra)
+    proc = start(cmd, slurm_env, tmp_path / "launch")
+
+    def walker() -> Path | None:
+        return next((d for j, d in run_dirs_or_logs(sweep).items() if j.startswith("walker2d")), None)
+
+    run_dir = wait_in_policy_phase(slurm_cluster, walker, 500)
+    ids = job_ids(sweep)
+    assert len(ids) == 2
+    hopper_job, walker_job = ids
+    subprocess.run(["scancel", walker_job], env=slurm_env, check=True, timeout=60)
+    code, out, err = ended(proc, tmp_path / "launch")
+    assert code != 0  # the launcher reports the cancelled job
+    assert "CANCELLED" in err, err[-3000:]
+    wait_state(slurm_cluster, walker_job, "CANCELLED")
+    wait_state(slurm_cluster, hopper_job, "COMPLETED")
+    stopped = read_json(run_dir / "summary.json")
+    assert stopped["status"] == "interrupted"
+    assert stopped["error"].startswith("interrupted by SIGTERM after policy step ")
+    step = stopped["policy_steps_done"]
+    log = job_log(sweep, walker_job)
+    line = next(li for li in log.splitlines() if li.startswith("plas: interrupted by SIGTERM"))
+    # the sweep's own command, its directory pinned
+    assert "; to resume, run the same command: plas -m " in line, line
+    assert set(cmd[len(PLAS) + 1:]) <= set(line.split("run the same command: plas -m ")[1].split()), line
+    assert "Exited with exit code 143" in log  # (srun's line: 128 + SIGTERM)
+    # the same command again: the completed job is skipped, the cancelled one resumes from its step
+    r = run(cmd, slurm_env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    again = [i for i in job_ids(sweep) if i not in ids]
+    assert len(again) == 2
+    logs = {i: job_log(sweep, i) for i in again}
+    assert sum("already completed; skipping" in text for text in logs.values()) == 1
+    assert sum(f"policy phase: resuming from step {step}" in text for text in logs.values()) == 1
+    assert {read_json(d / "summary.json")["status"] for d in run_dirs(sweep).values()} == {"completed"}
+    evals, train_log = rows(run_dir)
+    assert len({(r["phase"], r["step"]) for r in train_log}) == len(train_log)
+
+
+def run_dirs_or_logs(sweep: Path) -> dict[str, Path]:
+    """The sweep's job directories that have a training log, by their path under the sweep."""
+    return {p.parent.relative_to(sweep).as_posix(): p.parent for p in sweep.rglob("train_log.jsonl")}
+
+
+# ---- a failing job; CVAE sharing ---------------------------------------------------------------------------
+@pytest.mark.slow
+def test_a_job_with_bad_data_is_reported_failed_and_the_others_complete(tmp_path, slurm_env, slurm_cluster):
+    bad = Path(slurm_env["D4RL_DATASET_DIR"]) / D4RL["walker2d-medium"][0]
+    bad.write_bytes(b"not an HDF5 file\n" * 64)
+    sweep = tmp_path / "sweep"
+    r = run(sweep_cmd(sweep, "dataset=hopper-medium,walker2d-medium", "seed=0"), slurm_env)
+    assert r.returncode != 0
+    assert str(bad) in r.stderr, r.stderr[-3000:]
+    ids = job_ids(sweep)
+    assert len(ids) == 2
+    for i in ids:  # plas refused the data in one line: the job itself ended normally, its failure recorded
+        wait_state(slurm_cluster, i, "COMPLETED")
+    [done] = run_dirs(sweep).values()
+    assert read_json(done / "summary.json")["status"] == "completed"
+    table = list(csv.DictReader(open(sweep / "summary.csv")))
+    assert sorted(r["status"] for r in table) == ["completed", "failed"]
+    failed = next(r for r in table if r["status"] == "failed")
+    assert str(bad) in failed["error"] and "walker2d-medium" in failed["overrides"]
+
+
+@pytest.mark.slow
+def test_jobs_running_at_the_same_time_on_the_cluster_share_one_cvae(tmp_path, slurm_env, slurm_cluster):
+    # two jobs of one (dataset, seed) start together on the node's two CPUs; the CVAE takes a few seconds
+    sweep = tmp_path / "sweep"
+    r = run(sweep_cmd(sweep, "dataset=hopper-medium", "seed=0", "max_latent_action=mla1,mla2",
+                      "cvae.steps=3000"), slurm_env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    done = {j: read_json(d / "summary.json") for j, d in run_dirs(sweep).items()}
+    assert len(done) == 2 and all(s["status"] == "completed" for s in done.values())
+    assert sorted(s["cvae_reused"] for s in done.values()) == [False, True]
+    assert len({s["cvae_key"] for s in done.values()}) == 1
+    assert len(list((tmp_path / "cvae_cache").glob("cvae-*.pt"))) == 1
+    logs = "".join(job_log(sweep, i) for i in job_ids(sweep))
+    assert "CVAE phase: trained and cached" in logs and "CVAE phase: reusing cached CVAE" in logs
+    assert "another job holds" in logs  # the second job waited for the first one's lock
+
+
+# ---- an Optuna search ----------------------------------------------------------------------------------
+def optuna_study(storage: str):
+    import optuna
+
+    [name] = optuna.get_all_study_names(storage)
+    return optuna.load_study(study_name=name, storage=storage)
+
+
+@pytest.mark.slow
+def test_an_optuna_search_on_slurm_resumes_a_preempted_trial_and_ends_with_n_trials(tmp_path, slurm_env,
+                                                                                      slurm_cluster):
+    from optuna.trial import TrialState
+
+    data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5")
+    sweep = tmp_path / "search"
+    cmd = [*PLAS, *search_args(data, f"hydra.sweep.dir={sweep}", "hydra/launcher=slurm",
+                               "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=1",
+                               "hydra.sweeper.n_trials=2", "hydra/sweeper/pruner=none",
+                               "hydra.sweeper.sampler.seed=0", "policy.steps=6000", "eval.every=1000",
+                               "checkpoint.every=100000")]
+    proc = start(cmd, slurm_env, tmp_path / "launch")
+    run_dir = wait_in_policy_phase(slurm_cluster, lambda: next(iter(run_dirs_or_logs(sweep).values()), None),
+                                   500)
+    [job] = job_ids(sweep)
+    slurm_cluster.scontrol("requeue", job)
+    slurm_cluster.wait_for(lambda: release_when_held(slurm_cluster, job) or
+                           slurm_cluster.jobs(job).get(job) in ("RUNNING", "COMPLETED") and
+                           read_json(run_dir / "summary.json")["status"] != "running",
+                           "the trial to start again")
+    code, out, err = ended(proc, tmp_path / "launch")
+    assert code == 0, err[-3000:]
+    log = job_log(sweep, job)
+    assert "plas: interrupted by SIGTERM after policy step" in log
+    assert "policy phase: resuming from step" in log
+    study = optuna_study(f"sqlite:///{sweep / 'optuna.db'}")
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
+    assert all(len(t.intermediate_values) == 6 for t in study.trials)
+
+
+# ---- no secret in the cluster's files -----------------------------------------------------------------
+@pytest.mark.slow
+def test_a_search_on_slurm_with_a_password_in_its_storage_url_leaves_it_in_no_file(
+    tmp_path, slurm_env, slurm_cluster, postgres_with_password
+):
+    from optuna.trial import TrialState
+    from postgres_helpers import ESCAPED, PASSWORD
+
+    from plas.sweeps.search import PASSWORD_ENV
+
+    url = postgres_with_password.replace("plas@", f"plas:{ESCAPED}@")
+    env = {k: v for k, v in slurm_env.items()
+           if k not in ("PGPASSWORD", "PGPASSFILE", "PGSERVICE", PASSWORD_ENV)}
+    env["PGPASSFILE"] = str(tmp_path / "no-pgpass")
+    data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5")
+    sweep = tmp_path / "search"
+    r = run([*PLAS, *search_args(data, f"hydra.sweep.dir={sweep}", "hydra/launcher=slurm",
+                                 "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=1",
+                                 f"hydra.sweeper.storage={url}", "hydra/sweeper/sampler=grid",
+                                 "policy.max_latent_action=choice(0.5,1.0)", "hydra/sweeper/pruner=none",
+                                 "hydra.sweeper.n_trials=2", "hydra.sweeper.n_jobs=2")], env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    study = optuna_study(url)
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
+    assert all(len(t.intermediate_values) == 2 for t in study.trials)  # reported from the Slurm jobs
+    files = [p for p in tmp_path.rglob("*") if p.is_file()]
+    submitit = [p for p in files if ".submitit" in p.parts]
+    assert any(p.name.endswith("_submitted.pkl") for p in submitit)
+    assert any(p.name.endswith("_log.out") for p in submitit) and any(p.suffix == ".sh" for p in submitit)
+    for secret in (PASSWORD, ESCAPED):
+        assert secret not in r.stdout + r.stderr
+        leaks = [p for p in files if secret.encode() in p.read_bytes()]
+        assert not leaks, f"the password is in {leaks}"

@@ -33,7 +33,7 @@ def job(cfg: DictConfig) -> dict:
     """The app's job: a single run, or one job of a multirun (Optuna reporting and the sweep's summary
     table)."""
     if HydraConfig.get().mode == RunMode.MULTIRUN:
-        with submitit_signals():  # a submitit (Slurm) job: plas, not submitit, answers SIGTERM and its warning
+        with submitit_signals():  # a submitit (Slurm) job: plas, not submitit, answers SIGTERM and SIGUSR2
             return multirun_job(cfg, task)
     return task(cfg)
 

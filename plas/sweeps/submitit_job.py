@@ -1,5 +1,5 @@
-"""A multirun job that submitit runs (`hydra/launcher=slurm`, Hydra's submitit_slurm or submitit_local): plas's
-own signal handling inside it.
+"""A multirun job that submitit runs (`hydra/launcher=slurm`, Hydra's submitit_slurm or submitit_local):
+plas's own signal handling inside it.
 
 submitit's job process installs its handlers before it calls the job: SIGTERM (Slurm's pre-emption, `scontrol
 requeue`, `scancel`, the time limit) is only logged ("Bypassing signal SIGTERM"), so the run would train on
@@ -68,8 +68,8 @@ def _ended(signum: int, frame) -> None:
 
 @contextmanager
 def submitit_signals() -> Iterator[None]:
-    """The block (one multirun job) with plas's handling of SIGTERM and submitit's warning, where submitit runs
-    it (module docstring); elsewhere the block as it is."""
+    """The block (one multirun job) with plas's handling of SIGTERM and submitit's warning, where submitit
+    runs it (module docstring); elsewhere the block as it is."""
     warning = submitit_warning()
     if warning is None:
         yield
@@ -83,7 +83,7 @@ def submitit_signals() -> Iterator[None]:
         line = interrupt.resume_line("plas", sweep_command(sweep_dir), e, "hydra.sweep.dir")
         if e.signum == warning:
             print(f"{line} (submitit re-queues the job: it resumes from there)", file=sys.stderr, flush=True)
-            # submitit: the submission checkpointed (Hydra's launcher: the same job), `scontrol requeue`, exit;
+            # submitit: the submission checkpointed (Hydra's launcher: the same job), scontrol requeue, exit;
             # a job timed out too many times raises instead (the launcher reports it failed)
             requeue(warning, None)
             return  # (submitit returns only in a task of rank > 0, which has nothing to re-queue)

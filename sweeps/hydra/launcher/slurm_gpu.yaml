@@ -5,4 +5,3 @@ defaults:
   - _self_
 
 gpus_per_node: 1
-timeout_min: 240
