@@ -62,6 +62,8 @@ class Cluster:
         self.ports = {name: _free_port() for name in ("ctld", "slurmd", "dbd", "db")}
         self.conf = self.base / "slurm.conf"
         self.env = {"SLURM_CONF": str(self.conf)}
+        self.history: dict[str, list[str]] = {}  # job id -> the sacct states seen (jobs())
+        self.db: subprocess.Popen | None = None
         try:
             self._start()
         except BaseException:
@@ -112,13 +114,13 @@ class Cluster:
         self._run("mariadb-install-db", f"--datadir={data}", "--user=root",
                   "--auth-root-authentication-method=normal", "--skip-test-db", timeout=300)
         log = self.path("log", "mariadbd.log")
-        subprocess.Popen([_which("mariadbd"), "--no-defaults", f"--datadir={data}", "--user=root",
-                          f"--socket={self.path('db', 'socket')}", f"--port={self.ports['db']}",
-                          "--bind-address=127.0.0.1", f"--pid-file={self.pid_file('mariadbd')}",
-                          f"--log-error={log}", "--skip-grant-tables", "--innodb-buffer-pool-size=32M",
-                          "--innodb-flush-log-at-trx-commit=0"],
-                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         start_new_session=True)
+        self.db = subprocess.Popen(
+            [_which("mariadbd"), "--no-defaults", f"--datadir={data}", "--user=root",
+             f"--socket={self.path('db', 'socket')}", f"--port={self.ports['db']}",
+             "--bind-address=127.0.0.1", f"--pid-file={self.pid_file('mariadbd')}", f"--log-error={log}",
+             "--skip-grant-tables", "--innodb-buffer-pool-size=32M", "--innodb-flush-log-at-trx-commit=0"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True)
 
         def answers() -> bool:
             with socket.socket() as s:
@@ -220,6 +222,9 @@ PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP
         for line in out.splitlines():
             jid, _, state = line.partition("|")
             states[jid] = state.split()[0] if state else ""
+            seen = self.history.setdefault(jid, [])
+            if not seen or seen[-1] != states[jid]:
+                seen.append(states[jid])  # the states the tests saw the job in, in order
         return states
 
     def squeue(self) -> dict[str, str]:
@@ -240,6 +245,16 @@ PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP
 
     # ---- stop ----------------------------------------------------------------------------------------
     def stop(self) -> None:
+        """Cancel what is still queued or running, stop the daemons by their pid files, end any process the
+        cluster started that outlived them (a job step whose slurmd is gone), remove the folder."""
+        if (self.base / "run" / "slurmctld.pid").is_file():
+            try:
+                if jobs := list(self.squeue()):
+                    self._run("scancel", *jobs, timeout=60)
+                self._wait(lambda: not self.squeue() and not self._ours(), "the jobs to end", "slurmd",
+                           timeout=KILL_WAIT_S + 90)
+            except (RuntimeError, subprocess.SubprocessError, OSError):
+                pass  # (stopped anyway, below)
         for daemon in DAEMONS:
             pid_file = self.base / "run" / f"{daemon}.pid"
             try:
@@ -255,7 +270,38 @@ PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP
                 time.sleep(0.1)
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+        for pid in self._ours():
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        if getattr(self, "db", None) is not None:
+            try:
+                self.db.wait(timeout=60)  # (reaped: no zombie left)
+            except subprocess.TimeoutExpired:
+                self.db.kill()
         shutil.rmtree(self.base, ignore_errors=True)
+
+    def _ours(self) -> list[int]:
+        """The processes left of this cluster's jobs (slurmstepd, the job's shell, srun, the task): those
+        whose environment names this cluster's slurm.conf, as every process slurmd and sbatch start has it."""
+        mark = f"SLURM_CONF={self.conf}".encode()
+        found = []
+        for p in Path("/proc").iterdir():
+            if not p.name.isdigit() or int(p.name) == os.getpid():
+                continue
+            try:
+                if mark in (p / "environ").read_bytes().split(b"\0") and _alive(int(p.name)):
+                    found.append(int(p.name))
+            except OSError:
+                continue
+        daemons = set()
+        for daemon in DAEMONS:
+            try:
+                daemons.add(int((self.base / "run" / f"{daemon}.pid").read_text().split()[0]))
+            except (OSError, ValueError, IndexError):
+                pass
+        return [pid for pid in found if pid not in daemons and _parent(pid) not in daemons]
 
 
 def _alive(pid: int) -> bool:
@@ -268,6 +314,14 @@ def _alive(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def _parent(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _memory_mb() -> int:

@@ -85,6 +85,20 @@ def rows(run_dir: Path) -> tuple[list[dict], list[dict]]:
     return evals, log
 
 
+def report(cluster, *lines: str) -> None:
+    """What Slurm did and plas wrote, for the record (pytest -rP shows it): the lines, then the sacct states
+    the test saw each job in."""
+    for line in lines:
+        print(f"[slurm] {line}")
+    for jid, states in sorted(cluster.history.items()):
+        print(f"[slurm] job {jid}: {' -> '.join(states)}")
+    cluster.history.clear()
+
+
+def lines_with(text: str, *parts: str) -> list[str]:
+    return [li.strip() for li in text.splitlines() if any(p in li for p in parts)]
+
+
 def same(summary: dict) -> dict:
     return {k: summary.get(k) for k in SAME}
 
@@ -164,38 +178,52 @@ def test_plas_takes_over_only_submitits_own_warning_handler(monkeypatch):
         signal.signal(signal.SIGUSR1, saved[1])
 
 
-# ---- a grid sweep (the default run: two datasets, one seed; the slow set: two seeds) -------------------
-@pytest.mark.parametrize("seeds", ["0", pytest.param("0,1", marks=pytest.mark.slow)])
-def test_a_grid_sweep_on_slurm_equals_the_same_sweep_through_the_basic_launcher(tmp_path, slurm_env,
-                                                                                 slurm_cluster, seeds):
-    grid = ("dataset=hopper-medium,walker2d-medium", f"seed={seeds}")
-    n = 2 * len(seeds.split(","))
+# ---- a grid sweep (the default run: two datasets on Slurm; the slow set: two seeds, against basic) --------
+def slurm_grid(tmp_path: Path, env: dict, cluster, grid: tuple[str, ...], n: int) -> Path:
+    """The grid swept on Slurm: it completes, one array of n jobs, each COMPLETED, no sacct warning; the
+    sweep's directory."""
     sweep = tmp_path / "sweep"
-    r = run(sweep_cmd(sweep, *grid), slurm_env)
+    r = run(sweep_cmd(sweep, *grid), env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Bypassing sacct error" not in r.stdout + r.stderr  # the cluster's accounting answers submitit
     ids = job_ids(sweep)
     assert len(ids) == n and len({i.split("_")[0] for i in ids}) == 1  # one array
     for i in ids:
-        wait_state(slurm_cluster, i, "COMPLETED")
-    basic = tmp_path / "basic"
-    r2 = run(sweep_cmd(basic, *grid, launcher="basic"),
-             {**slurm_env, "PLAS_CVAE_CACHE": str(tmp_path / "basic-cache")})
-    assert r2.returncode == 0, r2.stderr[-3000:]
-    on_slurm, here = run_dirs(sweep), run_dirs(basic)
-    assert sorted(on_slurm) == sorted(here) and len(here) == n  # the same job directories
-    for job, d in on_slurm.items():
-        assert same(read_json(d / "summary.json")) == same(read_json(here[job] / "summary.json")), job
-        assert read_json(d / "summary.json")["status"] == "completed"
-        assert rows(d) == rows(here[job]), job
-    # plas-sweep summary and the analysis read the Slurm sweep's directories like any other
-    s = run([*PLAS[:-1], "plas.cli.sweep", "summary", str(sweep)], slurm_env, timeout=300)
-    assert s.returncode == 0, s.stderr
-    assert f"{n} jobs: {n} completed" in (sweep / "summary.md").read_text()
-    from analysis.runs import sweep_gaps
+        wait_state(cluster, i, "COMPLETED")
+    assert [s["status"] for s in map(read_json, sweep.rglob("summary.json"))] == ["completed"] * n
+    report(cluster, f"jobs {ids}", *lines_with(r.stdout + r.stderr, "sacct"))
+    return sweep
 
+
+def test_a_sweep_on_slurm_completes_and_its_directories_read_like_any_other(tmp_path, slurm_env,
+                                                                           slurm_cluster, capsys):
+    grid = ("dataset=hopper-medium,walker2d-medium", "seed=0")
+    sweep = slurm_grid(tmp_path, slurm_env, slurm_cluster, grid, 2)
+    # plas-sweep summary and the analysis read the Slurm sweep's directories like any other
+    from analysis.runs import sweep_gaps
+    from plas.cli.sweep import main as sweep_main
+
+    assert sweep_main(["summary", str(sweep)]) == 0
+    assert "2 jobs: 2 completed" in capsys.readouterr().out
+    assert "2 jobs: 2 completed" in (sweep / "summary.md").read_text()
     [gap] = sweep_gaps([sweep])
-    assert gap.expected == n and not gap.missing
+    assert gap.expected == 2 and not gap.missing
+
+
+@pytest.mark.slow
+def test_a_grid_sweep_on_slurm_equals_the_same_sweep_through_the_basic_launcher(tmp_path, slurm_env,
+                                                                                 slurm_cluster):
+    grid = ("dataset=hopper-medium,walker2d-medium", "seed=0,1")
+    sweep = slurm_grid(tmp_path, slurm_env, slurm_cluster, grid, 4)
+    basic = tmp_path / "basic"
+    r = run(sweep_cmd(basic, *grid, launcher="basic"),
+            {**slurm_env, "PLAS_CVAE_CACHE": str(tmp_path / "basic-cache")})
+    assert r.returncode == 0, r.stderr[-3000:]
+    on_slurm, here = run_dirs(sweep), run_dirs(basic)
+    assert sorted(on_slurm) == sorted(here) and len(here) == 4  # the same job directories
+    for job, d in on_slurm.items():  # the same configurations, the same numbers
+        assert same(read_json(d / "summary.json")) == same(read_json(here[job] / "summary.json")), job
+        assert rows(d) == rows(here[job]), job
 
 
 # ---- pre-emption ---------------------------------------------------------------------------------------
@@ -248,6 +276,10 @@ def test_a_job_requeued_in_its_policy_phase_checkpoints_that_step_and_resumes_wi
                            job_log(sweep, job).count("already completed; skipping") == 1, "the re-run's skip")
     wait_state(slurm_cluster, job, "COMPLETED")
     assert ((run_dir / "summary.json").read_bytes(), (run_dir / "train_log.jsonl").read_bytes()) == before
+    log = job_log(sweep, job)
+    report(slurm_cluster, f"job {job}; summary when stopped: {stopped['error']}",
+           *lines_with(log, "DUE TO JOB REQUEUE", "plas: interrupted", "resuming from", "Bypassing signal",
+                       "already completed", "exit code"))
 
 
 # ---- the time limit ------------------------------------------------------------------------------------
@@ -283,6 +315,9 @@ def test_a_job_warned_before_its_time_limit_checkpoints_is_requeued_by_submitit_
     evals, train_log = rows(run_dir)
     assert len({(r["phase"], r["step"]) for r in train_log}) == len(train_log)
     assert (evals, train_log) == rows(reference(tmp_path, slurm_env, *extra))
+    report(slurm_cluster, f"job {job}: {warned} warnings",
+           *lines_with(log, "plas: interrupted", "Caught signal", "Requeued job", "resuming from",
+                       "TIME LIMIT", "DUE TO", "Job completed"))
 
 
 # ---- cancellation ----------------------------------------------------------------------------------------
@@ -331,6 +366,12 @@ def test_scancel_leaves_the_run_interrupted_with_the_resume_command_and_the_same
     assert {read_json(d / "summary.json")["status"] for d in run_dirs(sweep).values()} == {"completed"}
     evals, train_log = rows(run_dir)
     assert len({(r["phase"], r["step"]) for r in train_log}) == len(train_log)
+    for i in again:
+        wait_state(slurm_cluster, i, "COMPLETED")
+    report(slurm_cluster, f"jobs {ids}, then {again}; the launcher's exit code {code}", line,
+           *lines_with(err, "UncompletedJobError", "has not produced any output"),
+           *lines_with("".join(logs.values()), "already completed", "resuming from"),
+           *lines_with(log, "CANCELLED AT", "exit code"))
 
 
 def run_dirs_or_logs(sweep: Path) -> dict[str, Path]:
@@ -357,6 +398,7 @@ def test_a_job_with_bad_data_is_reported_failed_and_the_others_complete(tmp_path
     assert sorted(r["status"] for r in table) == ["completed", "failed"]
     failed = next(r for r in table if r["status"] == "failed")
     assert str(bad) in failed["error"] and "walker2d-medium" in failed["overrides"]
+    report(slurm_cluster, f"jobs {ids}; exit code {r.returncode}", *lines_with(r.stderr, str(bad))[:2])
 
 
 @pytest.mark.slow
@@ -374,6 +416,10 @@ def test_jobs_running_at_the_same_time_on_the_cluster_share_one_cvae(tmp_path, s
     logs = "".join(job_log(sweep, i) for i in job_ids(sweep))
     assert "CVAE phase: trained and cached" in logs and "CVAE phase: reusing cached CVAE" in logs
     assert "another job holds" in logs  # the second job waited for the first one's lock
+    for i in job_ids(sweep):
+        wait_state(slurm_cluster, i, "COMPLETED")
+    report(slurm_cluster, *[f"{i}: {li}" for i in job_ids(sweep)
+                            for li in lines_with(job_log(sweep, i), "CVAE phase")])
 
 
 # ---- an Optuna search ----------------------------------------------------------------------------------
@@ -413,6 +459,8 @@ def test_an_optuna_search_on_slurm_resumes_a_preempted_trial_and_ends_with_n_tri
     study = optuna_study(f"sqlite:///{sweep / 'optuna.db'}")
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
     assert all(len(t.intermediate_values) == 6 for t in study.trials)
+    report(slurm_cluster, f"jobs {job_ids(sweep)}; trials {[(t.number, t.state.name) for t in study.trials]}",
+           *lines_with(log, "plas: interrupted", "resuming from", "DUE TO"))
 
 
 # ---- no secret in the cluster's files -----------------------------------------------------------------
@@ -448,3 +496,8 @@ def test_a_search_on_slurm_with_a_password_in_its_storage_url_leaves_it_in_no_fi
         assert secret not in r.stdout + r.stderr
         leaks = [p for p in files if secret.encode() in p.read_bytes()]
         assert not leaks, f"the password is in {leaks}"
+    # (Slurm's controller keeps each job's environment, which holds PLAS_OPTUNA_PASSWORD, in its state folder)
+    state = [p for p in (slurm_cluster.base / "state").rglob("*") if p.is_file()]
+    held = [str(p.relative_to(slurm_cluster.base)) for p in state if PASSWORD.encode() in p.read_bytes()]
+    report(slurm_cluster, f"jobs {job_ids(sweep)}; {len(files)} files searched ({len(submitit)} under "
+           f".submitit/); Slurm's state folder files holding it: {held}")
