@@ -178,6 +178,18 @@ def test_plas_takes_over_only_submitits_own_warning_handler(monkeypatch):
         signal.signal(signal.SIGUSR1, saved[1])
 
 
+def test_where_slurm_cannot_be_had_the_reason_is_one_line(monkeypatch):
+    import slurm_cluster
+
+    monkeypatch.setattr(slurm_cluster.os, "geteuid", lambda: 1000)
+    assert slurm_cluster.why_not() == "the one-node Slurm runs its daemons as root, and this is not root"
+    monkeypatch.setattr(slurm_cluster.os, "geteuid", lambda: 0)
+    missing = ("slurmdbd", "mariadbd")
+    monkeypatch.setattr(slurm_cluster.shutil, "which", lambda p, path=None: None if p in missing else p)
+    assert slurm_cluster.why_not() == ("Slurm's programs are missing (slurmdbd, mariadbd; apt-get install "
+                                       "munge slurmctld slurmd slurmdbd slurm-client mariadb-server)")
+
+
 # ---- a grid sweep (the default run: two datasets on Slurm; the slow set: two seeds, against basic) --------
 def slurm_grid(tmp_path: Path, env: dict, cluster, grid: tuple[str, ...], n: int) -> Path:
     """The grid swept on Slurm: it completes, one array of n jobs, each COMPLETED, no sacct warning; the
