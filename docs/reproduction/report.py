@@ -1,0 +1,464 @@
+"""The reproduction study's statistics, claims and verdicts, generated from its committed runs:
+
+    python docs/reproduction/report.py [--runs docs/reproduction/runs]
+        [--out docs/reproduction/analysis/report] [--readme docs/reproduction/README.md] [--check]
+
+It reads every run below --runs (analysis.runs: completed runs, duplicates counted once), groups them into
+cells (dataset, max latent action, epsilon: one configuration each, else it stops and names them), and writes
+to --out: cells.csv / cells.md (per-seed values, mean, sd), comparisons.csv / comparisons.md (paired by seed:
+analysis.paired), claims.csv / claims.md (the appendix's claims, verbatim with their line in
+/work/shared/paper/plas_appendix.txt, each with a verdict computed by the rules in RULES) and numbers.json
+(every number a README may quote inline). With --readme it rewrites the README's generated parts, each between
+`<!-- report:KEY -->` and `<!-- /report:KEY -->` (KEY: a fragment name such as `claims`, or a key of
+numbers.json); with --check it writes nothing and exits 1 when a generated part or file differs from what the
+runs give (tests/test_reproduction.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import pandas as pd
+
+from analysis import paired
+from analysis.runs import Metric, load_runs, paper_row
+
+HERE = Path(__file__).resolve().parent
+ALPHA, POWER, CONFIDENCE = 0.05, 0.8, 0.95
+METRICS = {"final": Metric("final"), "last-k": Metric("last_k")}
+# The appendix's default max latent action (lines 380-382): 0.5 for these two, 2 for every other dataset.
+DEFAULT_MLA = {"hopper-medium-replay": 0.5, "halfcheetah-medium-expert": 0.5}
+LATENT_P_EPSILON = 0.05  # Tables 2-3's Latent+P (DEPARTURES.md, sweeps: the original code's README value)
+
+SUPPORTED, CONTRADICTED, NO_EFFECT, NOT_TESTABLE = ("supported", "contradicted", "no effect detected",
+                                                    "not testable here")
+RULES = {
+    "directional": "Each comparison is a two-sided paired t-test by seed (one-sample against the data's "
+                   "behaviour), Holm-adjusted within the claim's family of comparisons. **supported**: every "
+                   "comparison the claim needs differs in the claimed direction at adjusted p < 0.05; "
+                   "**contradicted**: at least one differs against the claimed direction at adjusted "
+                   "p < 0.05; **no effect detected**: neither (the smallest difference 5 seeds detect is in "
+                   "the statistics); **not testable here**: the runs hold no comparison the claim needs.",
+    "no-significant-gain": "The claim says the gain is not significant, which no test can support without an "
+                           "equivalence margin (the appendix gives none): **contradicted** if the gain is "
+                           "significant (adjusted p < 0.05, positive) on more than half of the datasets "
+                           "tested, or the perturbation is significantly worse on every one of them (it "
+                           "never 'improves'); otherwise **no effect detected**, never 'consistent'.",
+    "usually": "'usually': **supported** if the comparison is significant (adjusted p < 0.05) in the claimed "
+               "direction on more than half of the datasets tested; **contradicted** if significant against "
+               "it on more than half; otherwise **no effect detected**.",
+    "untestable": "**not testable here**: what the claim needs was not run in this study (said per claim).",
+}
+
+
+class ReportError(Exception):
+    """The runs do not make a study: the message is the one line the script exits with."""
+
+
+# ---------------------------------------------------------------------------------------------------------
+# cells: one configuration per (dataset, max latent action, epsilon), its value per seed for both metrics
+
+
+def load_cells(runs_dir: Path) -> pd.DataFrame:
+    """One row per counted run: dataset, paper row, mla, epsilon, seed, configuration, CVAE, the final and the
+    last-k normalised score, BC (ours) and the data's behaviour score(s)."""
+    if not runs_dir.is_dir():
+        raise ReportError(f"runs folder '{runs_dir}' does not exist")
+    values: dict[str, dict] = {}
+    rows: dict[Path, dict] = {}
+    for name, metric in METRICS.items():
+        runs, _ = load_runs([runs_dir], metric)
+        values[name] = {r.path: r.score for r in runs if r.included}
+        for r in runs:
+            if not r.included or r.path in rows:
+                continue
+            behaviour = (r.summary.get("data_behaviour") or {}).get("normalized_scores") or []
+            rows[r.path] = {"dataset": r.dataset, "paper_row": paper_row(r.dataset), "mla": r.mla,
+                            "epsilon": r.epsilon or 0.0, "seed": r.seed, "configuration": r.configuration,
+                            "config_id": r.config_id, "cvae_key": r.summary.get("cvae_key"),
+                            "policy_steps": r.policy_steps, "bc": r.baseline[1],
+                            "behaviour": tuple(float(b) for b in behaviour), "path": str(r.path)}
+    if not rows:
+        raise ReportError(f"no counted run below '{runs_dir}'")
+    df = pd.DataFrame(list(rows.values()))
+    for name in METRICS:
+        df[name] = [values[name].get(Path(p)) for p in df.path]
+    many = df.groupby(["dataset", "mla", "epsilon"]).configuration.nunique()
+    if (many > 1).any():
+        (ds, mla, eps), _ = next(iter(many[many > 1].items()))
+        ids = sorted(df[(df.dataset == ds) & (df.mla == mla) & (df.epsilon == eps)].config_id.unique())
+        raise ReportError(f"cell {ds}, mla {mla:g}, epsilon {eps:g} has {len(ids)} configurations "
+                          f"({', '.join(ids)}): give the runs of one edition of the study")
+    return df.sort_values(["dataset", "mla", "epsilon", "seed"]).reset_index(drop=True)
+
+
+def cell_name(mla: float, eps: float) -> str:
+    return f"mla {mla:g}" + (f", eps {eps:g}" if eps else "")
+
+
+def cell_table(df: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for (ds, mla, eps), g in df.groupby(["dataset", "mla", "epsilon"], sort=True):
+        for metric in METRICS:
+            v = g[metric]
+            rows.append({"dataset": ds, "cell": cell_name(mla, eps), "metric": metric, "n": len(v),
+                         "mean": v.mean(), "sd": v.std(ddof=1) if len(v) > 1 else math.nan,
+                         "seeds": ", ".join(str(s) for s in g.seed),
+                         "values": ", ".join(f"{x:.1f}" for x in v),
+                         "policy_steps": int(g.policy_steps.iloc[0]),
+                         "configuration": g.configuration.iloc[0]})
+        base = g.drop_duplicates(["cvae_key", "seed"]).bc.dropna()  # one per CVAE: the runs share its decoder
+        if eps == 0 and mla == DEFAULT_MLA.get(g.paper_row.iloc[0], 2.0) and len(base):
+            rows.append({"dataset": ds, "cell": "BC (ours)", "metric": "either", "n": len(base),
+                         "mean": base.mean(), "sd": base.std(ddof=1) if len(base) > 1 else math.nan,
+                         "seeds": ", ".join(str(s) for s in g.drop_duplicates(["cvae_key", "seed"]).seed),
+                         "values": ", ".join(f"{x:.1f}" for x in base),
+                         "policy_steps": 0, "configuration": g.configuration.iloc[0]})
+    return pd.DataFrame(rows)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# comparisons: a - b paired by seed (the same seed: the same CVAE and the same evaluation start states)
+
+
+def _pair(a: pd.DataFrame, b: pd.DataFrame, metric: str, b_col: str | None = None) -> tuple[list, list, list]:
+    seeds = sorted(set(a.seed) & set(b.seed))
+    av = [float(a[a.seed == s][metric].iloc[0]) for s in seeds]
+    bv = [float(b[b.seed == s][b_col or metric].iloc[0]) for s in seeds]
+    return seeds, av, bv
+
+
+def _cell(df: pd.DataFrame, ds: str, mla: float, eps: float) -> pd.DataFrame:
+    return df[(df.dataset == ds) & (df.mla == mla) & (df.epsilon == eps)]
+
+
+def comparisons(df: pd.DataFrame) -> pd.DataFrame:
+    """Every comparison the study's claims use, for both metrics, with its family (the claims' Holm
+    families)."""
+    specs = []  # (family, dataset, a label, b label, a frame, b frame or None, b column / constant)
+    for ds in sorted(df.dataset.unique()):
+        d = df[df.dataset == ds]
+        row = d.paper_row.iloc[0]
+        mla = DEFAULT_MLA.get(row, 2.0)
+        latent = _cell(df, ds, mla, 0.0)
+        if latent.empty:
+            continue
+        others = sorted(m for m in d[d.epsilon == 0].mla.unique() if m != mla)
+        for m in others:  # Figure 6: the default against every other max latent action
+            specs.append(("figure6", ds, cell_name(mla, 0), cell_name(m, 0), latent, _cell(df, ds, m, 0.0),
+                          None))
+        eps = sorted(e for e in d[d.mla == mla].epsilon.unique() if e)
+        for e in eps:  # Figure 7 and the tables' Latent+P: every epsilon against the latent policy alone
+            fam = "latent+p" if math.isclose(e, LATENT_P_EPSILON) else "figure7"
+            specs.append((fam, ds, cell_name(mla, e), cell_name(mla, 0), _cell(df, ds, mla, e), latent, None))
+        if latent.bc.notna().all():
+            specs.append(("bc", ds, cell_name(mla, 0), "BC (ours)", latent, latent, "bc"))
+        behaviour = latent.behaviour.iloc[0]
+        for i, b in enumerate(behaviour):
+            label = "behaviour" + (f" (source file {i + 1} of {len(behaviour)})" if len(behaviour) > 1
+                                   else "")
+            specs.append(("behaviour", ds, cell_name(mla, 0), label, latent, None, b))
+    rows = []
+    for family, ds, a_label, b_label, a, b, col in specs:
+        for metric in METRICS:
+            if b is None:
+                seeds, av, bv = sorted(a.seed), list(a.sort_values("seed")[metric]), float(col)
+                test = "one-sample t (against the data's behaviour)"
+            else:
+                seeds, av, bv = _pair(a, b, metric, col)
+                test = "paired t by seed"
+            shared = b is not None and col is None and all(
+                a[a.seed == s].cvae_key.iloc[0] == b[b.seed == s].cvae_key.iloc[0] for s in seeds)
+            c = paired.compare(av, bv, CONFIDENCE, ALPHA, POWER)
+            rows.append({"family": family, "dataset": ds, "a": a_label, "b": b_label, "metric": metric,
+                         "test": test, "seeds": " ".join(map(str, seeds)),
+                         "same_cvae": "yes" if shared or col == "bc" else ("" if b is None else "no"),
+                         "diffs": " ".join(f"{x:+.2f}" for x in
+                                           (pd.Series(av) - (pd.Series(bv) if b is not None else bv))),
+                         **asdict(c)})
+    out = pd.DataFrame(rows)
+    if out.empty:
+        raise ReportError("the runs hold no comparison (no dataset with its default Latent cell)")
+    # Holm within each claim's family, per metric (Figure 6: the three rivals of 0.5; the others: over the
+    # datasets, or over the epsilons of one dataset for Figure 7)
+    out["p_holm"] = math.nan
+    for _, g in out.groupby(["family", "metric"]):
+        out.loc[g.index, "p_holm"] = paired.holm(g.p_t)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------
+# claims: quoted from the appendix, each with the comparisons that test it and its verdict rule
+
+APPENDIX = Path("/work/shared/paper/plas_appendix.txt")
+APPENDIX_TEXT = [""]  # the text read by fragments()
+CLAIMS = [
+    # (id, first and last line in APPENDIX, the words, rule, family, direction, what is tested / why not)
+    ("max-latent-action", (144, 145), "In hopper-medium-replay and halfcheetah-medium-expert, 0.5 works the "
+     "best.", "directional", "figure6", +1,
+     "the hopper-medium-replay half: 0.5 against 1, 2 and 3, paired by seed (halfcheetah not run)"),
+    ("two-works-well", (145, 145), "In most cases, 2 works well.", "untestable", None, 0,
+     "one dataset's Figure 6 row, and 'works well' has no criterion"),
+    ("perturbation-not-significant", (161, 162),
+     "In most cases, the addition of perturbation layer sometimes improves the performance, but not "
+     "significant.", "no-significant-gain", "latent+p", +1,
+     "Latent+P (epsilon 0.05) against Latent, on every dataset with both"),
+    ("large-epsilon-drops", (162, 163), "With a large ϵ higher than a certain value, the performance usually "
+     "drops.", "usually", "figure7-largest", -1,
+     "the largest epsilon run against epsilon 0, on every dataset with a Figure 7 row"),
+    ("table3-medium-replay-perturbation", (71, 71), "hopper-medium-replay	33.7	0.6	33.1	27.9	51.9",
+     "directional", "latent+p-medium-replay", +1,
+     "Table 3's largest perturbation effect (Latent+P 51.9 against Latent 27.9): the sign of Latent+P - "
+     "Latent (epsilon 0.05) on hopper-medium-replay"),
+    ("good-performance", (34, 35),
+     "Our method consistently achieves good performance especially on medium-expert and medium-replay "
+     "datasets.", "untestable", None, 0,
+     "a comparison with BEAR, BRAC-v and BCQ, none of which was run here; Latent against BC (ours) and the "
+     "data's behaviour is in the statistics as context, not as a verdict on this claim"),
+    ("walker2d-random-unstable", (147, 147), "Note that all the experiments for walker2d-random are unstable",
+     "untestable", None, 0, "walker2d-random was not run"),
+]
+LABEL = re.compile(r"^\s*\d{3} ")  # the appendix's own line numbers, printed at the start of its lines
+
+
+def quoted(text: str, lines: tuple[int, int]) -> tuple[str, str]:
+    """The appendix's lines first..last as one line of text without its own line numbers, twice: a word
+    broken at a line end ("per-" / "formance") joined with and without its hyphen."""
+    part = [LABEL.sub("", x).strip() for x in text.splitlines()[lines[0] - 1:lines[1]]]
+    kept = dropped = ""
+    for i, x in enumerate(part):
+        broken = i > 0 and part[i - 1].endswith("-")
+        kept += ("" if broken or not i else " ") + x
+        dropped = (dropped[:-1] if broken else dropped + (" " if i else "")) + x
+    return kept, dropped
+
+
+def check_quotes(text: str) -> None:
+    """Every claim's words stand on its lines of the appendix, verbatim (up to a hyphen at a line break)."""
+    for cid, lines, words, *_ in CLAIMS:
+        if lines[1] > len(text.splitlines()) or not any(words in q for q in quoted(text, lines)):
+            raise ReportError(f"claim '{cid}': its words are not on lines {lines[0]}-{lines[1]} of the "
+                              "appendix")
+
+
+def appendix_labels(text: str, lines: tuple[int, int]) -> str:
+    """The appendix's own numbering of those lines, where it prints one."""
+    got = [m.group(0).strip() for x in text.splitlines()[lines[0] - 1:lines[1]] if (m := LABEL.match(x))]
+    return "-".join(dict.fromkeys([got[0], got[-1]])) if got else ""
+
+
+def _family(comps: pd.DataFrame, family: str, metric: str) -> pd.DataFrame:
+    c = comps[comps.metric == metric]
+    if family == "figure7-largest":  # the largest epsilon of each dataset's Figure 7 row against 0
+        f7 = c[c.family.isin(["figure7", "latent+p"])]
+        f7 = f7[f7.dataset.isin(c[c.family == "figure7"].dataset)]
+        if f7.empty:
+            return f7
+        eps = f7.a.str.extract(r"eps ([0-9.]+)")[0].astype(float)
+        keep = f7.assign(_e=eps).sort_values("_e").groupby("dataset").tail(1)
+        keep = keep.drop(columns="_e").copy()
+        keep["p_holm"] = paired.holm(keep.p_t)
+        return keep
+    if family == "latent+p-medium-replay":
+        f = c[c.a.str.endswith(f"eps {LATENT_P_EPSILON:g}")
+              & c.dataset.map(lambda d: paper_row(d) == "hopper-medium-replay")]
+        return f.assign(p_holm=f.p_t)
+    if family == "latent+p":
+        f = c[c.a.str.endswith(f"eps {LATENT_P_EPSILON:g}")].copy()
+        f["p_holm"] = paired.holm(f.p_t)
+        return f
+    return c[c.family == family]
+
+
+def verdict(rule: str, fam: pd.DataFrame, direction: int) -> str:
+    """The verdict of a claim from its comparisons (RULES)."""
+    if rule == "untestable" or fam.empty or fam.p_holm.isna().all():
+        return NOT_TESTABLE
+    sig = fam.p_holm < ALPHA
+    up, down = sig & (fam.mean_diff > 0), sig & (fam.mean_diff < 0)
+    want, against = (up, down) if direction > 0 else (down, up)
+    if rule == "directional":
+        if against.any():
+            return CONTRADICTED
+        return SUPPORTED if want.all() else NO_EFFECT
+    if rule == "no-significant-gain":
+        return CONTRADICTED if up.sum() > len(fam) / 2 or down.all() else NO_EFFECT
+    if rule == "usually":
+        if want.sum() > len(fam) / 2:
+            return SUPPORTED
+        return CONTRADICTED if against.sum() > len(fam) / 2 else NO_EFFECT
+    raise ValueError(f"unknown verdict rule '{rule}'")
+
+
+def claims(comps: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for cid, lines, words, rule, family, direction, tested in CLAIMS:
+        row = {"claim": cid, "lines": "-".join(dict.fromkeys(map(str, lines))),
+               "appendix_numbering": appendix_labels(APPENDIX_TEXT[0], lines), "words": words, "rule": rule,
+               "tested": tested}
+        for metric in METRICS:
+            fam = _family(comps, family, metric) if family else comps.iloc[0:0]
+            row[f"verdict {metric}"] = verdict(rule, fam, direction)
+            row[f"evidence {metric}"] = "; ".join(
+                f"{r.dataset}: {r.a} - {r.b} {r.mean_diff:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}], "
+                f"p {_p(r.p_t)} (Holm {_p(r.p_holm)})" for r in fam.itertuples())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the README's fragments
+
+
+def _p(p: float) -> str:
+    return "n/a" if p != p else ("< 0.001" if p < 0.001 else f"{p:.3f}")
+
+
+def _f(x: float, sign: bool = False) -> str:
+    return "" if x != x else (f"{x:+.1f}" if sign else f"{x:.1f}")
+
+
+def _md(df: pd.DataFrame) -> str:
+    return df.astype(str).to_markdown(index=False, disable_numparse=True) + "\n"
+
+
+def cells_md(cells: pd.DataFrame) -> str:
+    show = cells.assign(**{"mean ± sd": [f"{m:.1f}" + (f" ± {s:.1f}" if s == s else "")
+                                         for m, s in zip(cells["mean"], cells["sd"], strict=True)]})
+    return _md(show[["dataset", "cell", "metric", "n", "mean ± sd", "seeds", "values"]]
+               .rename(columns={"values": "per seed"}))
+
+
+def comparisons_md(comps: pd.DataFrame) -> str:
+    show = pd.DataFrame({
+        "dataset": comps.dataset, "a - b": comps.a + " - " + comps.b, "metric": comps.metric,
+        "test": comps.test, "family": comps.family, "same CVAE": comps.same_cvae,
+        "n": comps.n, "differences": comps.diffs,
+        "mean [95% CI]": [f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]" if lo == lo else f"{m:+.2f}"
+                          for m, lo, hi in zip(comps.mean_diff, comps.ci_low, comps.ci_high, strict=True)],
+        "t (df)": [f"{t:.2f} ({d})" if t == t else "" for t, d in zip(comps.t, comps.df, strict=True)],
+        "p (t)": comps.p_t.map(_p), "p Holm": comps.p_holm.map(_p),
+        "p sign-flip (floor)": [f"{_p(p)} ({f:.3f})"
+                                for p, f in zip(comps.p_exact, comps.p_floor, strict=True)],
+        "detectable": comps.mde.map(lambda x: _f(x))})
+    return _md(show)
+
+
+def claims_md(cl: pd.DataFrame) -> str:
+    show = pd.DataFrame({
+        "appendix": [f"\"{w}\" (line{'s' if '-' in ln else ''} {ln}" + (f"; printed {a}" if a else "") + ")"
+                     for w, ln, a in zip(cl.words.str.replace("\t", " "), cl.lines, cl.appendix_numbering,
+                                         strict=True)],
+        "rule": cl.rule,
+        "tested": cl.tested, "verdict (final)": cl["verdict final"], "verdict (last-k)": cl["verdict last-k"],
+        "evidence (final)": cl["evidence final"]})
+    return _md(show)
+
+
+def rules_md() -> str:
+    return "".join(f"- *{k}*: {v}\n" for k, v in RULES.items())
+
+
+def numbers(cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame) -> dict[str, str]:
+    """Every number a README may quote inline, by key: cell.<dataset>.<cell>.<metric> ('10.3 ± 0.8'),
+    diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>."""
+    out = {}
+    for r in cells.itertuples():
+        out[f"cell.{r.dataset}.{r.cell}.{r.metric}"] = _f(r.mean) + (f" ± {r.sd:.1f}" if r.sd == r.sd else "")
+        out[f"seeds.{r.dataset}.{r.cell}.{r.metric}"] = r.values
+    for r in comps.itertuples():
+        key = f"diff.{r.dataset}.{r.a} - {r.b}.{r.metric}"
+        out[key] = (f"{r.mean_diff:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}], t({r.df}) = {r.t:.2f}, "
+                    f"p {_p(r.p_t)}" if r.t == r.t else f"{r.mean_diff:+.1f}")
+        out[f"mde.{r.dataset}.{r.a} - {r.b}.{r.metric}"] = _f(r.mde)
+    for r in cl.to_dict("records"):
+        for metric in METRICS:
+            out[f"verdict.{r['claim']}.{metric}"] = r[f"verdict {metric}"]
+    n = int(comps.n.max())
+    out["seeds"] = str(n)
+    out["detectable_sd"] = f"{paired.detectable_effect(n, ALPHA, POWER):.2f}"
+    return out
+
+
+def fragments(runs_dir: Path, appendix: Path = APPENDIX) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
+    """The generated files' text, by name, and the frames behind them."""
+    APPENDIX_TEXT[0] = appendix.read_text()
+    check_quotes(APPENDIX_TEXT[0])
+    df = load_cells(runs_dir)
+    cells, comps = cell_table(df), comparisons(df)
+    cl = claims(comps)
+    n = int(comps.n.max())
+    floor = 2 / 2 ** n
+    effect = paired.detectable_effect(n, ALPHA, POWER)
+    power_md = (f"With {n} seeds the two-sided paired t-test at alpha {ALPHA} finds a true mean difference "
+                f"with power {POWER} only when it is at least {effect:.2f} "
+                "times the sd of the per-seed differences: the column 'detectable' gives that difference in "
+                "points for each comparison's observed sd, and a smaller true effect is more likely missed "
+                f"than found. The exact sign-flip test's p cannot go below 2 / 2^{n} = {floor:.4f} with {n} "
+                "pairs" + (" (below 0.05 needs 6 pairs), so it is reported beside the t-test as a "
+                           "distribution-free check, not used for the verdicts" if floor >= ALPHA else
+                           "; it is reported beside the t-test, not used for the verdicts") + ".\n")
+    nums = json.dumps(numbers(cells, comps, cl), indent=1, sort_keys=True, ensure_ascii=False)
+    texts = {"cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
+             "rules.md": rules_md(), "power.md": power_md, "numbers.json": nums + "\n"}
+    return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl}
+
+
+MARK = re.compile(r"<!-- report:(?P<key>[^>]+?) -->(?P<body>.*?)<!-- /report:(?P=key) -->", re.S)
+
+
+def fill_readme(text: str, texts: dict[str, str]) -> str:
+    """The README with every generated part replaced: a fragment (name without .md) as a block, a number of
+    numbers.json inline."""
+    nums = json.loads(texts["numbers.json"])
+
+    def sub(m: re.Match) -> str:
+        key = m.group("key")
+        if f"{key}.md" in texts:
+            return f"<!-- report:{key} -->\n{texts[key + '.md']}<!-- /report:{key} -->"
+        if key in nums:
+            return f"<!-- report:{key} -->{nums[key]}<!-- /report:{key} -->"
+        raise ReportError(f"README: no generated part named '{key}'")
+
+    return MARK.sub(sub, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=Path, default=HERE / "runs", help="the study's runs folder")
+    p.add_argument("--out", type=Path, default=HERE / "analysis" / "report", help="the generated files")
+    p.add_argument("--readme", type=Path, default=None, help="a README whose generated parts to fill in")
+    p.add_argument("--appendix", type=Path, default=APPENDIX)
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 where a file differs")
+    args = p.parse_args(argv)
+    try:
+        texts, frames = fragments(args.runs, args.appendix)
+        files = {**texts, **{k: f.to_csv(index=False) for k, f in frames.items()}}
+        readme = fill_readme(args.readme.read_text(), texts) if args.readme else None
+    except (ReportError, OSError) as e:
+        print(f"report: error: {e}", file=sys.stderr)
+        return 2
+    if args.check:
+        stale = [n for n, t in files.items()
+                 if not (args.out / n).is_file() or (args.out / n).read_text() != t]
+        if readme is not None and readme != args.readme.read_text():
+            stale.append(str(args.readme))
+        for n in stale:
+            print(f"report: {n} differs from what the runs give", file=sys.stderr)
+        return 1 if stale else 0
+    args.out.mkdir(parents=True, exist_ok=True)
+    for n, t in files.items():
+        (args.out / n).write_text(t)
+    if readme is not None:
+        args.readme.write_text(readme)
+    print(f"report: {len(files)} files in {args.out}" + (f"; filled in {args.readme}" if readme else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
