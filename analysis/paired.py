@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import integrate, optimize, stats
+from scipy import integrate, optimize, special, stats
 
 NAN = float("nan")
 
@@ -49,7 +49,7 @@ def sign_flip_p(diffs) -> float:
     d = np.asarray(diffs, dtype=float)
     if len(d) == 0:
         return NAN
-    if not np.any(d):
+    if len(d) == 1 or not np.any(d):  # one pair: its two sign patterns are equally extreme
         return 1.0
     res = stats.permutation_test((d,), np.mean, permutation_type="samples", n_resamples=np.inf,
                                  alternative="two-sided")
@@ -58,21 +58,23 @@ def sign_flip_p(diffs) -> float:
 
 def t_power(effect: float, n: int, alpha: float = 0.05) -> float:
     """Power of the two-sided one-sample (paired) t-test with n pairs at standardised effect
-    (true mean difference / sd of the differences)."""
+    (true mean difference / sd of the differences), from the test's definition: T = (Z + nc) / W with Z
+    standard normal, nc = effect * sqrt(n) and W = sqrt(V / df), V chi-square with df = n - 1; P(|T| > crit)
+    given W, integrated over W's density. (scipy's noncentral t is not used: for large nc it returns NaN or
+    a power near 0 where the power is near 1.)"""
     df = n - 1
-    crit = stats.t.ppf(1 - alpha / 2, df)
+    crit = float(stats.t.ppf(1 - alpha / 2, df))
     nc = effect * math.sqrt(n)
-    power = stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc)
-    if math.isfinite(power):
-        return float(power)
+    log_norm = (df / 2) * math.log(2) + math.lgamma(df / 2)
 
-    # scipy's noncentral t returns NaN far in its tail: then the same probability from its definition,
-    # T = (Z + nc) / sqrt(V / df) with Z normal and V chi-square(df), P(|T| > crit) given V integrated over V
-    def given(v: float) -> float:
-        s = crit * math.sqrt(v / df)
-        return (stats.norm.sf(s - nc) + stats.norm.cdf(-s - nc)) * stats.chi2.pdf(v, df)
+    def given(w: float) -> float:
+        if w <= 0:
+            return 0.0
+        v = df * w * w  # the density of W = sqrt(V / df): f_V(df w^2) * 2 df w
+        density = math.exp((df / 2 - 1) * math.log(v) - v / 2 - log_norm) * 2 * df * w
+        return (special.ndtr(nc - crit * w) + special.ndtr(-nc - crit * w)) * density
 
-    return float(integrate.quad(given, 0, np.inf, limit=200)[0])
+    return float(integrate.quad(given, 0, np.inf, limit=200, epsabs=1e-12)[0])
 
 
 @functools.lru_cache(maxsize=64)

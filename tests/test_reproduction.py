@@ -25,3 +25,165 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
         "hopper-medium-expert-b-small-local",
     ):
         assert dataset in rows
+
+
+# ---------------------------------------------------------------------------------------------------------
+# docs/reproduction/report.py: the statistics, claims and verdicts the README quotes, generated from the runs
+
+import importlib.util  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+
+import pandas as pd  # noqa: E402
+import pytest  # noqa: E402
+
+REPORT = STUDY / "report.py"
+
+
+def _report_module():
+    spec = importlib.util.spec_from_file_location("reproduction_report", REPORT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _report(*args, cwd=REPO):
+    return subprocess.run([sys.executable, str(REPORT), *map(str, args)], capture_output=True, text=True,
+                          timeout=600, cwd=cwd)
+
+
+def test_report_and_readme_parts_are_rebuilt_exactly_from_the_committed_runs():
+    proc = _report("--readme", STUDY / "README.md", "--check")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    readme = (STUDY / "README.md").read_text()
+    for part in ("claims", "rules", "power", "comparisons", "cells"):
+        assert f"<!-- report:{part} -->" in readme and f"<!-- /report:{part} -->" in readme, part
+    # what the statistics say about the first edition (issue 25): Latent beats its decoder on medium-replay
+    # on every seed (paired t, 2 df, t about 21, p about 0.002) and falls below it on medium-expert (b)
+    comps = pd.read_csv(STUDY / "analysis" / "report" / "comparisons.csv")
+    bc = comps[(comps.family == "bc") & (comps.metric == "final")].set_index("dataset")
+    assert bc.at["hopper-medium-replay-local", "t"] == pytest.approx(21.0, abs=0.1)
+    assert bc.at["hopper-medium-replay-local", "p_t"] == pytest.approx(0.0023, abs=0.0002)
+    assert bc.at["hopper-medium-expert-b-small-local", "p_t"] == pytest.approx(0.029, abs=0.001)
+    assert bc.at["hopper-medium-expert-b-small-local", "mean_diff"] < 0
+
+
+def _main(capsys, *args) -> tuple[int, str]:
+    """report.py's main in this process (no interpreter start per call), with what it printed to stderr."""
+    code = _report_module().main([str(a) for a in args])
+    return code, capsys.readouterr().err
+
+
+def _shift_final(run: Path, delta: float) -> None:
+    """Raise a run's final normalised score by delta in eval.csv and summary.json alike (and its last-k mean),
+    so that the run still counts: analysis checks the two files against each other."""
+    evals = pd.read_csv(run / "eval.csv")
+    evals.loc[evals.index[-1], "normalized_score"] += delta
+    evals.to_csv(run / "eval.csv", index=False)
+    s = json.loads((run / "summary.json").read_text())
+    s["final_normalized_score"] = float(evals["normalized_score"].iloc[-1])
+    s["last_k_normalized_score"] = float(evals["normalized_score"].tail(s["last_k"]).mean())
+    (run / "summary.json").write_text(json.dumps(s))
+
+
+def test_report_check_fails_when_a_run_changes(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")  # 12 runs: one Figure 6 row
+    out = tmp_path / "report"
+    assert _main(capsys, "--runs", runs, "--out", out) == (0, "")
+    assert _main(capsys, "--runs", runs, "--out", out, "--check") == (0, "")
+    _shift_final(runs / "figure6" / "seed1" / "0", 1.0)
+    code, err = _main(capsys, "--runs", runs, "--out", out, "--check")
+    assert code == 1 and "cells.md differs" in err and "comparisons.csv differs" in err
+    # a README part that was typed over, not generated, is found too
+    readme = tmp_path / "README.md"
+    key = "cell.hopper-medium-replay-local.mla 3.final"
+    readme.write_text(f"mla 3 ends at <!-- report:{key} -->8.6 ± 1.2<!-- /report:{key} -->\n")
+    assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme, "--check")[0] == 1
+    assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme)[0] == 0
+    assert readme.read_text() == f"mla 3 ends at <!-- report:{key} -->8.6 ± 1.2<!-- /report:{key} -->\n"
+    # the README's number is the mean ± sd of the three runs' summaries, by hand
+    key = "cell.hopper-medium-replay-local.mla 0.5.final"
+    finals = [json.loads((runs / "figure6" / f"seed{i}" / "0" / "summary.json").read_text())
+              ["final_normalized_score"] for i in range(3)]
+    readme.write_text(f"<!-- report:{key} --><!-- /report:{key} -->\n")
+    assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme)[0] == 0
+    expected = f"{statistics.mean(finals):.1f} ± {statistics.stdev(finals):.1f}"
+    assert readme.read_text() == f"<!-- report:{key} -->{expected}<!-- /report:{key} -->\n"
+    readme.write_text("<!-- report:no-such-part --><!-- /report:no-such-part -->\n")
+    code, err = _main(capsys, "--runs", runs, "--out", out, "--readme", readme, "--check")
+    assert code == 2 and "no generated part named 'no-such-part'" in err
+    # a run whose summary no longer agrees with its eval.csv is not counted: the report refuses, naming it
+    summary = runs / "figure6" / "seed1" / "0" / "summary.json"
+    s = json.loads(summary.read_text())
+    s["final_normalized_score"] += 30.0
+    summary.write_text(json.dumps(s))
+    code, err = _main(capsys, "--runs", runs, "--out", out, "--readme", readme)
+    assert code == 2 and "1 run directory" in err and "not counted" in err and "seed1" in err
+
+
+def test_report_refuses_a_missing_runs_folder_and_two_configurations_in_one_cell(tmp_path, capsys):
+    code, err = _main(capsys, "--runs", tmp_path / "nowhere", "--out", tmp_path / "out")
+    assert code == 2 and "runs folder" in err and "does not exist" in err
+    runs = tmp_path / "runs"
+    shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")
+    summary = runs / "figure6" / "seed1" / "0" / "summary.json"
+    s = json.loads(summary.read_text())
+    s["settings_digest"] = "0" * 16  # another configuration at the same (dataset, mla, epsilon)
+    summary.write_text(json.dumps(s))
+    code, err = _main(capsys, "--runs", runs, "--out", tmp_path / "out")
+    assert code == 2 and "has 2 configurations" in err
+    assert not (tmp_path / "out").exists()
+
+
+def _comparisons(rows):
+    cols = ["dataset", "a", "b", "mean_diff", "p_t", "p_holm"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def test_verdict_rules_on_fixed_comparisons():
+    m = _report_module()
+    up_sig = ("d1", "x", "y", +2.0, 0.01, 0.03)
+    up_ns = ("d2", "x", "y", +2.0, 0.20, 0.40)
+    down_sig = ("d3", "x", "y", -2.0, 0.001, 0.002)
+    down_ns = ("d4", "x", "y", -1.0, 0.30, 0.60)
+    # directional: all significant in the claimed direction -> supported; one against -> contradicted
+    assert m.verdict("directional", _comparisons([up_sig, up_sig]), +1) == m.SUPPORTED
+    assert m.verdict("directional", _comparisons([up_sig, up_ns]), +1) == m.NO_EFFECT
+    assert m.verdict("directional", _comparisons([up_sig, down_sig]), +1) == m.CONTRADICTED
+    assert m.verdict("directional", _comparisons([down_sig]), -1) == m.SUPPORTED
+    assert m.verdict("directional", _comparisons([]), +1) == m.NOT_TESTABLE
+    # a claim of no significant gain is never "supported": contradicted by significant gains on most
+    # datasets or a significant loss everywhere, else no effect detected
+    rule = "no-significant-gain"
+    assert m.verdict(rule, _comparisons([up_sig, up_sig, up_ns]), +1) == m.CONTRADICTED
+    assert m.verdict(rule, _comparisons([up_sig, up_ns, down_ns]), +1) == m.NO_EFFECT
+    assert m.verdict(rule, _comparisons([down_sig, down_sig]), +1) == m.CONTRADICTED
+    assert m.verdict(rule, _comparisons([down_sig, up_ns]), +1) == m.NO_EFFECT
+    assert m.verdict(rule, _comparisons([up_ns, down_ns]), +1) != m.SUPPORTED
+    # usually: more than half in the claimed direction
+    assert m.verdict("usually", _comparisons([down_sig, down_sig, up_ns]), -1) == m.SUPPORTED
+    assert m.verdict("usually", _comparisons([down_sig, up_ns]), -1) == m.NO_EFFECT
+    assert m.verdict("usually", _comparisons([up_sig, up_sig, down_ns]), -1) == m.CONTRADICTED
+    assert m.verdict("untestable", _comparisons([up_sig]), +1) == m.NOT_TESTABLE
+    # no t-test (no spread, one seed): not testable
+    assert m.verdict("directional", _comparisons([("d", "x", "y", 1.0, float("nan"), float("nan"))]),
+                     +1) == m.NOT_TESTABLE
+    assert "consistent" not in " ".join(m.RULES.values()).replace("never 'consistent'", "")
+
+
+def test_claims_are_quoted_verbatim_from_their_lines():
+    m = _report_module()
+    text = m.APPENDIX.read_text()
+    m.check_quotes(text)
+    lines = text.splitlines()
+    assert "0.5 works the best" in lines[145 - 1] and "2 works well" in lines[145 - 1]
+    assert "27.9\t51.9" in lines[71 - 1]
+    assert m.appendix_labels(text, (161, 162)) == "389-390"
+    with pytest.raises(m.ReportError, match="not on lines 144-145"):
+        m.check_quotes(text.replace("0.5 works the best", "0.5 works best"))
+    # words broken at a line end ("per-" / "formance") are found with and without the hyphen
+    assert m.quoted("a good per-\nformance here", (1, 2)) == ("a good per-formance here",
+                                                              "a good performance here")

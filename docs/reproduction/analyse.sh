@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # The study's figures and tables, rebuilt by `python -m analysis` from the committed runs
 # (docs/reproduction/runs, copied there by collect_runs.py) into docs/reproduction/analysis (or $1);
-# `analyse.sh OUT tables` makes only the tables.
-# tests/test_reproduction.py rebuilds the tables this way and compares them with the committed ones.
+# `analyse.sh OUT tables` makes only the tables, `analyse.sh OUT report` only the statistics and verdicts
+# (docs/reproduction/report.py into OUT/report; the README's generated parts:
+# `python docs/reproduction/report.py --readme docs/reproduction/README.md`). RUNS=FOLDER reads another edition's
+# runs. tests/test_reproduction.py rebuilds the tables and the report and compares them with the committed ones.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-R=docs/reproduction/runs
+R=${RUNS:-docs/reproduction/runs}
 O=${1:-docs/reproduction/analysis}
+python docs/reproduction/report.py --runs "$R" --out "$O/report"
+[ "${2:-all}" = report ] && exit 0
 F7=$R/figure7/hopper-medium-replay-local/checkpoint.every=2000/cvae.steps=15000/eval.episodes=10/eval.every=1000/eval.last_k=3
 # the table rows: the tables sweep, plus medium-replay's Latent (figure 6 at 0.5) and Latent+P (figure 7 at 0.05)
 ROWS=("$R/tables" "$R/figure6/seed0/0" "$R/figure6/seed1/0" "$R/figure6/seed2/0" "$F7/perturbation=eps0.05")

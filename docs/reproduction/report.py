@@ -26,11 +26,12 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import paired
+from analysis.evals import BadEvals, number
 from analysis.runs import Metric, load_runs, paper_row
 
 HERE = Path(__file__).resolve().parent
 ALPHA, POWER, CONFIDENCE = 0.05, 0.8, 0.95
-METRICS = {"final": Metric("final"), "last-k": Metric("last_k")}
+METRICS = ("final", "last-k")  # the run's final evaluation; the mean of its last eval.last_k (summary.json)
 # The appendix's default max latent action (lines 380-382): 0.5 for these two, 2 for every other dataset.
 DEFAULT_MLA = {"hopper-medium-replay": 0.5, "halfcheetah-medium-expert": 0.5}
 LATENT_P_EPSILON = 0.05  # Tables 2-3's Latent+P (DEPARTURES.md, sweeps: the original code's README value)
@@ -69,25 +70,26 @@ def load_cells(runs_dir: Path) -> pd.DataFrame:
     last-k normalised score, BC (ours) and the data's behaviour score(s)."""
     if not runs_dir.is_dir():
         raise ReportError(f"runs folder '{runs_dir}' does not exist")
-    values: dict[str, dict] = {}
     rows: dict[Path, dict] = {}
-    for name, metric in METRICS.items():
-        runs, _ = load_runs([runs_dir], metric)
-        values[name] = {r.path: r.score for r in runs if r.included}
-        for r in runs:
-            if not r.included or r.path in rows:
-                continue
-            behaviour = (r.summary.get("data_behaviour") or {}).get("normalized_scores") or []
-            rows[r.path] = {"dataset": r.dataset, "paper_row": paper_row(r.dataset), "mla": r.mla,
-                            "epsilon": r.epsilon or 0.0, "seed": r.seed, "configuration": r.configuration,
-                            "config_id": r.config_id, "cvae_key": r.summary.get("cvae_key"),
-                            "policy_steps": r.policy_steps, "bc": r.baseline[1],
-                            "behaviour": tuple(float(b) for b in behaviour), "path": str(r.path)}
+    runs, _ = load_runs([runs_dir], Metric("final"))  # last-k: the summary's own number, as analysis reads it
+    left_out = [r for r in runs if not r.included]
+    if left_out:  # a study counts every run it committed: a broken or duplicate one is an error, not a gap
+        raise ReportError(f"{len(left_out)} run director{'ies' if len(left_out) > 1 else 'y'} below "
+                          f"'{runs_dir}' not counted, first {left_out[0].path}: {left_out[0].reason}")
+    for r in runs:
+        behaviour = (r.summary.get("data_behaviour") or {}).get("normalized_scores") or []
+        rows[r.path] = {"dataset": r.dataset, "paper_row": paper_row(r.dataset), "mla": r.mla,
+                        "epsilon": r.epsilon or 0.0, "seed": r.seed, "configuration": r.configuration,
+                        "config_id": r.config_id, "cvae_key": r.summary.get("cvae_key"),
+                        "policy_steps": r.policy_steps, "bc": r.baseline[1],
+                        "behaviour": tuple(float(b) for b in behaviour), "path": str(r.path),
+                        "final": r.score, "last-k": number(r.summary.get("last_k_normalized_score"))}
     if not rows:
         raise ReportError(f"no counted run below '{runs_dir}'")
     df = pd.DataFrame(list(rows.values()))
-    for name in METRICS:
-        df[name] = [values[name].get(Path(p)) for p in df.path]
+    if df[list(METRICS)].isna().any().any():
+        bad = df[df[list(METRICS)].isna().any(axis=1)].path.iloc[0]
+        raise ReportError(f"run '{bad}' has no final or last-k normalised score")
     many = df.groupby(["dataset", "mla", "epsilon"]).configuration.nunique()
     if (many > 1).any():
         (ds, mla, eps), _ = next(iter(many[many > 1].items()))
@@ -438,9 +440,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         texts, frames = fragments(args.runs, args.appendix)
-        files = {**texts, **{k: f.to_csv(index=False) for k, f in frames.items()}}
+        # six significant digits: the files are compared byte for byte (--check), and the last digits of a
+        # float may differ between machines while no number the README shows does
+        files = {**texts, **{k: f.to_csv(index=False, float_format="%.6g") for k, f in frames.items()}}
         readme = fill_readme(args.readme.read_text(), texts) if args.readme else None
-    except (ReportError, OSError) as e:
+    except (ReportError, BadEvals, OSError) as e:
         print(f"report: error: {e}", file=sys.stderr)
         return 2
     if args.check:
