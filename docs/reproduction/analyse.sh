@@ -9,14 +9,14 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 R=${RUNS:-docs/reproduction/runs}
 O=${1:-docs/reproduction/analysis}
-python docs/reproduction/report.py --runs "$R" --out "$O/report"
-[ "${2:-all}" = report ] && exit 0
+if [ "${2:-all}" = report ]; then exec python docs/reproduction/report.py --runs "$R" --out "$O/report"; fi
 F7=$R/figure7/hopper-medium-replay-local/checkpoint.every=2000/cvae.steps=15000/eval.episodes=10/eval.every=1000/eval.last_k=3
 # the table rows: the tables sweep, plus medium-replay's Latent (figure 6 at 0.5) and Latent+P (figure 7 at 0.05)
 ROWS=("$R/tables" "$R/figure6/seed0/0" "$R/figure6/seed1/0" "$R/figure6/seed2/0" "$F7/perturbation=eps0.05")
 python -m analysis tables "${ROWS[@]}" --out "$O/tables"
 python -m analysis tables "${ROWS[@]}" --metric last-k --out "$O/tables-last3"
 [ "${2:-all}" = tables ] && exit 0
+python docs/reproduction/report.py --runs "$R" --out "$O/report"
 python -m analysis sensitivity "$R/figure6" --out "$O/figure6"
 python -m analysis ablation "$R/figure6" "$R/figure7" --mla 0.5 --out "$O/figure7"
 python -m analysis curves "${ROWS[@]}" --out "$O/curves"
