@@ -130,13 +130,14 @@ def _latex_escape(text: str) -> str:
     return text.replace("±", r"$\pm$")
 
 
-def panel_grid(n: int, height: float = 2.0, most: int = 3, **kw) -> tuple[plt.Figure, list]:
-    """A figure of n panels, at most `most` per row, PAGE_WIDTH wide (or less for fewer panels); the axes
-    in reading order, unused ones hidden."""
+def panel_grid(n: int, height: float = 2.0, most: int = 3, width: float | None = None, **kw
+               ) -> tuple[plt.Figure, list]:
+    """A figure of n panels, at most `most` per row, PAGE_WIDTH wide (or less for fewer panels; `width`
+    inches where given); the axes in reading order, unused ones hidden."""
     cols = max(1, min(n, most))
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(PAGE_WIDTH * cols / most, height * rows), squeeze=False,
-                             **kw)
+    fig, axes = plt.subplots(rows, cols, figsize=(width or PAGE_WIDTH * cols / most, height * rows),
+                             squeeze=False, **kw)
     flat = list(axes.flat)
     for ax in flat[n:]:
         ax.set_visible(False)

@@ -4,8 +4,10 @@ the data's behaviour return as labelled reference lines. No two configurations a
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import seaborn as sns
 from matplotlib.lines import Line2D
@@ -21,8 +23,19 @@ BASELINE = {"normalized_score": "baseline_score", "return": "baseline_return"}
 BEHAVIOUR = {"normalized_score": "behaviour_score", "return": "behaviour_return"}
 
 
-def _panel_label(paper_row: str, dataset: str) -> str:
-    return paper_row if paper_row == dataset else f"{paper_row}\n(data: {dataset})"
+TITLE_CHARS = 30  # a panel title's line at most (a third of the page at 8 pt): longer data names are broken
+
+
+def _panel_label(paper_row: str, dataset: str, chars: int = TITLE_CHARS) -> str:
+    """The paper's row, and the data's own name below it where it differs, broken at a hyphen so that no line
+    is wider than its panel (titles of neighbouring panels must not run into each other)."""
+    if paper_row == dataset:
+        return paper_row
+    data = f"(data: {dataset})"
+    if len(data) <= chars:
+        return f"{paper_row}\n{data}"
+    cut = max((i for i, c in enumerate(data[:chars]) if c == "-"), default=chars - 1)
+    return f"{paper_row}\n{data[:cut + 1]}\n{data[cut + 1:]}"
 
 
 def _value_column(df: pd.DataFrame) -> tuple[str, str]:
@@ -67,30 +80,78 @@ def _family_names(df: pd.DataFrame) -> tuple[dict[str, str], list[str]]:
     return names, order
 
 
-def reference_lines(ax, d: pd.DataFrame, value: str, names: dict[str, str], order: list[str]) -> None:
-    """BC (ours) per family, dashed (one dash per family): the mean over seeds of the decoder baseline (one
-    per (CVAE, seed): the runs of a family share their CVAE and so its evaluation); and the data's behaviour
-    return, dotted, where the data file records it."""
+BC_COLOUR, BEHAVIOUR_COLOUR = "black", "#8c564b"  # neither is in the lines' palette (seaborn "deep" blues..)
+
+
+def behaviours(runs: list[RunRecord]) -> dict[str, tuple[list[float], list[float]]]:
+    """Per dataset, the behaviour (return, normalised score) of each of its data's source files, as the runs'
+    summaries record them: one for a single file, two for hopper-medium-expert-b (medium and expert)."""
+    out = {}
+    for r in runs:
+        b = r.summary.get("data_behaviour") if r.included else None
+        if isinstance(b, dict) and isinstance(b.get("returns"), list) and b["returns"]:
+            scores = b.get("normalized_scores") if isinstance(b.get("normalized_scores"), list) else []
+            out.setdefault(r.dataset, ([float(x) for x in b["returns"]],
+                                       [float(x) for x in scores if x is not None]))
+    return out
+
+
+def reference_lines(ax, d: pd.DataFrame, value: str, names: dict[str, str], order: list[str],
+                    behaviour: dict | None = None) -> None:
+    """BC (ours) per family, black and dashed (one dash per family): the mean over seeds of the decoder
+    baseline (one per (CVAE, seed): the runs of a family share their CVAE and so its evaluation); and the
+    data's behaviour return, brown and dotted: one line per source file of the data (`behaviour`: from
+    behaviours(); the frame's own column where not given)."""
     for family, fam in d.groupby("family"):
         base = fam.dropna(subset=[BASELINE[value]]).drop_duplicates(["cvae_key", "seed"])[BASELINE[value]]
         if len(base):
-            ax.axhline(base.mean(), color="0.3", ls=DASHES[order.index(names[family]) % len(DASHES)], lw=1.0,
-                       zorder=1)
-    behaviour = d[BEHAVIOUR[value]].dropna()
-    if len(behaviour):
-        ax.axhline(behaviour.iloc[0], color="0.55", ls=":", lw=1.2, zorder=1)
+            ax.axhline(base.mean(), color=BC_COLOUR, ls=DASHES[order.index(names[family]) % len(DASHES)],
+                       lw=1.1, zorder=1)
+    levels = []
+    if behaviour is not None:
+        for ds in d.dataset.unique():
+            rets, scores = behaviour.get(ds, ([], []))
+            levels += scores if value == "normalized_score" else rets
+    else:
+        levels = list(d[BEHAVIOUR[value]].dropna().iloc[:1])
+    for level in dict.fromkeys(levels):
+        ax.axhline(level, color=BEHAVIOUR_COLOUR, ls=":", lw=1.6, zorder=1)
 
 
-def _reference_handles(df: pd.DataFrame, value: str, order: list[str]) -> list[Line2D]:
+def _reference_handles(df: pd.DataFrame, value: str, order: list[str], behaviour: dict | None = None
+                       ) -> list[Line2D]:
     base = "BC (ours): decoder at z = 0, mean over seeds"
     if df[BASELINE[value]].notna().any():
-        handles = [Line2D([], [], color="0.3", ls=DASHES[i % len(DASHES)], lw=1.0,
+        handles = [Line2D([], [], color=BC_COLOUR, ls=DASHES[i % len(DASHES)], lw=1.1,
                           label=base + (f", {n}" if len(order) > 1 else "")) for i, n in enumerate(order)]
     else:
         handles = []
-    if df[BEHAVIOUR[value]].notna().any():
-        handles.append(Line2D([], [], color="0.55", ls=":", lw=1.2, label="behaviour of the data"))
+    several = behaviour is not None and any(len(behaviour.get(ds, ([], []))[0]) > 1 for ds in df.dataset)
+    if df[BEHAVIOUR[value]].notna().any() or (behaviour and any(ds in behaviour for ds in df.dataset)):
+        handles.append(Line2D([], [], color=BEHAVIOUR_COLOUR, ls=":", lw=1.6,
+                              label="behaviour of the data" + (" (one line per source file)" if several
+                                                               else "")))
     return handles
+
+
+def scale(runs: list[RunRecord], df: pd.DataFrame) -> str:
+    """What the figure's runs are: policy and CVAE steps, episodes per evaluation (and their interval), seeds;
+    a range where the runs differ."""
+    def span(values, unit: str) -> str:
+        vs = sorted({int(v) for v in values if v is not None})
+        return "" if not vs else (f"{vs[0]:,}" if len(vs) == 1 else f"{vs[0]:,}-{vs[-1]:,}") + f" {unit}"
+
+    counted = [r for r in runs if r.included]
+    every = [int(e.step.diff().dropna().iloc[0]) for e in (r.evals for r in counted)
+             if e is not None and len(e) > 1]
+    episodes = [int(e.episodes.iloc[-1]) for e in (r.evals for r in counted)
+                if e is not None and "episodes" in e and len(e)]
+    seeds = df.groupby("configuration").seed.nunique()
+    parts = [span([r.policy_steps for r in counted], "policy steps"),
+             span([r.summary.get("cvae_steps") for r in counted], "CVAE steps"),
+             span(episodes, "episodes per evaluation") + (f" every {span(every, 'steps')}" if every else ""),
+             _seeds(seeds)]
+    return ", ".join(p for p in parts if p)
 
 
 def _figure_legend(fig, handles: list[Line2D], title: str, ncol: int) -> None:
@@ -110,7 +171,9 @@ def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: s
     if df.empty:
         raise NothingUsable(f"no counted run to plot in {name}")
     value, ylabel = _value_column(df)
-    df["panel"] = [_panel_label(r, d) for r, d in zip(df.paper_row, df.dataset, strict=True)]
+    one = df.dataset.nunique() == 1
+    df["panel"] = [_panel_label(r, d, 2 * TITLE_CHARS if one else TITLE_CHARS)
+                   for r, d in zip(df.paper_row, df.dataset, strict=True)]
     df[fixed] = df[fixed].astype(float)
     names, order = _family_names(df)
     df["family_name"] = df.family.map(names)
@@ -120,7 +183,11 @@ def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: s
     df.drop(columns=["panel"]).to_csv(out / f"{name}_runs.csv", index=False)
     panels, xs, values = sorted(df.panel.unique()), sorted(df[x].unique()), sorted(df[fixed].unique())
     colours = dict(zip(values, sns.color_palette("deep", len(values)), strict=True))
-    fig, axes = panel_grid(len(panels), sharey=value == "normalized_score")
+    # each panel on its own y range (a shared one flattens the low datasets); one panel: a canvas of its own
+    # size, not a third of a page beside an empty two thirds
+    fig, axes = panel_grid(len(panels), height=2.8 if len(panels) == 1 else 2.0,
+                           width=3.6 if len(panels) == 1 else None)
+    bh = behaviours(runs)
     for ax, panel in zip(axes, panels, strict=True):
         d, s = df[df.panel == panel], stats[stats.panel == panel]
         lines = sorted({(order.index(names[f]), f, v) for f, v in zip(s.family, s[fixed], strict=True)})
@@ -133,23 +200,27 @@ def setting_figure(runs: list[RunRecord], out: Path, x: str, fixed: str, name: s
             pts = d[(d.family == family) & (d[fixed] == v)]
             ax.scatter([xs.index(u) + shift for u in pts[x]], pts[value], s=6, color=colours[v], alpha=0.45,
                        lw=0, zorder=2)
-        reference_lines(ax, d, value, names, order)
+        reference_lines(ax, d, value, names, order, bh)
         ax.set_xticks(range(len(xs)), [f"{u:g}" for u in xs])
         ax.set_title(panel)
-        ax.set_xlabel(AXIS[x])
+        ax.set_xlabel(f"{AXIS[x]}\n(categorical: the values run, equally spaced)")
         ax.set_ylabel(ylabel)
     handles = [Line2D([], [], color=colours[v], marker="o", ms=3, lw=1.2, label=f"{SYMBOL[fixed]} = {v:g}")
                for v in values]
     if len(order) > 1:
         handles += [Line2D([], [], color="0.4", marker=MARKERS[i % len(MARKERS)], ms=3, lw=0, label=n)
                     for i, n in enumerate(order)]
-    handles += _reference_handles(df, value, order)
+    handles += _reference_handles(df, value, order, bh)
     title = (f"mean ± sd over {_seeds(stats['n'])} (dots: single seeds)" if stats["n"].max() > 1
              else "one seed per point (no sd)")
-    _figure_legend(fig, handles, title, 3)
-    caption = (f"{ylabel.capitalize()} against the {AXIS[x]}; {header[0].lower() + header[1:]}. Points: "
-               f"mean ± sample sd over {_seeds(stats['n'])}, dots: single seeds; dashed: BC (ours), the CVAE "
-               "decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
+    runs_scale = scale(runs, df)
+    fig.suptitle(textwrap.fill(runs_scale, 60) if len(panels) == 1 else runs_scale, y=1.0)
+    _figure_legend(fig, handles, title, 1 if len(panels) == 1 else 3)
+    caption = (f"{ylabel.capitalize()} against the {AXIS[x]} (a categorical axis: the values run, equally "
+               f"spaced); {header[0].lower() + header[1:]}; {runs_scale}. Points: mean ± sample sd over "
+               f"{_seeds(stats['n'])}, dots: single seeds; black dashed: BC (ours), the CVAE decoder alone "
+               "at z = 0, mean over seeds; brown dotted: the data's behaviour return (one line per source "
+               "file of the data).")
     paths = save_figure(fig, out, name, dpi, caption)
     return (f"{name}: {len(df)} runs in {df.configuration.nunique()} configurations, {len(panels)} panels; "
             f"wrote {', '.join(str(p) for p in paths)}, {out / (name + '.csv')}")
@@ -172,7 +243,9 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
     if df.empty:
         raise NothingUsable("no counted run with an eval.csv to draw learning curves from")
     value, ylabel = _value_column(df)
-    df["panel"] = [_panel_label(r, d) for r, d in zip(df.paper_row, df.dataset, strict=True)]
+    one = df.dataset.nunique() == 1
+    df["panel"] = [_panel_label(r, d, 2 * TITLE_CHARS if one else TITLE_CHARS)
+                   for r, d in zip(df.paper_row, df.dataset, strict=True)]
     lines = _unique_names(df, "configuration", df.setting + ", " + df.config,
                           df.config_id.str.split("/").str[0])
     df["line"] = df.configuration.map(lines)
@@ -183,28 +256,39 @@ def curves(runs: list[RunRecord], out: Path, dpi: int) -> str:
     labels = sorted(df.line.unique())
     colours = dict(zip(labels, sns.color_palette("deep", len(labels)), strict=True))
     panels = sorted(df.panel.unique())
-    fig, axes = panel_grid(len(panels), height=2.2, sharey=value == "normalized_score")
+    # each dataset on its own y range; one panel: a canvas of its own size
+    fig, axes = panel_grid(len(panels), height=2.8 if one else 2.4, width=3.6 if one else None)
+    bh = behaviours(runs)
     for ax, panel in zip(axes, panels, strict=True):
         d = df[df.panel == panel]
         for line, g in d.groupby("line"):
             s = seed_stats(g, value, ["step"]).sort_values("step")
             ax.plot(s["step"], s["mean"], color=colours[line], lw=1.2)
             if g.seed.nunique() > 1:
-                sd = s["std"].fillna(0.0)
-                ax.fill_between(s["step"], s["mean"] - sd, s["mean"] + sd, color=colours[line], alpha=0.2,
-                                lw=0)
-        reference_lines(ax, d, value, families, order)
+                # mean ± sd, clipped to the lowest and highest seed at that step: the band never shows a score
+                # that no run reached (a normal band around a skewed 3-seed spread goes below any attainable)
+                sd = s["std"].fillna(0.0).to_numpy()
+                span = g.groupby("step")[value].agg(["min", "max"]).loc[s["step"]]
+                lo = np.maximum(s["mean"].to_numpy() - sd, span["min"].to_numpy())
+                hi = np.minimum(s["mean"].to_numpy() + sd, span["max"].to_numpy())
+                ax.fill_between(s["step"], lo, hi, color=colours[line], alpha=0.2, lw=0)
+        reference_lines(ax, d, value, families, order, bh)
         ax.set_title(panel)
         ax.set_xlabel("policy step")
         ax.set_ylabel(ylabel)
     seeds = df.groupby("configuration").seed.nunique()
     handles = [Line2D([], [], color=colours[n], lw=1.2, label=n) for n in labels]
-    title = (f"line: mean, band: ± sd over {_seeds(seeds)} of one configuration" if seeds.max() > 1
+    title = (f"line: mean, band: ± sd over {_seeds(seeds)} of one configuration (within the seeds' range)"
+             if seeds.max() > 1
              else "line: one seed per configuration (no band)")
-    _figure_legend(fig, handles + _reference_handles(df, value, order), title, 2)
-    caption = (f"Learning curves: {ylabel} at every evaluation of each counted run; line: mean over the "
-               f"{_seeds(seeds)} of one configuration, band: ± sample sd over them; dashed: BC (ours), the "
-               "CVAE decoder alone at z = 0, mean over seeds; dotted: the data's behaviour return.")
+    runs_scale = scale(runs, df.drop_duplicates("path"))
+    fig.suptitle(textwrap.fill(runs_scale, 60) if one else runs_scale, y=1.0)
+    _figure_legend(fig, handles + _reference_handles(df, value, order, bh), title, 1 if one else 2)
+    caption = (f"Learning curves: {ylabel} at every evaluation of each counted run; {runs_scale}; each "
+               f"panel on its own y range. Line: mean over the {_seeds(seeds)} of one configuration, band: ± "
+               "sample sd over them, clipped to the lowest and highest seed at that step; black dashed: BC "
+               "(ours), the CVAE decoder alone at z = 0, mean over seeds; brown dotted: the data's behaviour "
+               "return (one line per source file of the data).")
     paths = save_figure(fig, out, "curves", dpi, caption)
     return (f"curves: {df.path.nunique()} runs in {df.configuration.nunique()} configurations, "
             f"{len(panels)} panels; wrote {', '.join(str(p) for p in paths)}, {out / 'curves.csv'}")

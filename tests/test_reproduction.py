@@ -88,6 +88,7 @@ def _shift_final(run: Path, delta: float) -> None:
     (run / "summary.json").write_text(json.dumps(s))
 
 
+@pytest.mark.slow  # 8-15 s: report.py three times over 12 runs
 def test_report_check_fails_when_a_run_changes(tmp_path, capsys):
     runs = tmp_path / "runs"
     shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")  # 12 runs: one Figure 6 row
