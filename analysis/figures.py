@@ -102,9 +102,11 @@ def reference_lines(ax, d: pd.DataFrame, value: str, names: dict[str, str], orde
     baseline (one per (CVAE, seed): the runs of a family share their CVAE and so its evaluation); and the
     data's behaviour return, brown and dotted: one line per source file of the data (`behaviour`: from
     behaviours(); the frame's own column where not given)."""
+    drawn = []
     for family, fam in d.groupby("family"):
         base = fam.dropna(subset=[BASELINE[value]]).drop_duplicates(["cvae_key", "seed"])[BASELINE[value]]
         if len(base):
+            drawn.append(base.mean())
             ax.axhline(base.mean(), color=BC_COLOUR, ls=DASHES[order.index(names[family]) % len(DASHES)],
                        lw=1.1, zorder=1)
     levels = []
@@ -116,6 +118,14 @@ def reference_lines(ax, d: pd.DataFrame, value: str, names: dict[str, str], orde
         levels = list(d[BEHAVIOUR[value]].dropna().iloc[:1])
     for level in dict.fromkeys(levels):
         ax.axhline(level, color=BEHAVIOUR_COLOUR, ls=":", lw=1.6, zorder=1)
+    # no reference line on the frame's edge, where the frame hides it: the y range gets a margin beyond it
+    lo, hi = ax.get_ylim()
+    refs = drawn + levels
+    if refs:
+        span = hi - lo
+        top, bottom = max(refs), min(refs)
+        ax.set_ylim(min(lo, bottom - 0.05 * span) if bottom <= lo + 0.04 * span else lo,
+                    max(hi, top + 0.05 * span) if top >= hi - 0.04 * span else hi)
 
 
 def _reference_handles(df: pd.DataFrame, value: str, order: list[str], behaviour: dict | None = None
