@@ -72,8 +72,10 @@ def load_cells(runs_dir: Path) -> pd.DataFrame:
         raise ReportError(f"runs folder '{runs_dir}' does not exist")
     rows: dict[Path, dict] = {}
     runs, _ = load_runs([runs_dir], Metric("final"))  # last-k: the summary's own number, as analysis reads it
-    left_out = [r for r in runs if not r.included]
-    if left_out:  # a study counts every run it committed: a broken or duplicate one is an error, not a gap
+    # a study counts every run it committed: a broken one is an error, not a gap; the same configuration and
+    # seed twice (Figure 7's epsilon 0 run again beside Figure 6's) counts once, as analysis counts it
+    left_out = [r for r in runs if not r.included and r.duplicate_of is None]
+    if left_out:
         raise ReportError(f"{len(left_out)} run director{'ies' if len(left_out) > 1 else 'y'} below "
                           f"'{runs_dir}' not counted, first {left_out[0].path}: {left_out[0].reason}")
     for r in runs:
