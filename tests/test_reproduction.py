@@ -175,9 +175,18 @@ def test_verdict_rules_on_fixed_comparisons():
     assert "consistent" not in " ".join(m.RULES.values()).replace("never 'consistent'", "")
 
 
+@pytest.mark.skipif(not _report_module().APPENDIX.is_file(), reason="the project's copy of the appendix")
+def test_the_committed_excerpt_is_the_appendix_lines():
+    m = _report_module()
+    full = m.APPENDIX.read_text()
+    assert (STUDY / "appendix_lines.txt").read_text() == m.excerpt(full)
+    m.check_quotes(full)
+    assert m.read_appendix(m.APPENDIX) == full
+
+
 def test_claims_are_quoted_verbatim_from_their_lines():
     m = _report_module()
-    text = m.APPENDIX.read_text()
+    text = m.read_appendix(m.EXCERPT)  # the committed lines: the report rebuilds without the paper's file
     m.check_quotes(text)
     lines = text.splitlines()
     assert "0.5 works the best" in lines[145 - 1] and "2 works well" in lines[145 - 1]

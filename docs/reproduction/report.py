@@ -7,7 +7,8 @@ It reads every run below --runs (analysis.runs: completed runs, duplicates count
 cells (dataset, max latent action, epsilon: one configuration each, else it stops and names them), and writes
 to --out: cells.csv / cells.md (per-seed values, mean, sd), comparisons.csv / comparisons.md (paired by seed:
 analysis.paired), claims.csv / claims.md (the appendix's claims, verbatim with their line in
-/work/shared/paper/plas_appendix.txt, each with a verdict computed by the rules in RULES) and numbers.json
+/work/shared/paper/plas_appendix.txt, checked against appendix_lines.txt, its quoted lines; each with a
+verdict computed by the rules in RULES) and numbers.json
 (every number a README may quote inline). With --readme it rewrites the README's generated parts, each between
 `<!-- report:KEY -->` and `<!-- /report:KEY -->` (KEY: a fragment name such as `claims`, or a key of
 numbers.json); with --check it writes nothing and exits 1 when a generated part or file differs from what the
@@ -199,8 +200,32 @@ def comparisons(df: pd.DataFrame) -> pd.DataFrame:
 # ---------------------------------------------------------------------------------------------------------
 # claims: quoted from the appendix, each with the comparisons that test it and its verdict rule
 
-APPENDIX = Path("/work/shared/paper/plas_appendix.txt")
+APPENDIX = Path("/work/shared/paper/plas_appendix.txt")  # the project's copy of the paper's appendix
+# The appendix's lines the claims quote, each as "<line number>\t<the line verbatim>", committed beside this
+# script so that the report rebuilds in any clone (tests/test_reproduction.py compares them with APPENDIX)
+EXCERPT = HERE / "appendix_lines.txt"
 APPENDIX_TEXT = [""]  # the text read by fragments()
+
+
+def read_appendix(path: Path) -> str:
+    """The appendix's text, line for line; from the excerpt (EXCERPT's format) the quoted lines at their
+    places and every other line empty."""
+    text = path.read_text()
+    if path.suffix != ".txt" or not all(re.match(r"\d+\t", x) for x in text.splitlines() if x):
+        return text
+    lines: dict[int, str] = {}
+    for x in text.splitlines():
+        if x:
+            number, _, line = x.partition("\t")
+            lines[int(number)] = line
+    return "\n".join(lines.get(i, "") for i in range(1, max(lines) + 1)) + "\n"
+
+
+def excerpt(text: str) -> str:
+    """EXCERPT's content from the appendix's full text: the lines the claims quote."""
+    lines = text.splitlines()
+    used = sorted({i for _, (first, last), *_ in CLAIMS for i in range(first, last + 1)})
+    return "".join(f"{i}\t{lines[i - 1]}\n" for i in used)
 CLAIMS = [
     # (id, first and last line in APPENDIX, the words, rule, family, direction, what is tested / why not)
     ("max-latent-action", (144, 145), "In hopper-medium-replay and halfcheetah-medium-expert, 0.5 works the "
@@ -389,9 +414,9 @@ def numbers(cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame) -> dict[
     return out
 
 
-def fragments(runs_dir: Path, appendix: Path = APPENDIX) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
+def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
     """The generated files' text, by name, and the frames behind them."""
-    APPENDIX_TEXT[0] = appendix.read_text()
+    APPENDIX_TEXT[0] = read_appendix(appendix)
     check_quotes(APPENDIX_TEXT[0])
     df = load_cells(runs_dir)
     cells, comps = cell_table(df), comparisons(df)
@@ -437,7 +462,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=Path, default=HERE / "runs", help="the study's runs folder")
     p.add_argument("--out", type=Path, default=HERE / "analysis" / "report", help="the generated files")
     p.add_argument("--readme", type=Path, default=None, help="a README whose generated parts to fill in")
-    p.add_argument("--appendix", type=Path, default=APPENDIX)
+    p.add_argument("--appendix", type=Path, default=EXCERPT,
+                   help=f"the appendix's text, or the excerpt of its quoted lines (default {EXCERPT.name})")
     p.add_argument("--check", action="store_true", help="write nothing; exit 1 where a file differs")
     args = p.parse_args(argv)
     try:
