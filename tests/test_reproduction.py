@@ -58,7 +58,8 @@ def test_report_and_readme_parts_are_rebuilt_exactly_from_the_committed_runs():
     proc = _report("--readme", STUDY / "README.md", "--check")
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     readme = (STUDY / "README.md").read_text()
-    for part in ("claims", "rules", "power", "comparisons", "cells"):
+    for part in ("claims", "rules", "power", "comparisons", "cells", "rows", "rows-last-k", "figure6",
+                 "figure7"):
         assert f"<!-- report:{part} -->" in readme and f"<!-- /report:{part} -->" in readme, part
     # what the statistics say about the first edition (issue 25): Latent beats its decoder on medium-replay
     # on every seed (paired t, 2 df, t about 21, p about 0.002) and falls below it on medium-expert (b)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis import paired
+from analysis import paired, paper
 from analysis.evals import BadEvals, number
 from analysis.runs import Metric, load_runs, paper_row
 
@@ -389,17 +389,65 @@ def claims_md(cl: pd.DataFrame) -> str:
     return _md(show)
 
 
+def _ms(v: pd.Series) -> str:
+    return "" if not len(v) else f"{v.mean():.1f}" + (f" ± {v.std(ddof=1):.1f}" if len(v) > 1 else "")
+
+
+def rows_md(df: pd.DataFrame, metric: str = "final") -> str:
+    """The table rows as the README shows them: per dataset the data's behaviour, BC (ours), Latent and
+    Latent+P (mean ± sd over seeds) beside the paper's Table 3 numbers."""
+    ref = paper.load("table3")
+    out = []
+    for ds in sorted(df.dataset.unique()):
+        d = df[df.dataset == ds]
+        row = d.paper_row.iloc[0]
+        mla = DEFAULT_MLA.get(row, 2.0)
+        latent, lp = _cell(df, ds, mla, 0.0), _cell(df, ds, mla, LATENT_P_EPSILON)
+        if latent.empty:
+            continue
+        base = latent.drop_duplicates(["cvae_key", "seed"]).bc.dropna()
+        out.append({"dataset (data made here)": f"{row} (`{ds}`)",
+                    "behaviour": " / ".join(f"{b:.1f}" for b in latent.behaviour.iloc[0]),
+                    "max latent action": f"{mla:g}", "BC (ours)": _ms(base), "Latent": _ms(latent[metric]),
+                    f"Latent+P (eps {LATENT_P_EPSILON:g})": _ms(lp[metric]),
+                    "seeds": str(len(latent)),
+                    "paper Latent": _f(ref.at[row, "Latent"]) if row in ref.index else "",
+                    "paper Latent+P": _f(ref.at[row, "Latent+P"]) if row in ref.index else ""})
+    return _md(pd.DataFrame(out))
+
+
+def sweep_md(df: pd.DataFrame, swept: str, metric: str = "final") -> str:
+    """A Figure 6 (swept 'mla', at epsilon 0) or Figure 7 (swept 'epsilon', at the default max latent
+    action) row per dataset: mean ± sd and the per-seed values at every value run."""
+    out = []
+    for ds in sorted(df.dataset.unique()):
+        d = df[df.dataset == ds]
+        mla = DEFAULT_MLA.get(d.paper_row.iloc[0], 2.0)
+        d = d[d.epsilon == 0] if swept == "mla" else d[d.mla == mla]
+        if d[swept].nunique() < 2 or (swept == "epsilon"  # a Figure 7 row, not only the tables' Latent+P
+                                      and set(d.epsilon) <= {0.0, LATENT_P_EPSILON}):
+            continue
+        for name, f in (("mean ± sd", _ms), ("per seed", lambda v: ", ".join(f"{x:.1f}" for x in v))):
+            row = {"dataset": ds, swept.replace("mla", "max latent action"): name}
+            row.update({f"{v:g}": f(g.sort_values("seed")[metric]) for v, g in d.groupby(swept)})
+            out.append(row)
+    return _md(pd.DataFrame(out).fillna("")) if out else "(not run)\n"
+
+
 def rules_md() -> str:
     return "".join(f"- *{k}*: {v}\n" for k, v in RULES.items())
 
 
-def numbers(cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame) -> dict[str, str]:
+def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame) -> dict[str, str]:
     """Every number a README may quote inline, by key: cell.<dataset>.<cell>.<metric> ('10.3 ± 0.8'),
+    seeds.<dataset>.<cell>.<metric> (the per-seed values), behaviour.<dataset> ('56.0 / 86.9'),
     diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>."""
     out = {}
     for r in cells.itertuples():
         out[f"cell.{r.dataset}.{r.cell}.{r.metric}"] = _f(r.mean) + (f" ± {r.sd:.1f}" if r.sd == r.sd else "")
         out[f"seeds.{r.dataset}.{r.cell}.{r.metric}"] = r.values
+    for ds, g in df.groupby("dataset"):
+        out[f"behaviour.{ds}"] = " / ".join(f"{b:.1f}" for b in g.behaviour.iloc[0])
     for r in comps.itertuples():
         key = f"diff.{r.dataset}.{r.a} - {r.b}.{r.metric}"
         out[key] = (f"{r.mean_diff:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}], t({r.df}) = {r.t:.2f}, "
@@ -432,8 +480,10 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str],
                 "pairs" + (" (below 0.05 needs 6 pairs), so it is reported beside the t-test as a "
                            "distribution-free check, not used for the verdicts" if floor >= ALPHA else
                            "; it is reported beside the t-test, not used for the verdicts") + ".\n")
-    nums = json.dumps(numbers(cells, comps, cl), indent=1, sort_keys=True, ensure_ascii=False)
-    texts = {"cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
+    nums = json.dumps(numbers(df, cells, comps, cl), indent=1, sort_keys=True, ensure_ascii=False)
+    texts = {"rows.md": rows_md(df), "rows-last-k.md": rows_md(df, "last-k"),
+             "figure6.md": sweep_md(df, "mla"), "figure7.md": sweep_md(df, "epsilon"),
+             "cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
              "rules.md": rules_md(), "power.md": power_md, "numbers.json": nums + "\n"}
     return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl}
 
