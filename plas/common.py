@@ -26,7 +26,7 @@ def resolve_path(path) -> Path:
     """A path from the settings: relative ones are taken from the directory the command was launched in
     (Hydra's original cwd inside an app, the current directory elsewhere); `~` and `~user` are expanded
     first. `pkg://PACKAGE/FILE` (Hydra's spelling for a package's files) is a file shipped inside an installed
-    package, e.g. the quickstart's dataset, `pkg://plas/data/shipped/hopper-quickstart-replay-20k.hdf5`."""
+    package, e.g. the quickstart's dataset, `pkg://plas/data/shipped/hopper-quickstart-replay-40k.hdf5`."""
     if str(path).startswith(PKG):
         package, _, rest = str(path)[len(PKG):].partition("/")
         spec = find_spec(package) if package.isidentifier() else None

@@ -128,7 +128,7 @@ def test_a_missing_local_file_names_the_plas_collect_command(hydra_ready, tmp_pa
     ("hopper-medium-replay", "local-small", "medium-replay has one size"),
     ("antmaze-umaze", "local", "plas-collect makes the hopper, halfcheetah, walker2d datasets only"),
     ("door-human", "local-small", "plas-collect makes the"),
-    ("quickstart", "local", "dataset 'hopper-quickstart-replay-20k' has no source=local"),
+    ("quickstart", "local", "dataset 'hopper-quickstart-replay-40k' has no source=local"),
 ])
 def test_pairs_plas_collect_does_not_make_are_refused_with_one_line(
     hydra_ready, tmp_path, dataset, source, words

@@ -475,6 +475,33 @@ def test_an_optuna_search_on_slurm_resumes_a_preempted_trial_and_ends_with_n_tri
            *lines_with(log, "plas: interrupted", "resuming from", "DUE TO"))
 
 
+@pytest.mark.slow
+def test_an_optuna_search_of_two_seeds_per_trial_runs_on_slurm(tmp_path, slurm_env, slurm_cluster):
+    """Issue 26 on Slurm: each trial is one Slurm job training its two seeds as batched members, each an
+    ordinary run directory; the study records the seeds and every trial's value is the members' mean."""
+    from optuna.trial import TrialState
+
+    data = write_d4rl_file(tmp_path / "data" / "hopper.hdf5")
+    sweep = tmp_path / "search"
+    r = run([*PLAS, *search_args(data, f"hydra.sweep.dir={sweep}", "hydra/launcher=slurm",
+                                 "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=1",
+                                 "hydra.sweeper.n_trials=2", "hydra/sweeper/pruner=none",
+                                 "hydra.sweeper.sampler.seed=0", "hydra.sweeper.seeds_per_trial=2")],
+            slurm_env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    study = optuna_study(f"sqlite:///{sweep / 'optuna.db'}")
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
+    assert study.user_attrs.get("plas_seeds") == [0, 1]
+    for t in study.trials:
+        members = [read_json(p) for p in sorted(sweep.glob(f"trial-{t.number:04d}/seed=*/summary.json"))]
+        assert [m["seed"] for m in members] == [0, 1] and {m["status"] for m in members} == {"completed"}
+        assert t.value == pytest.approx(sum(m["final_normalized_score"] for m in members) / 2)
+    assert (sweep / "best.yaml").is_file()
+    for i in job_ids(sweep):
+        wait_state(slurm_cluster, i, "COMPLETED")
+    report(slurm_cluster, f"jobs {job_ids(sweep)}; trials {[(t.number, t.value) for t in study.trials]}")
+
+
 # ---- no secret in the cluster's files -----------------------------------------------------------------
 @pytest.mark.slow
 def test_a_search_on_slurm_with_a_password_in_its_storage_url_leaves_it_in_no_file(

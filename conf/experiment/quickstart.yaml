@@ -1,8 +1,8 @@
 # @package _global_
-# The README's main command: `plas experiment=quickstart`. Makes a small Hopper dataset on first use
-# (nothing downloaded), trains both phases briefly, evaluates, and ends with the policy, the decoder baseline
-# and the data's behaviour side by side. Max latent action 0.5: the paper's best for medium-replay data
-# (Figure 6), and here too (README: the policy ends above both on seeds 0, 1 and 2; with 2 it swings).
+# The README's main command: `plas experiment=quickstart`. Trains both phases briefly on the dataset shipped with
+# plas (conf/dataset/quickstart.yaml: nothing downloaded or collected), evaluates, and ends with the policy, the
+# decoder baseline and the data's behaviour side by side. Max latent action 0.5: the paper's best for
+# medium-replay data (Figure 6); the README's table (docs/quickstart/make.py) shows seeds 0, 1 and 2.
 defaults:
   - override /dataset: quickstart
   - override /network: small

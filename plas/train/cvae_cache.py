@@ -36,6 +36,7 @@ def cvae_key(fp: str, cfg: Config | DictConfig, obs_dim: int, action_dim: int, m
     results: plas.config.NOT_IN_DIGEST)."""
     settings = OmegaConf.to_container(OmegaConf.structured(cfg.cvae), resolve=True)
     settings.pop("cuda_graph", None)
+    settings.pop("size_rule", None)  # (the width it picks is in cvae.hidden; keys made before it stay valid)
     spec = {"data": fp, "cvae": settings, "seed": cfg.seed,
             "obs_dim": obs_dim, "action_dim": action_dim, "max_action": max_action}
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]

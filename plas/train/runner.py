@@ -199,7 +199,7 @@ class Run:
             "cvae_reused": st.cvae_reused, "cvae_key": st.cvae_key, "policy_steps_done": st.step,
             "policy_steps": cfg.policy.steps, "cvae_steps": cfg.cvae.steps,
             # the width cvae.size_rule picked from the data's size (only where the rule is set)
-            **({"cvae_hidden": list(cfg.cvae.hidden)} if cfg.cvae.size_rule else {}),
+            **({"cvae_hidden": list(cfg.cvae.hidden)} if getattr(cfg.cvae, "size_rule", None) else {}),
             "transitions": len(self.inputs.data), "dataset_files": self.inputs.files,
             "decoder_baseline": self.baseline, "data_behaviour": self.behaviour,
             "wall_seconds": round(time.time() - self.start, 3), "device": str(self.device), "error": st.error,
