@@ -612,13 +612,9 @@ class Search:
             if error is None:
                 return
         else:
-            if configuration(summary):
-                trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
-            status = summary.get("status")
-            if status == "pruned":
-                study.tell(trial, state=TrialState.PRUNED, skip_if_finished=True)
-                print(f"[plas-optuna] trial {trial.number} {trial.params}: pruned", flush=True)
+            if self._told_pruned(study, trial, summary):
                 return
+            status = summary.get("status")
             value = summary.get(objective)
             if status == "completed" and value is not None:
                 study.tell(trial, float(value), skip_if_finished=True)
@@ -633,16 +629,23 @@ class Search:
         print(f"[plas-optuna] trial {trial.number} {trial.params}: failed ({error.splitlines()[0][:300]})",
               flush=True)
 
+    @staticmethod
+    def _told_pruned(study: optuna.Study, trial: optuna.trial.Trial, summary: dict) -> bool:
+        """The trial's configuration recorded; a pruned trial told so (True), any other left to the caller."""
+        if configuration(summary):
+            trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
+        if summary.get("status") != "pruned":
+            return False
+        study.tell(trial, state=TrialState.PRUNED, skip_if_finished=True)
+        print(f"[plas-optuna] trial {trial.number} {trial.params}: pruned", flush=True)
+        return True
+
     def _tell_members(self, study: optuna.Study, trial: optuna.trial.Trial, summary: dict) -> str | None:
         """A trial of K seeds: its members' scores and their aggregate told (None), or why it failed."""
         objective = str(self.s.objective)
-        if configuration(summary):
-            trial.set_user_attr(CONFIGURATION_ATTR, configuration(summary))
-        status = summary.get("status")
-        if status == "pruned":
-            study.tell(trial, state=TrialState.PRUNED, skip_if_finished=True)
-            print(f"[plas-optuna] trial {trial.number} {trial.params}: pruned", flush=True)
+        if self._told_pruned(study, trial, summary):
             return None
+        status = summary.get("status")
         if status != "completed":
             return summary.get("error") or f"status {status!r}"
         scores = {m["seed"]: m.get(objective) for m in summary["members"]}
