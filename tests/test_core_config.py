@@ -225,7 +225,7 @@ def test_sweep_and_hydra_overrides_pass_the_checks():
     for bad, line in [
         ("seed=0,1,x", "setting 'seed' must be an integer, got 'x'"),
         ("+sweep=figure66", "unknown sweep 'figure66' (did you mean 'figure6'?)"),
-        ("network=big", "unknown network 'big' (options: paper, robot, small)"),
+        ("network=big", "unknown network 'big' (options: by-size, paper, robot, small)"),
         ("datset=hopper-medium", "unknown setting 'datset' (did you mean 'dataset'?)"),
         ("dataset.generate={levl: random}",
          "unknown setting 'dataset.generate.levl' (did you mean 'dataset.generate.level'?)"),
