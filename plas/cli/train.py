@@ -12,6 +12,7 @@ SIGTERM stop a run with status `interrupted` and one line with the command that 
 
 from __future__ import annotations
 
+import argparse
 import io
 import sys
 from contextlib import nullcontext, redirect_stdout
@@ -49,12 +50,16 @@ def app(cfg: DictConfig):
     return job(cfg)
 
 
-def schema_overrides(argv: list[str]) -> list[str] | None:
-    """The overrides of a `plas` command line (parsed as Hydra parses it), or None where another config or an
-    extra config directory is named (the schema and conf/'s group options may not be what applies)."""
+def parse(argv: list[str]) -> argparse.Namespace:
+    """A `plas` command line parsed as Hydra parses it (argparse's usage + error in the one-line form)."""
     parser = get_args_parser()
-    parser.error = lambda message: fail("plas", message)  # argparse's usage + error, in the one-line form
-    args = parser.parse_args(argv)
+    parser.error = lambda message: fail("plas", message)
+    return parser.parse_args(argv)
+
+
+def schema_overrides(args: argparse.Namespace) -> list[str] | None:
+    """The overrides of a parsed `plas` command line, or None where another config or an extra config
+    directory is named (the schema and conf/'s group options may not be what applies)."""
     if (args.config_name not in (None, "config") or args.config_path or args.config_dir
             or args.shell_completion):
         return None
@@ -77,13 +82,10 @@ def check_old_spellings(overrides: list[str]) -> None:
                 raise SettingError(f"dataset '{value.strip()}' is now spelled `{new}`")
 
 
-def hydra_cfg_resolved(argv: list[str]) -> list[str] | None:
+def hydra_cfg_resolved(argv: list[str], args: argparse.Namespace) -> list[str] | None:
     """`plas --cfg hydra --resolve`: Hydra resolves the hydra node alone, where `hydra.run.dir`'s
-    `${dataset.name}` is not found. The command line that prints the whole config instead (the hydra node is
-    then resolved against the run's settings), or None for any other command line."""
-    parser = get_args_parser()
-    parser.error = lambda message: fail("plas", message)
-    args = parser.parse_args(argv)
+    `${dataset.name}` is not found. The command line (argv, parsed as `args`) that prints the whole config
+    instead (the hydra node is then resolved against the run's settings), or None for any other one."""
     if args.cfg != "hydra" or not args.resolve or args.package is not None:
         return None
     out, swapped = [], False
@@ -111,14 +113,15 @@ def print_hydra_node(argv: list[str]) -> None:
 
 def main() -> None:
     """`plas [OVERRIDES]`: the overrides checked against the schema, then the Hydra app."""
-    overrides = schema_overrides(sys.argv[1:])
+    args = parse(sys.argv[1:])
+    overrides = schema_overrides(args)
     if overrides is not None:
         try:
             check_old_spellings(overrides)
             check_overrides(overrides)
         except SettingError as e:
             fail("plas", str(e))
-    if (printing := hydra_cfg_resolved(sys.argv[1:])) is not None:
+    if (printing := hydra_cfg_resolved(sys.argv[1:], args)) is not None:
         print_hydra_node(printing)
         return
     helping = any(arg in ("--help", "-h", "--hydra-help") for arg in sys.argv[1:])
