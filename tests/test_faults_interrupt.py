@@ -156,8 +156,8 @@ def test_ctrl_c_in_a_sweep_job_resumes_with_the_sweep_directory(tmp_path, tmp_pa
 
 
 @pytest.mark.slow  # plas-batched under SIGTERM; the signal tests of single runs stay in the default run
-def test_sigterm_stops_plas_batched_and_the_same_command_trains_the_members_again(tmp_path, tmp_path_factory,
-                                                                                 plas_env):
+def test_sigterm_stops_plas_batched_checkpointed_and_the_same_command_resumes_it_exactly(
+        tmp_path, tmp_path_factory, plas_env):
     data, env, out = fault_data(tmp_path_factory), fault_env(plas_env), tmp_path / "batched"
     args = ["--members", "policy.max_latent_action=1,2", "--out", str(out), *STEPS, f"dataset.path={data}"]
     job = Job(args, env, tmp_path / "1", program=BATCHED)
@@ -167,16 +167,24 @@ def test_sigterm_stops_plas_batched_and_the_same_command_trains_the_members_agai
     line = last_line(job)
     assert (
         line.startswith("plas-batched: interrupted by SIGTERM after policy step ")
-        and "(the policy phase starts again); to resume, run the same command: plas-batched --members" in line
+        and "(checkpointed); to resume, run the same command: plas-batched --members" in line
     ), line
+    step = int(line.split("policy step ")[1].split()[0])
+    assert 30 <= step < 600
     assert [summary(out / k)["status"] for k in "01"] == ["interrupted", "interrupted"]
+    assert [summary(out / k)["policy_steps_done"] for k in "01"] == [step, step]
     job = run(resume_command(job.stderr)[1:], env, tmp_path / "2", program=BATCHED)
     assert job.proc.returncode == 0, job.stderr[-3000:]
     assert "reusing cached CVAE" in job.stdout
+    assert f"resuming from step {step} (the members' checkpoints)" in job.stdout
+    # the same command uninterrupted, with a CVAE cache of its own (so it trains the CVAE as the first
+    # attempt above did)
+    ref = tmp_path / "reference"
+    reference_env = {**env, "PLAS_CVAE_CACHE": str(tmp_path / "reference-cache")}
+    job = run([*args[:3], str(ref), *args[4:]], reference_env, tmp_path / "3", program=BATCHED)
+    assert job.proc.returncode == 0, job.stderr[-3000:]
     for k in "01":
-        keys = [(r["phase"], r["step"]) for r in log_rows(out / k)]
-        assert len(keys) == len(set(keys)) and ("policy", 600) in keys
-        assert summary(out / k)["status"] == "completed"
+        assert_same_run(out / k, ref / k)
 
 
 # ---- in-process: the training loop and the handler

@@ -7,7 +7,7 @@ import pytest
 import torch
 from conftest import policy_trainer, write_d4rl_file
 
-from plas.algo.fast.batched import BatchedPolicyTrainer
+from plas.algo.fast.batched import BatchedPolicyTrainer, own_storage
 from plas.algo.networks import CVAE
 from plas.data.batch import TensorBuffer
 from plas.envs.evaluator import Evaluator
@@ -79,6 +79,135 @@ def test_batched_refuses_incompatible_members():
     trained.update(buffer().sample(8))
     with pytest.raises(ValueError, match="fresh"):
         BatchedPolicyTrainer([trained, member(cvae, 1.0, 1, 0.0)])
+
+
+def _equal_states(a, b) -> bool:
+    if torch.is_tensor(a):
+        return torch.is_tensor(b) and a.shape == b.shape and torch.equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_equal_states(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_equal_states(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+@pytest.mark.parametrize("epsilon", [0.0, 0.1])
+def test_a_batched_trainer_rebuilt_from_its_members_checkpoints_continues_exactly(epsilon):
+    """A resumed batched policy phase: members loaded from the checkpoints (state_dicts) of a batched trainer
+    and stacked again take exactly the steps the original trainer takes next."""
+    torch.manual_seed(0)
+    cvae = CVAE(S, A, 2 * A, [16, 16], 1.0)
+    specs = [(0.5, 1), (2.0, 2), (1.0, 3)]
+    buf = buffer()
+    original = BatchedPolicyTrainer([member(cvae, mla, seed, epsilon) for mla, seed in specs])
+    gens = [torch.Generator().manual_seed(seed) for _, seed in specs]
+    for _ in range(10):
+        original.update(buf.sample_members(gens, 32))
+    original.sync_optimizers()
+    saved = [own_storage(m.state_dict()) for m in original.members]
+    # other initial weights: everything must come from the checkpoints
+    fresh = [member(cvae, mla, seed + 100, epsilon) for mla, seed in specs]
+    for m, state in zip(fresh, saved, strict=True):
+        m.load_state_dict(state)
+    resumed = BatchedPolicyTrainer(fresh)
+    gens_resumed = [torch.Generator() for _ in specs]
+    for g, g0 in zip(gens_resumed, gens, strict=True):
+        g.set_state(g0.get_state())
+    for _ in range(10):
+        a = original.update(buf.sample_members(gens, 32))
+        b = resumed.update(buf.sample_members(gens_resumed, 32))
+        assert all(torch.equal(a[key], b[key]) for key in a)
+    original.sync_optimizers()
+    resumed.sync_optimizers()
+    for m, r in zip(original.members, resumed.members, strict=True):
+        sa, sb = m.state_dict(), r.state_dict()
+        assert _equal_states(sa, sb)
+        assert float(sa["actor_optim"]["state"][0]["step"]) == 20
+    assert not _equal_states(original.members[0].state_dict(), saved[0])  # the 10 later steps changed it
+
+
+def test_members_resumed_from_different_steps_are_refused():
+    cvae = CVAE(S, A, 2 * A, [16, 16], 1.0)
+    buf = buffer()
+    one, two = member(cvae, 1.0, 0, 0.0), member(cvae, 2.0, 1, 0.0)
+    one.update(buf.sample(8))
+    for _ in range(2):
+        two.update(buf.sample(8))
+    with pytest.raises(ValueError, match="not of one step"):
+        BatchedPolicyTrainer([one, two])
+
+
+class Killed(BaseException):
+    """The process ending at once (as under SIGKILL: nothing after it runs in the loop)."""
+
+
+def test_an_interrupted_batched_phase_resumes_from_the_step_every_member_has(tmp_path, monkeypatch, capsys):
+    """A process killed between two members' checkpoints at step 40: member 0 has 40 (and 20 before it),
+    member 1 only 20. The same command resumes both from 20 and ends with the uninterrupted run's files:
+    the same log rows once each, the same evaluations, the same final weights, bit for bit."""
+    from plas.train.run_dir import RunDirectory
+
+    monkeypatch.setenv("PLAS_CVAE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("PLAS_DATA_DIR", str(tmp_path / "datasets"))
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",
+              "policy.steps=60", "checkpoint.every=20", "eval.every=10", "log.every=10"]
+    cfgs, members = compose_members(common, ["policy.max_latent_action=1,2"])
+    overrides = [common + m for m in members]
+    reference = [tmp_path / "reference" / str(k) for k in range(2)]
+    run_batched(cfgs, reference, overrides)
+    dirs = [tmp_path / "batched" / str(k) for k in range(2)]
+    save = RunDirectory.save_checkpoint
+
+    def killed_at_40(self, state):
+        if state["step"] == 40 and self.path == dirs[1]:
+            raise Killed
+        save(self, state)
+
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", killed_at_40)
+    with pytest.raises(Killed):
+        run_batched(cfgs, dirs, overrides)
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", save)
+    assert [torch.load(dirs[0] / "checkpoints" / n)["step"] for n in ("policy.pt", "policy.previous.pt")] == [
+        40, 20]
+    assert torch.load(dirs[1] / "checkpoints" / "policy.pt")["step"] == 20
+    assert not (dirs[1] / "checkpoints" / "policy.previous.pt").exists()
+    capsys.readouterr()
+    summaries = run_batched(cfgs, dirs, overrides)
+    out = capsys.readouterr().out
+    assert "resuming from step 20 (the members' checkpoints)" in out
+    assert [s["status"] for s in summaries] == ["completed", "completed"]
+    for d, ref in zip(dirs, reference, strict=True):
+        rows, ref_rows = ([r for r in map(json.loads, (x / "train_log.jsonl").read_text().splitlines())
+                           if r["phase"] == "policy"] for x in (d, ref))  # (the reference trained the CVAE)
+        assert [r["step"] for r in rows] == list(range(10, 61, 10))
+        assert rows == ref_rows  # each step once, the resumed steps' losses exactly the same
+        evals, ref_evals = ([r.split(",")[:5] for r in (x / "eval.csv").read_text().splitlines()]
+                            for x in (d, ref))
+        assert len(evals) == 7 and evals == ref_evals  # (the header, steps 10..60; wall_seconds aside)
+        mine, theirs = (torch.load(x / "checkpoints" / "final_policy.pt") for x in (d, ref))
+        assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+
+
+def test_members_without_a_common_checkpoint_step_start_again_from_step_0(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PLAS_CVAE_CACHE", str(tmp_path / "cache"))
+    data = write_d4rl_file(tmp_path / "hopper_tiny.hdf5", n=400, episode_len=100)
+    common = ["experiment=debug", "dataset=hopper-medium", f"dataset.path={data}", "eval.episodes=1",
+              "policy.steps=40", "checkpoint.every=20"]
+    cfgs, members = compose_members(common, ["policy.max_latent_action=1,2"])
+    dirs = [tmp_path / "batched" / str(k) for k in range(2)]
+    first = run_batched(cfgs, dirs, [common + m for m in members])
+    for d in dirs:
+        (d / "summary.json").unlink()
+    (dirs[1] / "checkpoints" / "policy.pt").unlink()  # member 1: only step 20; member 0: 40 and 20...
+    (dirs[0] / "checkpoints" / "policy.previous.pt").unlink()  # ... member 0: only 40
+    capsys.readouterr()
+    again = run_batched(cfgs, dirs, [common + m for m in members])
+    out = capsys.readouterr().out
+    assert ("the members' checkpoints have no step in common (member 0: [40]; member 1: [20]): the batched "
+            "policy phase starts from step 0") in out
+    assert "resuming" not in out
+    assert [s["final_return"] for s in again] == [s["final_return"] for s in first]
 
 
 def test_member_overrides_zip_and_refuse_other_keys():

@@ -1,6 +1,7 @@
 """docs/reproduction/run_study.sh at debug sizes on files made by the test: its parts run as plas-batched
 processes two at a time, write ordinary run directories with the rule's CVAE width, a second start trains
-nothing, and a part that cannot finish before STUDY_DEADLINE is not started."""
+nothing (plas-batched's resume of an interrupted part: tests/test_faults_interrupt.py,
+tests/test_perf_batched.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -47,9 +47,5 @@ def test_the_study_script_runs_its_parts_resumably(tmp_path):
     again = study(tmp_path, "figure6-seed0", "table-medium-0.05")  # everything is done: nothing trains
     assert again.returncode == 0, again.stderr[-2000:]
     assert {p: p.stat().st_mtime_ns for p in summaries} == mtimes
-    late = study(tmp_path, "figure6-seed1", STUDY_DEADLINE=str(int(time.time()) + 60))
-    assert late.returncode == 0 and "not started (less than 1.5 h before the deadline): figure6-seed1" in \
-        (out / "logs" / "study.log").read_text()
-    assert not (out / "figure6" / "seed1").exists()
     bad = study(tmp_path, "figure9")
     assert bad.returncode != 0 and "end figure9 (exit 2)" in (out / "logs" / "study.log").read_text()

@@ -7,10 +7,10 @@
 #   bash docs/reproduction/run_study.sh                 # every part, in the order below
 #   bash docs/reproduction/run_study.sh figure6-seed0   # only the parts named
 #
-# Resumable: run it again after a stop and it trains only what is missing (plas-batched skips completed
-# members; the CVAEs come from the cache). An interrupted batched policy phase starts again, so a part is not
-# started when less than STUDY_PART_HOURS (default 1.5) remain before STUDY_DEADLINE (a `date +%s` time;
-# unset: no deadline). Runs go to $STUDY_OUT (default outputs/reproduction2), data is read from $PLAS_DATA_DIR
+# Resumable: run it again after a stop (any signal, SIGKILL included) and it trains only what is missing:
+# plas-batched skips completed members and resumes an interrupted batched policy phase from the members'
+# checkpoints (every 5,000 steps, and the step a signal stopped it after); the CVAEs come from the cache, a
+# partial one resumes. Runs go to $STUDY_OUT (default outputs/reproduction2), data is read from $PLAS_DATA_DIR
 # (made by collect_data.sh), CVAEs are cached in $PLAS_CVAE_CACHE. Run it from a clean checkout of the commit
 # the README names (every run records its commit and whether the tree was clean).
 set -euo pipefail
@@ -18,7 +18,6 @@ cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1
 OUT=${STUDY_OUT:-outputs/reproduction2}
 JOBS=${STUDY_JOBS:-2}
-PART_SECONDS=$(python3 -c "print(int(float('${STUDY_PART_HOURS:-1.5}') * 3600))")
 SCALE=(network=by-size cvae.steps=100000 policy.steps=100000 eval.every=5000 eval.episodes=10 eval.last_k=10
        checkpoint.every=5000)
 # STUDY_EXTRA: overrides appended to every part (tests/test_reproduction.py runs the script at debug sizes)
@@ -64,11 +63,6 @@ for name in "${parts[@]}"; do
         alive=(); for pid in "${running[@]}"; do kill -0 "$pid" 2>/dev/null && alive+=("$pid"); done
         running=("${alive[@]}")
     done
-    if [ -n "${STUDY_DEADLINE:-}" ] && [ $(( $(date +%s) + PART_SECONDS )) -gt "$STUDY_DEADLINE" ]; then
-        echo "not started (less than ${STUDY_PART_HOURS:-1.5} h before the deadline): $name, $(date -Is)" \
-            >> "$OUT/logs/study.log"
-        continue
-    fi
     echo "start $name, $(date -Is)" >> "$OUT/logs/study.log"
     ( rc=0; part "$name" >> "$OUT/logs/$name.log" 2>&1 || rc=$?
       echo "end $name (exit $rc), $(date -Is)" >> "$OUT/logs/study.log"; exit $rc ) &

@@ -88,8 +88,9 @@ def compose_members(overrides: list[str], member_spec: list[str]) -> tuple[list[
 def run_batched(cfgs: list[DictConfig | Config], run_dirs: list[Path],
                 overrides: list[list[str]] | None = None,
                 watch: Callable[[list[Run]], None] | None = None) -> list[dict]:
-    """Train the members together; member k's directory gets the files of an ordinary run (no resume of an
-    interrupted batched policy phase: it starts again; the CVAE phase resumes/reuses through the cache). A
+    """Train the members together; member k's directory gets the files of an ordinary run (an interrupted
+    batched policy phase resumes from the newest checkpoint step every member has; the CVAE phase resumes or
+    is reused through the cache). A
     composed config is saved as the member's .hydra/config.yaml as it is (its interpolations unresolved).
     watch(runs), if given, sees the members' Runs before anything is written (an Optuna trial of K seeds sets
     their on_eval there: plas.sweeps.search.MemberReports)."""
@@ -100,7 +101,7 @@ def run_batched(cfgs: list[DictConfig | Config], run_dirs: list[Path],
     if watch is not None:
         watch(runs)
     for r in runs:  # before any directory is made
-        r.check(resume=False)
+        r.check(every_checkpoint=True)
     if settings[0].flush_denormals:
         flush_denormals(True)  # process-wide; see plas.utils.flush_denormals
     for k, (cfg, r) in enumerate(zip(cfgs, runs, strict=True)):

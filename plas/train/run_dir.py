@@ -132,7 +132,14 @@ class RunDirectory:
     def load_checkpoint(self, device) -> tuple[dict, Path] | None:
         """The newest intact policy checkpoint as (state, path), or None. A damaged one is set aside with a
         line saying so, and the previous one is tried; an unsafe one raises plas.files.UnsafeFile."""
-        discarded = False
+        found = self.intact_checkpoints(device, newest_only=True)
+        return found[0] if found else None
+
+    def intact_checkpoints(self, device, newest_only: bool = False) -> list[tuple[dict, Path]]:
+        """The intact policy checkpoints as (state, path), newest first (the current one, then the one it
+        replaced; a batched member resumes from whichever step every member has). A damaged one is set aside
+        with a line; an unsafe one raises plas.files.UnsafeFile."""
+        found, discarded = [], False
         for path in (self.checkpoint_path, self.previous_checkpoint_path):
             if not path.is_file():
                 continue
@@ -143,10 +150,12 @@ class RunDirectory:
                 print(f"[plas] {e}; discarded" + (f" (kept as {aside.name})" if aside else ""), flush=True)
                 discarded = True
                 continue
-            return state, path
-        if discarded:
+            found.append((state, path))
+            if newest_only:
+                break
+        if discarded and not found:
             print("[plas] no intact policy checkpoint left: the policy phase starts from step 0", flush=True)
-        return None
+        return found
 
     def write_evals(self, rows: list[dict]) -> None:
         def write(f):

@@ -136,17 +136,20 @@ class Run:
         self.identity = {"settings_digest": self.digest, "seed": cfg.seed,
                          "data_fingerprint": inputs.fingerprint, "cvae_key": self.cvae_key}
         self.resume: tuple[dict, Path] | None = None  # the checkpoint to resume from (check)
+        # a batched member's intact checkpoints, newest first (check(every_checkpoint=True)): the members
+        # resume from the newest step they all have
+        self.checkpoints: list[tuple[dict, Path]] = []
         self.provenance = provenance(self.device, now())
         self.baseline: dict | None = None  # the decoder's evaluation at z = 0, once the CVAE is there
         self.behaviour = behaviour_returns(inputs.dataset, inputs.files)
         self.written: dict | None = None  # the summary.json last written
 
-    def check(self, resume: bool = True) -> None:
+    def check(self, resume: bool = True, every_checkpoint: bool = False) -> None:
         """Before anything is written: the CVAE cache can take the CVAE, the checkpoint to resume (intact,
-        data only, this run's; not for a batched member, whose policy phase starts again) and the cache
-        entries the CVAE phase would read (data only). Damaged files (and a `checkpoints` that is not a
-        directory) are set aside with a line; an unsafe file or another run's checkpoint is refused
-        (RunRefused / UnsafeFile, one line)."""
+        data only, this run's; every_checkpoint: a batched member's current and previous ones, for the step
+        all members have) and the cache entries the CVAE phase would read (data only). Damaged files (and a
+        `checkpoints` that is not a directory) are set aside with a line; an unsafe file or another run's
+        checkpoint is refused (RunRefused / UnsafeFile, one line)."""
         check_cache_dir(self.cfg, self.cvae_key)
         folder = self.dir.path / CHECKPOINTS
         if folder.exists() and not folder.is_dir():
@@ -156,9 +159,11 @@ class Run:
                                  "cannot be moved away: remove it, or give this run another hydra.run.dir")
             print(f"[plas] {folder}: not a directory; set aside (kept as {aside.name}): the policy phase "
                   "starts from step 0", flush=True)
-        self.resume = self.dir.load_checkpoint(self.device) if resume else None
-        if self.resume is not None:
-            check_checkpoint(*self.resume, self.identity, self.cfg.policy.steps)
+        found = self.dir.intact_checkpoints(self.device, newest_only=not every_checkpoint) if resume else []
+        for state, path in found:
+            check_checkpoint(state, path, self.identity, self.cfg.policy.steps)
+        self.checkpoints = found
+        self.resume = found[0] if found else None
         check_cache_entries(self.cfg, self.cvae_key)
 
     def open(self) -> None:
@@ -330,22 +335,54 @@ class SinglePolicy:
         run.finish(trainer, buffer.generator)
 
 
+def common_checkpoint(runs: list[Run]) -> tuple[int, list[tuple[dict, Path]] | None]:
+    """The newest policy step at which every member has an intact checkpoint of its own, with each member's
+    (state, path) there; (0, None) when there is none. (Members checkpoint one after another: a process
+    killed between two of them leaves some at the new step and the rest at the one before, which all of
+    them still have as their previous checkpoint.)"""
+    by_step = [{state["step"]: (state, path) for state, path in r.checkpoints} for r in runs]
+    common = set(by_step[0]).intersection(*by_step[1:]) - {0}
+    if not common:
+        if any(by_step):
+            found = "; ".join(f"member {k}: {sorted(b) or 'none'}" for k, b in enumerate(by_step))
+            print(f"[plas] the members' checkpoints have no step in common ({found}): the batched policy "
+                  "phase starts from step 0", flush=True)
+        return 0, None
+    step = max(common)
+    return step, [b[step] for b in by_step]
+
+
 class BatchedPolicy:
     """K members' policy phases as one batched model (plas.algo.fast.batched): each member its own batches
-    (its generator), logging, divergence checks and evaluations; a member that diverges stops counting and
-    the others go on. (An interrupted batched policy phase starts again: no checkpoints until the end.)"""
+    (its generator), logging, divergence checks, evaluations and checkpoints (each member's the one its own
+    run would write; an interrupted batched phase resumes from the newest step every member has); a member
+    that diverges stops counting and the others go on."""
 
     def __init__(self, runs: list[Run], trainers: list[PolicyTrainer], generators: list[torch.Generator],
                  buffer: TensorBuffer, evaluators: list):
         self.runs, self.trainers, self.generators, self.buffer = runs, trainers, generators, buffer
         self.evaluators = evaluators
+        self.start_step, found = common_checkpoint(runs)
+        for r in runs:
+            r.checkpoints = []  # (the states are loaded below or not at all: their memory goes)
+        if found is not None:  # the members' own states, before they are stacked
+            for trainer, generator, run, (state, _) in zip(trainers, generators, runs, found, strict=True):
+                trainer.load_state_dict(state["trainer"])
+                generator.set_state(state["generator"])
+                run.state.evals[:] = state["evals"]
+                run.state.step = self.start_step
+                run.dir.write_evals(run.state.evals)  # drop evaluations made after it (they are made again)
+            torch.set_rng_state(found[0][0]["torch_rng"])  # one process: its state is in every member's
         self.batched = BatchedPolicyTrainer(trainers)
 
     def train(self) -> None:
         runs, batched, c0 = self.runs, self.batched, self.runs[0].cfg
-        steps = c0.policy.steps
+        steps, start = c0.policy.steps, self.start_step
         print(f"[plas] batched policy phase: {len(runs)} members, {steps} steps, "
-              f"{'one shared' if batched.shared_decoder else 'stacked'} decoder", flush=True)
+              f"{'one shared' if batched.shared_decoder else 'stacked'} decoder"
+              + (f"; resuming from step {start} (the members' checkpoints)" if start else ""), flush=True)
+        for run in runs:
+            run.dir.truncate_log("policy", start)  # a killed attempt's rows after the checkpoint go
 
         def running() -> list[tuple[int, Run]]:
             return [(k, r) for k, r in enumerate(runs) if r.state.status == "running"]
@@ -379,9 +416,15 @@ class BatchedPolicy:
         def step() -> dict:
             return batched.update(self.buffer.sample_members(self.generators, batch_size))
 
+        def save(s: int) -> None:  # each running member's checkpoint, as its own run would write it
+            batched.sync_optimizers()
+            for k, run in running():
+                run.dir.save_checkpoint(own_storage(policy_checkpoint(self.trainers[k], s, run.state.evals,
+                                                                      self.generators[k], run.identity)))
+
         update = step_function(step, runs[0].graphs["policy"], "policy", self.generators)
-        train_loop("policy", update, steps=steps, start_step=0, log_every=c0.log.every,
-                   checkpoint_every=c0.checkpoint.every, on_log=on_log, on_step=on_step)
+        train_loop("policy", update, steps=steps, start_step=start, log_every=c0.log.every,
+                   checkpoint_every=c0.checkpoint.every, on_log=on_log, on_step=on_step, save=save)
         batched.sync_optimizers()
         for k, run in running():
             run.finish(self.trainers[k], self.generators[k], store=own_storage)

@@ -20,7 +20,8 @@ class BatchedPolicyTrainer:
     """K FastPolicyTrainers trained as one: their parameters become views into stacked (K, ...) tensors (so
     each member's modules, evaluation and state_dict keep working), one optimiser per role updates the stack.
 
-    Members must be freshly built (no optimiser steps yet) and agree on sizes, learning rates, discount,
+    Members must be freshly built (no optimiser steps yet), or all loaded from checkpoints of one step (a
+    resumed batched phase: their Adam states are stacked too), and agree on sizes, learning rates, discount,
     tau, lmbda, max_action, precision and whether a perturbation layer exists.
     """
 
@@ -29,9 +30,13 @@ class BatchedPolicyTrainer:
             raise ValueError("BatchedPolicyTrainer needs at least one member")
         self.members = members
         m0 = members[0]
+        trained = [bool(m.actor_optim.state or m.critic_optim.state) for m in members]
+        if any(trained) and not all(trained):
+            odd, first = trained.index(not trained[0]), "trained" if trained[0] else "fresh"
+            other = "fresh" if trained[0] else "trained"
+            raise ValueError(f"member {odd} is {other}, member 0 {first}: batch members must all be fresh or "
+                             "all resume from checkpoints of one step")
         for i, m in enumerate(members):
-            if m.actor_optim.state or m.critic_optim.state:
-                raise ValueError(f"member {i} has already been trained; batch members must be fresh")
             for attr in ("discount", "tau", "lmbda", "precision"):
                 if getattr(m, attr) != getattr(m0, attr):
                     raise ValueError(f"member {i} has {attr}={getattr(m, attr)}, "
@@ -98,6 +103,8 @@ class BatchedPolicyTrainer:
             max_latent_action=per_member([m.policy.actor.max_latent_action for m in members]),
             epsilon=per_member([m.policy.perturbation.epsilon for m in members]) if has_pert else 0.0,
             discount=m0.discount, lmbda=m0.lmbda, tau=m0.tau, precision=m0.precision)
+        if all(trained):  # before the kernel is built on the optimisers
+            self._stack_optimizer_states()
         self.kernel = PolicyStepKernel(tensors, settings, self.actor_optim, self.critic_optim)
         for m in members:  # their single-member kernels point at the old storage: rebuild them on the views
             m.kernel = m._make_kernel()
@@ -115,19 +122,44 @@ class BatchedPolicyTrainer:
             c, a, q = self.kernel.step(*batch)
         return {"train/critic_loss": c, "train/actor_loss": a, "train/q1_mean": q}
 
+    def _roles(self):
+        """(role, the stacked optimiser, its stacked parameters, whether members' tensors are twin pairs)."""
+        return (("actor", self.actor_optim, self.actor_params, False),
+                ("critic", self.critic_optim, self.critic_params, True))
+
+    def _member_params(self, k: int, role: str) -> list[torch.Tensor]:
+        """Member k's parameters of a role, in the order of the stacked ones."""
+        m = self.members[k]
+        if role == "critic":
+            return flatten_layers(m.critic.layers())
+        params = flatten_layers(linear_layers(m.policy.actor))
+        if m.policy.perturbation is not None:
+            params += flatten_layers(linear_layers(m.policy.perturbation))
+        return params
+
+    def _stack_optimizer_states(self) -> None:
+        """Members loaded from checkpoints: their own Adam states become the stacked optimisers' (the inverse
+        of sync_optimizers), so the next step is the one each member's own run would take."""
+        for role, stacked_optim, stacked, twin in self._roles():
+            member_params = [self._member_params(k, role) for k in range(self.k)]
+            for i, sp in enumerate(stacked):
+                states = [(m.actor_optim if role == "actor" else m.critic_optim).state.get(ps[i])
+                          for m, ps in zip(self.members, member_params, strict=True)]
+                if not any(states):
+                    continue
+                steps = {float(st["step"]) for st in states if st}
+                if not all(states) or len(steps) > 1:
+                    raise ValueError(f"the members' {role} optimiser states are not of one step "
+                                     f"({sorted(steps)}); batch members must resume from one step")
+                join = torch.cat if twin else torch.stack
+                moments = {key: join([st[key] for st in states]).contiguous()
+                           for key in ("exp_avg", "exp_avg_sq")}
+                stacked_optim.state[sp] = {"step": states[0]["step"].clone(), **moments}
+
     def _member_states(self, k: int):
         """(role, member k's parameter, its slice of the stacked Adam state) for each parameter with one."""
-        m = self.members[k]
-        for stacked_optim, role in ((self.actor_optim, "actor"), (self.critic_optim, "critic")):
-            twin = role == "critic"
-            stacked = self.actor_params if role == "actor" else self.critic_params
-            if role == "actor":
-                params = flatten_layers(linear_layers(m.policy.actor))
-                if m.policy.perturbation is not None:
-                    params += flatten_layers(linear_layers(m.policy.perturbation))
-            else:
-                params = flatten_layers(m.critic.layers())
-            for sp, p in zip(stacked, params, strict=True):
+        for role, stacked_optim, stacked, twin in self._roles():
+            for sp, p in zip(stacked, self._member_params(k, role), strict=True):
                 st = stacked_optim.state.get(sp)
                 if st:
                     sl = slice(2 * k, 2 * k + 2) if twin else k
