@@ -2,9 +2,10 @@
 into docs/reproduction/runs/, keeping the folder layout, so that the analysis can be rebuilt from the
 repository:
 
-    python docs/reproduction/collect_runs.py [outputs/reproduction]
+    python docs/reproduction/collect_runs.py [SRC (outputs/reproduction2)] [DST (docs/reproduction/runs)]
 
-A run directory is copied once its summary.json says it completed; others are listed and skipped.
+A run directory is copied once its summary.json says it completed; others are listed and skipped. The
+study's log (SRC/logs/study.log: each part's start and end) is copied too, for the wall time per part.
 """
 
 from __future__ import annotations
@@ -37,6 +38,10 @@ def main(src: Path, dst: Path = HERE / "runs") -> int:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(run / name, target)
         copied += 1
+    log = src / "logs" / "study.log"
+    if log.is_file():
+        (dst / "logs").mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(log, dst / "logs" / "study.log")
     print(f"copied {copied} completed runs into {dst}")
     if skipped:
         print("not completed: " + ", ".join(skipped))
@@ -44,4 +49,5 @@ def main(src: Path, dst: Path = HERE / "runs") -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(Path(sys.argv[1] if len(sys.argv) > 1 else "outputs/reproduction")))
+    args = sys.argv[1:]
+    sys.exit(main(Path(args[0] if args else "outputs/reproduction2"), *(Path(a) for a in args[1:2])))

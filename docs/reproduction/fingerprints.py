@@ -1,11 +1,16 @@
-"""Fingerprints of the reproduction study's datasets, or a comparison with the recorded ones.
+"""Fingerprints of the reproduction study's datasets, or a comparison with the recorded ones; and the rows of
+docs/DATASETS.md's "Measured here" table that quote them.
 
     python docs/reproduction/fingerprints.py outputs/datasets            # compare with data_fingerprints.json
     python docs/reproduction/fingerprints.py outputs/datasets --write    # record them: data_fingerprints.json
+    python docs/reproduction/fingerprints.py --rows                      # DATASETS.md's rows, from the record
 
 Per file: the SHA-256 of its bytes (differs between collections: the metadata records times and paths), the
 SHA-256 over its arrays in sorted key order, and `plas.data.sources.fingerprint` of its qlearning transitions
-(the content key the CVAE cache uses). The last two are what two collections should share.
+(the content key the CVAE cache uses). The last two are what two collections should share. --write also
+records what the collection was (`collection`: the SAC steps, times, versions, the behaviour point, the SAC
+run's evaluations from its state.json where the training run is still there), which --rows quotes
+(tests/test_reproduction.py checks DATASETS.md against it).
 """
 
 from __future__ import annotations
@@ -15,20 +20,88 @@ import json
 import sys
 from pathlib import Path
 
+import h5py
+import numpy as np
+
 from plas.data.fingerprints import COMPARED, measure
+from plas.data.scores import normalized_score
 
 RECORD = Path(__file__).resolve().parent / "data_fingerprints.json"
 NAMES = ("hopper-medium-replay", "hopper-medium-small", "hopper-expert-small", "hopper-medium-expert-small")
+COMMANDS = {
+    "hopper-medium-replay": "plas-collect env=hopper level=medium-replay",
+    "hopper-medium-small": "plas-collect env=hopper level=medium size=small",
+    "hopper-expert-small": "plas-collect env=hopper level=expert size=small expert.max_steps=170000",
+    "hopper-medium-expert-small": "plas-collect env=hopper level=medium-expert size=small "
+                                  "expert.max_steps=170000",
+}
+ABOUT = ("agent_training_steps", "behaviour_point", "behaviour_eval_return_mean", "medium_target_return",
+         "training_seconds", "collect_seconds", "made_at", "versions")
+
+
+def _value(v):
+    v = v.decode() if isinstance(v, bytes) else v
+    v = v.item() if hasattr(v, "item") else v
+    if isinstance(v, str) and v[:1] == "{":
+        try:
+            return json.loads(v)
+        except ValueError:
+            return v
+    return v
+
+
+def collection(path: Path) -> dict:
+    """What the collection was: the file's metadata (ABOUT), its episodes that reach the time limit, and the
+    SAC run's deterministic evaluations (step, return) where its training run folder is still there."""
+    with h5py.File(path) as f:
+        meta = {k: _value(f["metadata"][k][()]) for k in f["metadata"]} if "metadata" in f else {}
+        timeouts = int(np.asarray(f["timeouts"][()]).sum()) if "timeouts" in f else None
+    out = {k: meta[k] for k in ABOUT if k in meta}
+    out["time_limit_episodes"] = timeouts
+    state = Path(str(meta.get("training_run", ""))) / "state.json"
+    if meta.get("training_run") and state.is_file():
+        evals = json.loads(state.read_text())["evals"]
+        out["sac_evaluations"] = [[int(s), round(float(r), 1)] for s, r in evals]
+    return out
+
+
+def rows(record: dict) -> list[str]:
+    """DATASETS.md's table rows of the recorded files."""
+    out = []
+    for name in NAMES:
+        if name not in record:
+            continue
+        r, c = record[name], record[name].get("collection", {})
+        ret = r["metadata"]["behaviour_return_mean"]
+        norm = normalized_score(name, ret)
+        limit = c.get("time_limit_episodes")
+        episodes = f"{r['metadata']['episodes']:,}" + (f" ({limit} reach the 1000-step limit)"
+                                                       if limit else "")
+        when = c.get("made_at", "")[:10]
+        time = (f"{c['training_seconds']:,.0f} s of SAC training ({c['agent_training_steps']:,} steps, "
+                f"{c.get('behaviour_point', '')}), {c['collect_seconds']:,.0f} s in all"
+                if "training_seconds" in c else "")
+        out.append(f"| {name} | `{COMMANDS[name]}` | {r['rows']:,} | {episodes} | {ret:.1f} ({norm:.1f}) | "
+                   f"{time} (under the lock, {when}) |")
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("folder", type=Path)
+    ap.add_argument("folder", type=Path, nargs="?")
     ap.add_argument("--write", action="store_true", help=f"record the fingerprints in {RECORD.name}")
+    ap.add_argument("--rows", action="store_true", help="print DATASETS.md's rows from the record")
     a = ap.parse_args()
-    found = {n: measure(a.folder / f"{n}.hdf5") for n in NAMES if (a.folder / f"{n}.hdf5").is_file()}
+    if a.rows:
+        print("\n".join(rows(json.loads(RECORD.read_text()))))
+        return 0
+    if a.folder is None:
+        ap.error("a folder of datasets is needed (or --rows)")
+    files = {n: a.folder / f"{n}.hdf5" for n in NAMES if (a.folder / f"{n}.hdf5").is_file()}
+    found = {n: measure(p) for n, p in files.items()}
     if a.write:
-        RECORD.write_text(json.dumps(found, indent=1) + "\n")
+        record = {n: {**found[n], "collection": collection(p)} for n, p in files.items()}
+        RECORD.write_text(json.dumps(record, indent=1) + "\n")
         return 0
     recorded = json.loads(RECORD.read_text())
     same = True
