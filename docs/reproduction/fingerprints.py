@@ -2,14 +2,15 @@
 docs/DATASETS.md's "Measured here" table that quote them.
 
     python docs/reproduction/fingerprints.py outputs/datasets            # compare with data_fingerprints.json
-    python docs/reproduction/fingerprints.py outputs/datasets --write    # record them: data_fingerprints.json
+    python docs/reproduction/fingerprints.py outputs/datasets --write [--log collect_data.log]   # record them
     python docs/reproduction/fingerprints.py --rows                      # DATASETS.md's rows, from the record
 
 Per file: the SHA-256 of its bytes (differs between collections: the metadata records times and paths), the
 SHA-256 over its arrays in sorted key order, and `plas.data.sources.fingerprint` of its qlearning transitions
 (the content key the CVAE cache uses). The last two are what two collections should share. --write also
 records what the collection was (`collection`: the SAC steps, times, versions, the behaviour point, the SAC
-run's evaluations from its state.json where the training run is still there), which --rows quotes
+run's evaluations from its state.json where the training run is still there, and with --log, the steps at
+which the SAC run was resumed, from the collection's console output), which --rows quotes
 (tests/test_reproduction.py checks DATASETS.md against it).
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -65,6 +67,12 @@ def collection(path: Path) -> dict:
     return out
 
 
+def resumed_steps(log: Path) -> list[int]:
+    """The SAC steps plas-collect resumed its run at (its console line '... resuming the SAC run in ... at
+    step N'): a resumed SAC run reseeds (seed + N), so its later steps differ from an uninterrupted run's."""
+    return [int(m) for m in re.findall(r"resuming the SAC run in .* at step (\d+)", log.read_text())]
+
+
 def rows(record: dict) -> list[str]:
     """DATASETS.md's table rows of the recorded files."""
     out = []
@@ -81,6 +89,8 @@ def rows(record: dict) -> list[str]:
         time = (f"{c['training_seconds']:,.0f} s of SAC training ({c['agent_training_steps']:,} steps, "
                 f"{c.get('behaviour_point', '')}), {c['collect_seconds']:,.0f} s in all"
                 if "training_seconds" in c else "")
+        if c.get("sac_resumed_at"):
+            time += f"; the SAC run resumed at step {', '.join(f'{n:,}' for n in c['sac_resumed_at'])}"
         out.append(f"| {name} | `{COMMANDS[name]}` | {r['rows']:,} | {episodes} | {ret:.1f} ({norm:.1f}) | "
                    f"{time} (under the lock, {when}) |")
     return out
@@ -91,6 +101,8 @@ def main() -> int:
     ap.add_argument("folder", type=Path, nargs="?")
     ap.add_argument("--write", action="store_true", help=f"record the fingerprints in {RECORD.name}")
     ap.add_argument("--rows", action="store_true", help="print DATASETS.md's rows from the record")
+    ap.add_argument("--log", type=Path, help="with --write: the collection's console output (the SAC run's "
+                                             "resumes)")
     a = ap.parse_args()
     if a.rows:
         print("\n".join(rows(json.loads(RECORD.read_text()))))
@@ -101,6 +113,9 @@ def main() -> int:
     found = {n: measure(p) for n, p in files.items()}
     if a.write:
         record = {n: {**found[n], "collection": collection(p)} for n, p in files.items()}
+        if a.log is not None:
+            for entry in record.values():
+                entry["collection"]["sac_resumed_at"] = resumed_steps(a.log)
         RECORD.write_text(json.dumps(record, indent=1) + "\n")
         return 0
     recorded = json.loads(RECORD.read_text())
