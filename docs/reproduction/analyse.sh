@@ -10,14 +10,15 @@ cd "$(dirname "$0")/../.."
 R=${RUNS:-docs/reproduction/runs}
 O=${1:-docs/reproduction/analysis}
 if [ "${2:-all}" = report ]; then exec python docs/reproduction/report.py --runs "$R" --out "$O/report"; fi
-F7=$R/figure7/hopper-medium-replay-local/checkpoint.every=2000/cvae.steps=15000/eval.episodes=10/eval.every=1000/eval.last_k=3
-# the table rows: the tables sweep, plus medium-replay's Latent (figure 6 at 0.5) and Latent+P (figure 7 at 0.05)
-ROWS=("$R/tables" "$R/figure6/seed0/0" "$R/figure6/seed1/0" "$R/figure6/seed2/0" "$F7/perturbation=eps0.05")
+# the table rows: the tables' parts, plus medium-replay's Latent (figure 6 at 0.5: member 0 of each seed) and
+# Latent+P (figure 7 at epsilon 0.05); folders not there yet (a study still running) are left out
+ROWS=()
+for d in "$R/tables" "$R"/figure6/seed*/0 "$R/figure7/epsilon0.05"; do [ -d "$d" ] && ROWS+=("$d"); done
 python -m analysis tables "${ROWS[@]}" --out "$O/tables"
-python -m analysis tables "${ROWS[@]}" --metric last-k --out "$O/tables-last3"
+python -m analysis tables "${ROWS[@]}" --metric last-k --out "$O/tables-last-k"
 [ "${2:-all}" = tables ] && exit 0
 python docs/reproduction/report.py --runs "$R" --out "$O/report"
 python -m analysis sensitivity "$R/figure6" --out "$O/figure6"
-python -m analysis ablation "$R/figure6" "$R/figure7" --mla 0.5 --out "$O/figure7"
+if [ -d "$R/figure7" ]; then python -m analysis ablation "$R/figure6" "$R/figure7" --mla 0.5 --out "$O/figure7"; fi
 python -m analysis curves "${ROWS[@]}" --out "$O/curves"
 python -m analysis curves "$R/figure6" --out "$O/curves-figure6"
