@@ -314,6 +314,21 @@ def test_medium_not_reached_fails_with_one_line(tmp_path):
     assert "\n" not in msg and "medium.max_steps=100" in msg and "at_budget=use" in msg
 
 
+def test_an_expert_budget_not_beyond_the_medium_point_fails_with_one_line(tmp_path):
+    """SAC reached its medium point at step 300; an expert of expert.max_steps <= 300 would be the medium
+    policy itself (a medium-expert file of one policy): refused, and no expert file is written."""
+    collect(tiny(tmp_path, level="medium"))
+    state = json.loads(next((tmp_path / "work").glob("Hopper-v5-sac-*/state.json")).read_text())
+    assert state["medium"]["step"] == 300
+    for budget in (300, 200):
+        with pytest.raises(CollectError) as err:
+            collect(tiny(tmp_path, level="expert", expert={"target_return": 1.0e9, "max_steps": budget}))
+        msg = str(err.value)
+        assert "\n" not in msg and f"'expert.max_steps' ({budget})" in msg and "(step 300)" in msg, msg
+    assert not (tmp_path / "data" / "hopper-expert-small.hdf5").exists()
+    assert json.loads(next((tmp_path / "work").glob("Hopper-v5-sac-*/state.json")).read_text()) == state
+
+
 def test_hydra_config_composes_and_random_level(tmp_path):
     from hydra import compose, initialize_config_dir
 

@@ -3,7 +3,7 @@ docs/DATASETS.md's "Measured here" table that quote them.
 
     python docs/reproduction/fingerprints.py outputs/datasets            # compare with data_fingerprints.json
     python docs/reproduction/fingerprints.py outputs/datasets --write [--log collect_data.log]   # record them
-    python docs/reproduction/fingerprints.py --rows                      # DATASETS.md's rows, from the record
+    python docs/reproduction/fingerprints.py --doc docs/DATASETS.md [--check]   # its generated parts
 
 Per file: the SHA-256 of its bytes (differs between collections: the metadata records times and paths), the
 SHA-256 over its arrays in sorted key order, and `plas.data.sources.fingerprint` of its qlearning transitions
@@ -30,15 +30,15 @@ from plas.data.scores import normalized_score
 
 RECORD = Path(__file__).resolve().parent / "data_fingerprints.json"
 NAMES = ("hopper-medium-replay", "hopper-medium-small", "hopper-expert-small", "hopper-medium-expert-small")
+FINE = "eval.every=1000 expert.max_steps=300000"  # (collect_data.sh: the medium and expert SAC run)
 COMMANDS = {
     "hopper-medium-replay": "plas-collect env=hopper level=medium-replay",
-    "hopper-medium-small": "plas-collect env=hopper level=medium size=small",
-    "hopper-expert-small": "plas-collect env=hopper level=expert size=small expert.max_steps=170000",
-    "hopper-medium-expert-small": "plas-collect env=hopper level=medium-expert size=small "
-                                  "expert.max_steps=170000",
+    "hopper-medium-small": f"plas-collect env=hopper level=medium size=small {FINE}",
+    "hopper-expert-small": f"plas-collect env=hopper level=expert size=small {FINE}",
+    "hopper-medium-expert-small": f"plas-collect env=hopper level=medium-expert size=small {FINE}",
 }
-ABOUT = ("agent_training_steps", "behaviour_point", "behaviour_eval_return_mean", "medium_target_return",
-         "training_seconds", "collect_seconds", "made_at", "versions")
+ABOUT = ("training_run", "agent_training_steps", "behaviour_point", "behaviour_eval_return_mean",
+         "medium_target_return", "training_seconds", "collect_seconds", "made_at", "versions")
 
 
 def _value(v):
@@ -67,10 +67,14 @@ def collection(path: Path) -> dict:
     return out
 
 
-def resumed_steps(log: Path) -> list[int]:
-    """The SAC steps plas-collect resumed its run at (its console line '... resuming the SAC run in ... at
-    step N'): a resumed SAC run reseeds (seed + N), so its later steps differ from an uninterrupted run's."""
-    return [int(m) for m in re.findall(r"resuming the SAC run in .* at step (\d+)", log.read_text())]
+def resumed_steps(log: Path) -> dict[str, list[int]]:
+    """Per SAC run folder, the steps plas-collect resumed it at (its console line '... resuming the SAC run
+    in FOLDER at step N'): a resumed SAC run reseeds (seed + N), so its later steps differ from an
+    uninterrupted run's."""
+    out: dict[str, list[int]] = {}
+    for folder, step in re.findall(r"resuming the SAC run in (\S+) at step (\d+)", log.read_text()):
+        out.setdefault(folder, []).append(int(step))
+    return out
 
 
 def rows(record: dict) -> list[str]:
@@ -88,7 +92,8 @@ def rows(record: dict) -> list[str]:
         when = c.get("made_at", "")[:10]
         time = (f"{c['training_seconds']:,.0f} s of SAC training ({c['agent_training_steps']:,} steps, "
                 f"{c.get('behaviour_point', '')}), {c['collect_seconds']:,.0f} s in all"
-                if "training_seconds" in c else "")
+                if isinstance(c.get("training_seconds"), (int, float))
+                else f"the two files above, concatenated; {c['collect_seconds']:,.0f} s")
         if c.get("sac_resumed_at"):
             time += f"; the SAC run resumed at step {', '.join(f'{n:,}' for n in c['sac_resumed_at'])}"
         out.append(f"| {name} | `{COMMANDS[name]}` | {r['rows']:,} | {episodes} | {ret:.1f} ({norm:.1f}) | "
@@ -96,14 +101,70 @@ def rows(record: dict) -> list[str]:
     return out
 
 
+def _steps(evals: list, first: int, last: int) -> str:
+    return ", ".join(f"{r:.0f}" for s, r in evals if first <= s <= last)
+
+
+def sac_paragraph(record: dict) -> str:
+    """What the SAC run did: its evaluations up to the medium point and on to the expert's budget."""
+    medium = record["hopper-medium-small"]
+    expert = record["hopper-expert-small"]
+    m, c = medium["collection"], expert["collection"]
+    evals = c.get("sac_evaluations", [])
+    m_step, e_step = m["agent_training_steps"], c["agent_training_steps"]
+    m_ret = m["behaviour_eval_return_mean"]
+    m_norm = normalized_score("hopper-medium", m_ret)
+    return (
+        "The SAC run's deterministic evaluations (5 episodes every 5,000 steps) from step 5,000 to the "
+        f"medium point were {_steps(evals, 0, m_step)}. The medium target was "
+        f"{m['medium_target_return']:.0f} (REF_MAX / 3); it was first met at {m_step:,} steps, where the "
+        f"policy evaluated at {m_ret:.1f} (normalised {m_norm:.1f}) and its sampled rollouts in "
+        f"hopper-medium-small average {medium['metadata']['behaviour_return_mean']:.1f}. The expert is the "
+        f"same run continued to {e_step:,} SAC steps ({c['behaviour_point']}; D4RL's experts trained far "
+        f"longer, to REF_MAX 3234.3); its evaluations after the medium point were "
+        f"{_steps(evals, m_step + 1, e_step)}; the saved policy evaluated at "
+        f"{c['behaviour_eval_return_mean']:.1f} deterministically, while its sampled rollouts in the file "
+        f"average {expert['metadata']['behaviour_return_mean']:.1f} ({c['time_limit_episodes']} of "
+        f"{expert['metadata']['episodes']} episodes reach the time limit).")
+
+
+def generated(record: dict) -> dict[str, str]:
+    """DATASETS.md's parts made from the record, by marker name."""
+    head = ("| file | command | transitions | episodes | behaviour return (normalised) | time |\n"
+            "|---|---|---|---|---|---|\n")
+    return {"collections": head + "\n".join(rows(record)), "sac-run": sac_paragraph(record)}
+
+
+def write_doc(doc: Path, record: dict, check: bool) -> int:
+    """Rewrite (or with check, compare) the parts between `<!-- fingerprints:NAME -->` and
+    `<!-- /fingerprints:NAME -->` in doc."""
+    text = new = doc.read_text()
+    for name, body in generated(record).items():
+        pattern = re.compile(rf"(<!-- fingerprints:{name} -->\n).*?(\n<!-- /fingerprints:{name} -->)", re.S)
+        if not pattern.search(new):
+            print(f"{doc}: no <!-- fingerprints:{name} --> part", file=sys.stderr)
+            return 1
+        new = pattern.sub(lambda m, body=body: m.group(1) + body + m.group(2), new)
+    if check:
+        if new != text:
+            print(f"{doc}: its generated parts differ from {RECORD.name}'s", file=sys.stderr)
+        return int(new != text)
+    doc.write_text(new)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path, nargs="?")
     ap.add_argument("--write", action="store_true", help=f"record the fingerprints in {RECORD.name}")
     ap.add_argument("--rows", action="store_true", help="print DATASETS.md's rows from the record")
+    ap.add_argument("--doc", type=Path, help="rewrite this document's generated parts from the record")
+    ap.add_argument("--check", action="store_true", help="with --doc: write nothing, exit 1 if they differ")
     ap.add_argument("--log", type=Path, help="with --write: the collection's console output (the SAC run's "
                                              "resumes)")
     a = ap.parse_args()
+    if a.doc is not None:
+        return write_doc(a.doc, json.loads(RECORD.read_text()), a.check)
     if a.rows:
         print("\n".join(rows(json.loads(RECORD.read_text()))))
         return 0
@@ -114,8 +175,11 @@ def main() -> int:
     if a.write:
         record = {n: {**found[n], "collection": collection(p)} for n, p in files.items()}
         if a.log is not None:
+            resumed = resumed_steps(a.log)
             for entry in record.values():
-                entry["collection"]["sac_resumed_at"] = resumed_steps(a.log)
+                c = entry["collection"]
+                if "training_run" in c:
+                    c["sac_resumed_at"] = resumed.get(c["training_run"], [])
         RECORD.write_text(json.dumps(record, indent=1) + "\n")
         return 0
     recorded = json.loads(RECORD.read_text())

@@ -319,6 +319,12 @@ def _make(plan: Plan, part_files: list[Path]) -> tuple[dict[str, np.ndarray], di
                     f"medium.max_steps={c.medium.max_steps} (best evaluation {best}); raise "
                     "medium.max_steps, or set medium.at_budget=use to take the policy at the budget")
         else:
+            medium = run.state()["medium"]
+            if medium is not None and int(c.expert.max_steps) <= int(medium["step"]):
+                raise CollectError(
+                    f"setting 'expert.max_steps' ({c.expert.max_steps}) is not beyond the medium point of "
+                    f"the SAC run in {run.folder} (step {medium['step']}): the expert would be the medium "
+                    "policy; raise expert.max_steps above it")
             state = run.train("expert", int(c.expert.max_steps), expert_target=plan.expert_target,
                               progress=bool(c.progress))
             point, policy = state["expert"], run.expert_policy
