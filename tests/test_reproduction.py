@@ -32,6 +32,7 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
 
 import importlib.util  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
 import shutil  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -198,3 +199,27 @@ def test_claims_are_quoted_verbatim_from_their_lines():
     # words broken at a line end ("per-" / "formance") are found with and without the hyphen
     assert m.quoted("a good per-\nformance here", (1, 2)) == ("a good per-formance here",
                                                               "a good performance here")
+
+
+def test_datasets_md_quotes_the_study_datas_record_as_generated():
+    """docs/DATASETS.md's rows and paragraph on the study's files are what fingerprints.py makes from
+    data_fingerprints.json (the committed record of the collection under the lock)."""
+    record = json.loads((STUDY / "data_fingerprints.json").read_text())
+    assert sorted(record) == sorted(("hopper-medium-replay", "hopper-medium-small", "hopper-expert-small",
+                                     "hopper-medium-expert-small"))
+    lock = (REPO / "requirements" / "lock.txt").read_text()
+    for package in ("mujoco", "gymnasium", "stable-baselines3", "numpy"):  # made under the lock
+        locked = re.search(rf"^{package}==(\S+)", lock, re.M).group(1)
+        assert {e["collection"]["versions"][package] for e in record.values()} == {locked}, package
+    proc = subprocess.run([sys.executable, str(STUDY / "fingerprints.py"), "--doc", str(REPO / "docs" /
+                           "DATASETS.md"), "--check"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_runs_attempts_are_read_from_the_fall_of_its_wall_seconds():
+    """wall_seconds restarts with each process: rows 1-3 of one attempt, then a resumed one (whose rows before
+    its checkpoint kept the first attempt's times)."""
+    attempts = _report_module().attempts
+    assert attempts(pd.DataFrame({"wall_seconds": [10.0, 20.0, 30.0, 5.0, 15.0]})) == [30.0, 15.0]
+    assert attempts(pd.DataFrame({"wall_seconds": [10.0, 20.0]})) == [20.0]
+    assert attempts(pd.DataFrame({"wall_seconds": []})) == []

@@ -434,6 +434,39 @@ def sweep_md(df: pd.DataFrame, swept: str, metric: str = "final") -> str:
     return _md(pd.DataFrame(out).fillna("")) if out else "(not run)\n"
 
 
+def attempts(evals: pd.DataFrame) -> list[float]:
+    """A run's wall seconds per attempt, from its eval.csv: `wall_seconds` counts from the start of the
+    process that made the row, so it falls where a resumed attempt's rows begin (rows before the checkpoint
+    it resumed from keep the earlier attempt's times). Each attempt's time is its last row's: the time a kill
+    cut short after an attempt's last evaluation (at most eval.every steps) is not in it."""
+    out: list[float] = []
+    last = -1.0
+    for w in evals.wall_seconds.astype(float):
+        if w < last:
+            out.append(last)
+        last = w
+    return out + ([last] if last >= 0 else [])
+
+
+def part_times(runs_dir: Path, df: pd.DataFrame) -> pd.DataFrame:
+    """One row per part (one plas-batched process: the folder holding its members' directories): its runs,
+    the attempts it took and its wall time (the largest member's sum over attempts: members run together)."""
+    rows = []
+    for folder, g in df.assign(part=[str(Path(p).parent) for p in df.path]).groupby("part"):
+        per_run = [attempts(pd.read_csv(Path(p) / "eval.csv")) for p in g.path]
+        rows.append({"part": str(Path(folder).relative_to(runs_dir)), "runs": len(g),
+                     "attempts": max(len(a) for a in per_run),
+                     "hours": max(sum(a) for a in per_run) / 3600})
+    return pd.DataFrame(rows).sort_values("part").reset_index(drop=True)
+
+
+def times_md(t: pd.DataFrame) -> str:
+    shown = t.assign(hours=[f"{h:.2f}" for h in t.hours])
+    shown.columns = ["part (folder of runs/)", "runs", "attempts", "wall time (h)"]
+    return (_md(shown) + f"\nIn all {t.hours.sum():.1f} hours, each part on one core ({t.runs.sum()} "
+            "runs).\n")
+
+
 def rules_md() -> str:
     return "".join(f"- *{k}*: {v}\n" for k, v in RULES.items())
 
@@ -484,7 +517,8 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str],
     texts = {"rows.md": rows_md(df), "rows-last-k.md": rows_md(df, "last-k"),
              "figure6.md": sweep_md(df, "mla"), "figure7.md": sweep_md(df, "epsilon"),
              "cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
-             "rules.md": rules_md(), "power.md": power_md, "numbers.json": nums + "\n"}
+             "rules.md": rules_md(), "power.md": power_md, "times.md": times_md(part_times(runs_dir, df)),
+             "numbers.json": nums + "\n"}
     return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl}
 
 
