@@ -223,3 +223,27 @@ def test_a_runs_attempts_are_read_from_the_fall_of_its_wall_seconds():
     assert attempts(pd.DataFrame({"wall_seconds": [10.0, 20.0, 30.0, 5.0, 15.0]})) == [30.0, 15.0]
     assert attempts(pd.DataFrame({"wall_seconds": [10.0, 20.0]})) == [20.0]
     assert attempts(pd.DataFrame({"wall_seconds": []})) == []
+
+
+def test_report_names_the_one_commit_of_clean_runs_and_refuses_a_dirty_or_mixed_edition(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")
+    summaries = sorted(p for p in runs.rglob("summary.json"))
+
+    def set_provenance(path, **values):
+        s = json.loads(path.read_text())
+        s["provenance"].update(values)
+        path.write_text(json.dumps(s))
+
+    for path in summaries:
+        set_provenance(path, git_commit="a" * 40, git_dirty=False)
+    out = tmp_path / "report"
+    assert _main(capsys, "--runs", runs, "--out", out) == (0, "")
+    assert json.loads((out / "numbers.json").read_text())["commit"] == "a" * 40
+    set_provenance(summaries[3], git_dirty=True)
+    code, err = _main(capsys, "--runs", runs, "--out", out)
+    assert code == 2 and "not trained from a clean tree (git_dirty True)" in err
+    assert str(summaries[3].parent) in err
+    set_provenance(summaries[3], git_dirty=False, git_commit="b" * 40)
+    code, err = _main(capsys, "--runs", runs, "--out", out)
+    assert code == 2 and "the runs differ in their commit" in err

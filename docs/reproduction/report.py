@@ -86,6 +86,10 @@ def load_cells(runs_dir: Path) -> pd.DataFrame:
                         "config_id": r.config_id, "cvae_key": r.summary.get("cvae_key"),
                         "policy_steps": r.policy_steps, "bc": r.baseline[1],
                         "behaviour": tuple(float(b) for b in behaviour), "path": str(r.path),
+                        "commit": (r.summary.get("provenance") or {}).get("git_commit"),
+                        "dirty": (r.summary.get("provenance") or {}).get("git_dirty"),
+                        "packages": json.dumps((r.summary.get("provenance") or {}).get("packages"),
+                                               sort_keys=True),
                         "final": r.score, "last-k": number(r.summary.get("last_k_normalized_score"))}
     if not rows:
         raise ReportError(f"no counted run below '{runs_dir}'")
@@ -491,8 +495,28 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
             out[f"verdict.{r['claim']}.{metric}"] = r[f"verdict {metric}"]
     n = int(comps.n.max())
     out["seeds"] = str(n)
+    out["commit"] = provenance(df)["commit"]
     out["detectable_sd"] = f"{paired.detectable_effect(n, ALPHA, POWER):.2f}"
     return out
+
+
+def _flag(value) -> bool | None:
+    return None if value is None or value != value else bool(value)
+
+
+def provenance(df: pd.DataFrame) -> dict:
+    """The one commit every run was trained at, from a clean tree, with one set of packages (ReportError
+    naming a run otherwise): the README names it."""
+    dirty = df[df.dirty != False]  # noqa: E712 (None: not recorded, counts as not clean)
+    if len(dirty):
+        raise ReportError(f"run '{dirty.path.iloc[0]}' was not trained from a clean tree (git_dirty "
+                          f"{_flag(dirty.dirty.iloc[0])}): the study's runs come from a clean checkout")
+    for key in ("commit", "packages"):
+        if df[key].nunique(dropna=False) > 1:
+            first = df[df[key] != df[key].iloc[0]].path.iloc[0]
+            raise ReportError(f"the runs differ in their {key} ('{df.path.iloc[0]}' and '{first}'): give "
+                              "the runs of one edition of the study")
+    return {"commit": str(df.commit.iloc[0]), "packages": json.loads(df.packages.iloc[0])}
 
 
 def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
