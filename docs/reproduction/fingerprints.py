@@ -62,8 +62,9 @@ def collection(path: Path) -> dict:
     out["time_limit_episodes"] = timeouts
     state = Path(str(meta.get("training_run", ""))) / "state.json"
     if meta.get("training_run") and state.is_file():
-        evals = json.loads(state.read_text())["evals"]
-        out["sac_evaluations"] = [[int(s), round(float(r), 1)] for s, r in evals]
+        sac = json.loads(state.read_text())
+        out["sac_evaluations"] = [[int(s), round(float(r), 1)] for s, r in sac["evals"]]
+        out["sac_medium_step"] = (sac.get("medium") or {}).get("step")
     return out
 
 
@@ -95,7 +96,8 @@ def rows(record: dict) -> list[str]:
                 if isinstance(c.get("training_seconds"), (int, float))
                 else f"the two files above, concatenated; {c['collect_seconds']:,.0f} s")
         if c.get("sac_resumed_at"):
-            time += f"; the SAC run resumed at step {', '.join(f'{n:,}' for n in c['sac_resumed_at'])}"
+            time += (f"; its SAC run was stopped and resumed at step "
+                     f"{', '.join(f'{n:,}' for n in c['sac_resumed_at'])}")
         out.append(f"| {name} | `{COMMANDS[name]}` | {r['rows']:,} | {episodes} | {ret:.1f} ({norm:.1f}) | "
                    f"{time} (under the lock, {when}) |")
     return out
@@ -106,26 +108,30 @@ def _steps(evals: list, first: int, last: int) -> str:
 
 
 def sac_paragraph(record: dict) -> str:
-    """What the SAC run did: its evaluations up to the medium point and on to the expert's budget."""
-    medium = record["hopper-medium-small"]
-    expert = record["hopper-expert-small"]
-    m, c = medium["collection"], expert["collection"]
-    evals = c.get("sac_evaluations", [])
-    m_step, e_step = m["agent_training_steps"], c["agent_training_steps"]
-    m_ret = m["behaviour_eval_return_mean"]
-    m_norm = normalized_score("hopper-medium", m_ret)
+    """What the two SAC runs did: the default one up to its medium point (the medium-replay file), the one
+    evaluated every 1,000 steps to its medium point and on to its expert (the other files)."""
+    replay, medium, expert = (record[n] for n in ("hopper-medium-replay", "hopper-medium-small",
+                                                  "hopper-expert-small"))
+    r, m, c = replay["collection"], medium["collection"], expert["collection"]
+
+    def norm(value: float) -> str:
+        return f"{normalized_score('hopper-medium', value):.1f}"
+
     return (
-        "The SAC run's deterministic evaluations (5 episodes every 5,000 steps) from step 5,000 to the "
-        f"medium point were {_steps(evals, 0, m_step)}. The medium target was "
-        f"{m['medium_target_return']:.0f} (REF_MAX / 3); it was first met at {m_step:,} steps, where the "
-        f"policy evaluated at {m_ret:.1f} (normalised {m_norm:.1f}) and its sampled rollouts in "
-        f"hopper-medium-small average {medium['metadata']['behaviour_return_mean']:.1f}. The expert is the "
-        f"same run continued to {e_step:,} SAC steps ({c['behaviour_point']}; D4RL's experts trained far "
-        f"longer, to REF_MAX 3234.3); its evaluations after the medium point were "
-        f"{_steps(evals, m_step + 1, e_step)}; the saved policy evaluated at "
-        f"{c['behaviour_eval_return_mean']:.1f} deterministically, while its sampled rollouts in the file "
-        f"average {expert['metadata']['behaviour_return_mean']:.1f} ({c['time_limit_episodes']} of "
-        f"{expert['metadata']['episodes']} episodes reach the time limit).")
+        "The default SAC run's deterministic evaluations (5 episodes every 5,000 steps) were "
+        f"{_steps(r.get('sac_evaluations', []), 0, r['agent_training_steps'])}: it first met the medium "
+        f"target ({r['medium_target_return']:.0f}, REF_MAX / 3) at {r['agent_training_steps']:,} steps, with "
+        f"{r['behaviour_eval_return_mean']:.1f} (normalised {norm(r['behaviour_eval_return_mean'])}), and "
+        "its replay data up to there is hopper-medium-replay. The run evaluated every 1,000 steps first met "
+        f"it at {m['agent_training_steps']:,} steps with {m['behaviour_eval_return_mean']:.1f} (normalised "
+        f"{norm(m['behaviour_eval_return_mean'])}); its stochastic rollouts there (hopper-medium-small) "
+        f"average {medium['metadata']['behaviour_return_mean']:.1f} "
+        f"({norm(medium['metadata']['behaviour_return_mean'])}). Trained on, its expert is the policy at "
+        f"{c['agent_training_steps']:,} steps ({c['behaviour_point']}; D4RL's experts trained far longer), "
+        f"evaluated at {c['behaviour_eval_return_mean']:.1f} ({norm(c['behaviour_eval_return_mean'])}); its "
+        f"rollouts (hopper-expert-small) average {expert['metadata']['behaviour_return_mean']:.1f} "
+        f"({norm(expert['metadata']['behaviour_return_mean'])}), {c['time_limit_episodes']} of "
+        f"{expert['metadata']['episodes']} episodes reaching the time limit.")
 
 
 def generated(record: dict) -> dict[str, str]:
@@ -178,8 +184,10 @@ def main() -> int:
             resumed = resumed_steps(a.log)
             for entry in record.values():
                 c = entry["collection"]
-                if "training_run" in c:
-                    c["sac_resumed_at"] = resumed.get(c["training_run"], [])
+                if "training_run" in c:  # (the next level's command continues the run from its medium
+                    # point by design: not a stop)
+                    c["sac_resumed_at"] = [n for n in resumed.get(c["training_run"], [])
+                                           if n != c.get("sac_medium_step")]
         RECORD.write_text(json.dumps(record, indent=1) + "\n")
         return 0
     recorded = json.loads(RECORD.read_text())
