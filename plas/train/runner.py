@@ -75,6 +75,18 @@ def policy_checkpoint(trainer: PolicyTrainer, step: int, evals: list[dict], gene
             "torch_rng": torch.get_rng_state(), "run": identity}
 
 
+def restore_checkpoint(state: dict, run: Run, trainer: PolicyTrainer, generator: torch.Generator) -> int:
+    """policy_checkpoint's inverse: the trainer, the batch generator, torch's random state and the run's
+    evaluations so far (eval.csv rewritten: those made after the checkpoint are made again); its step."""
+    trainer.load_state_dict(state["trainer"])
+    generator.set_state(state["generator"])
+    torch.set_rng_state(state["torch_rng"])
+    run.state.evals[:] = state["evals"]
+    run.state.step = state["step"]
+    run.dir.write_evals(run.state.evals)
+    return state["step"]
+
+
 def check_checkpoint(state, path: Path, identity: dict, steps: int) -> None:
     """Refuse (RunRefused, one line) a checkpoint that is not a plas policy checkpoint or belongs to another
     run: other settings (their digest), seed, data or CVAE."""
@@ -307,12 +319,7 @@ class SinglePolicy:
         step, steps, evals = 0, cfg.policy.steps, run.state.evals
         if run.resume is not None:
             (state, path), run.resume = run.resume, None
-            trainer.load_state_dict(state["trainer"])
-            buffer.generator.set_state(state["generator"])
-            torch.set_rng_state(state["torch_rng"])
-            step = state["step"]
-            evals[:] = state["evals"]
-            run.dir.write_evals(evals)  # drop evaluations made after the checkpoint (they will be made again)
+            step = restore_checkpoint(state, run, trainer, buffer.generator)
             print(f"[plas] policy phase: resuming from step {step} ({path})", flush=True)
         run.dir.truncate_log("policy", step)  # (also without a checkpoint: a killed first attempt's rows go)
 
@@ -367,12 +374,7 @@ class BatchedPolicy:
             r.checkpoints = []  # (the states are loaded below or not at all: their memory goes)
         if found is not None:  # the members' own states, before they are stacked
             for trainer, generator, run, (state, _) in zip(trainers, generators, runs, found, strict=True):
-                trainer.load_state_dict(state["trainer"])
-                generator.set_state(state["generator"])
-                run.state.evals[:] = state["evals"]
-                run.state.step = self.start_step
-                run.dir.write_evals(run.state.evals)  # drop evaluations made after it (they are made again)
-            torch.set_rng_state(found[0][0]["torch_rng"])  # one process: its state is in every member's
+                restore_checkpoint(state, run, trainer, generator)  # (torch's state: one process's, in each)
         self.batched = BatchedPolicyTrainer(trainers)
 
     def train(self) -> None:
