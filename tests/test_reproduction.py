@@ -247,3 +247,13 @@ def test_report_names_the_one_commit_of_clean_runs_and_refuses_a_dirty_or_mixed_
     set_provenance(summaries[3], git_dirty=False, git_commit="b" * 40)
     code, err = _main(capsys, "--runs", runs, "--out", out)
     assert code == 2 and "the runs differ in their commit" in err
+
+
+def test_part_times_read_a_runs_folder_given_as_a_relative_path(tmp_path, monkeypatch):
+    """analyse.sh passes the runs folder relative to the checkout, while the loaded runs' paths are absolute."""
+    report = _report_module()
+    shutil.copytree(STUDY / "runs-2nd" / "figure6" / "seed0", tmp_path / "runs" / "figure6" / "seed0")
+    monkeypatch.chdir(tmp_path)
+    times = report.part_times(Path("runs"), report.load_cells(Path("runs")))
+    assert times.part.tolist() == ["figure6/seed0"] and times.runs.tolist() == [4]
+    assert times.attempts.tolist() == [1] and 0.5 < times.hours.iloc[0] < 2

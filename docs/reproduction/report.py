@@ -458,7 +458,7 @@ def part_times(runs_dir: Path, df: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for folder, g in df.assign(part=[str(Path(p).parent) for p in df.path]).groupby("part"):
         per_run = [attempts(pd.read_csv(Path(p) / "eval.csv")) for p in g.path]
-        rows.append({"part": str(Path(folder).relative_to(runs_dir)), "runs": len(g),
+        rows.append({"part": str(Path(folder).resolve().relative_to(runs_dir.resolve())), "runs": len(g),
                      "attempts": max(len(a) for a in per_run),
                      "hours": max(sum(a) for a in per_run) / 3600})
     return pd.DataFrame(rows).sort_values("part").reset_index(drop=True)
