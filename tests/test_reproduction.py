@@ -32,6 +32,7 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
 
 import importlib.util  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
 import shutil  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -198,3 +199,38 @@ def test_claims_are_quoted_verbatim_from_their_lines():
     # words broken at a line end ("per-" / "formance") are found with and without the hyphen
     assert m.quoted("a good per-\nformance here", (1, 2)) == ("a good per-formance here",
                                                               "a good performance here")
+
+
+def _fingerprints_module():
+    spec = importlib.util.spec_from_file_location("study_fingerprints", STUDY / "fingerprints.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_datasets_md_quotes_the_study_datas_record_as_generated():
+    """docs/DATASETS.md's rows and paragraph on the study's files are what fingerprints.py makes from
+    data_fingerprints.json (the committed record of the collection under the lock)."""
+    record = json.loads((STUDY / "data_fingerprints.json").read_text())
+    assert sorted(record) == sorted(("hopper-medium-replay", "hopper-medium-small", "hopper-expert-small",
+                                     "hopper-medium-expert-small"))
+    lock = (REPO / "requirements" / "lock.txt").read_text()
+    for package in ("mujoco", "gymnasium", "stable-baselines3", "numpy"):  # made under the lock
+        locked = re.search(rf"^{package}==(\S+)", lock, re.M).group(1)
+        assert {e["collection"]["versions"][package] for e in record.values()} == {locked}, package
+    proc = subprocess.run([sys.executable, str(STUDY / "fingerprints.py"), "--doc", str(REPO / "docs" /
+                           "DATASETS.md"), "--check"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_sac_paragraph_says_a_jump_past_the_medium_target_only_where_there_was_one():
+    fp = _fingerprints_module()
+    run = {"sac_evaluations": [[1000, 400.0], [2000, 900.0], [3000, 3000.0]], "sac_medium_step": 3000,
+           "agent_training_steps": 3000, "medium_target_return": 1078.0, "behaviour_eval_return_mean": 3000.0}
+    assert fp.jumped(run)
+    assert "none of its 2 evaluations before it reached the target: the best was 900" in fp.jump(run)
+    assert "it was also the last" in fp.jump(run)
+    assert not fp.jumped({**run, "behaviour_eval_return_mean": 1100.0})  # met near the target
+    assert not fp.jumped({**run, "sac_evaluations": [[1000, 1200.0], [3000, 3000.0]]})  # met before
+    fell = {**run, "sac_evaluations": [[1000, 900.0], [2000, 400.0]]}
+    assert "the last was 400 (step 2,000)" in fp.jump(fell)

@@ -107,6 +107,29 @@ def _steps(evals: list, first: int, last: int) -> str:
     return ", ".join(f"{r:.0f}" for s, r in evals if first <= s <= last)
 
 
+def jump(c: dict) -> str:
+    """What a SAC run's evaluations did before its medium point: the best of them, and the last one before the
+    point (a return that jumps past the target between two evaluations leaves no evaluated policy near it)."""
+    step = c.get("sac_medium_step") or c["agent_training_steps"]
+    before = [(s, r) for s, r in c.get("sac_evaluations", []) if s < step]
+    if not before:
+        return ""
+    best = max(before, key=lambda e: e[1])
+    best_norm = normalized_score("hopper-medium", best[1])
+    last = ("it was also the last" if best == before[-1]
+            else f"the last was {before[-1][1]:.0f} (step {before[-1][0]:,})")
+    return (f"; none of its {len(before)} evaluations before it reached the target: the best was "
+            f"{best[1]:.0f} (normalised {best_norm:.1f}, step {best[0]:,}), and {last}")
+
+
+def jumped(c: dict) -> bool:
+    """Whether the run's return went from below the medium target to more than twice it in one evaluation."""
+    step = c.get("sac_medium_step") or c["agent_training_steps"]
+    before = [r for s, r in c.get("sac_evaluations", []) if s < step]
+    target = c["medium_target_return"]
+    return bool(before) and max(before) < target and c["behaviour_eval_return_mean"] > 2 * target
+
+
 def sac_paragraph(record: dict) -> str:
     """What the two SAC runs did: the default one up to its medium point (the medium-replay file), the one
     evaluated every 1,000 steps to its medium point and on to its expert (the other files)."""
@@ -117,20 +140,26 @@ def sac_paragraph(record: dict) -> str:
     def norm(value: float) -> str:
         return f"{normalized_score('hopper-medium', value):.1f}"
 
+    def met(run: dict) -> str:
+        v = run["behaviour_eval_return_mean"]
+        return f"{run['agent_training_steps']:,} steps, with {v:.1f} (normalised {norm(v)}){jump(run)}"
+
+    expert_eval = c["behaviour_eval_return_mean"]
+    medium_ret, expert_ret = (f["metadata"]["behaviour_return_mean"] for f in (medium, expert))
+    near_expert = ("Both runs' returns jumped past the target between two evaluations, from below it to "
+                   "more than twice it, so under the lock neither run has an evaluated policy near a third "
+                   "of the expert, and this `medium` is a near-expert policy: its"
+                   if jumped(r) and jumped(m) else "Its")
     return (
         "The default SAC run's deterministic evaluations (5 episodes every 5,000 steps) were "
         f"{_steps(r.get('sac_evaluations', []), 0, r['agent_training_steps'])}: it first met the medium "
-        f"target ({r['medium_target_return']:.0f}, REF_MAX / 3) at {r['agent_training_steps']:,} steps, with "
-        f"{r['behaviour_eval_return_mean']:.1f} (normalised {norm(r['behaviour_eval_return_mean'])}), and "
-        "its replay data up to there is hopper-medium-replay. The run evaluated every 1,000 steps first met "
-        f"it at {m['agent_training_steps']:,} steps with {m['behaviour_eval_return_mean']:.1f} (normalised "
-        f"{norm(m['behaviour_eval_return_mean'])}); its stochastic rollouts there (hopper-medium-small) "
-        f"average {medium['metadata']['behaviour_return_mean']:.1f} "
-        f"({norm(medium['metadata']['behaviour_return_mean'])}). Trained on, its expert is the policy at "
-        f"{c['agent_training_steps']:,} steps ({c['behaviour_point']}; D4RL's experts trained far longer), "
-        f"evaluated at {c['behaviour_eval_return_mean']:.1f} ({norm(c['behaviour_eval_return_mean'])}); its "
-        f"rollouts (hopper-expert-small) average {expert['metadata']['behaviour_return_mean']:.1f} "
-        f"({norm(expert['metadata']['behaviour_return_mean'])}), {c['time_limit_episodes']} of "
+        f"target ({r['medium_target_return']:.0f}, REF_MAX / 3) at {met(r)}, and its replay data up to there "
+        f"is hopper-medium-replay. The run evaluated every 1,000 steps first met it at {met(m)}. "
+        f"{near_expert} stochastic rollouts (hopper-medium-small) average {medium_ret:.1f} "
+        f"({norm(medium_ret)}), where D4RL's recipe aims at about 33. Trained on, its expert is the policy "
+        f"at {c['agent_training_steps']:,} steps ({c['behaviour_point']}; D4RL's experts trained far "
+        f"longer), evaluated at {expert_eval:.1f} ({norm(expert_eval)}); its rollouts (hopper-expert-small) "
+        f"average {expert_ret:.1f} ({norm(expert_ret)}), {c['time_limit_episodes']} of "
         f"{expert['metadata']['episodes']} episodes reaching the time limit.")
 
 
