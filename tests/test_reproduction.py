@@ -201,6 +201,13 @@ def test_claims_are_quoted_verbatim_from_their_lines():
                                                               "a good performance here")
 
 
+def _fingerprints_module():
+    spec = importlib.util.spec_from_file_location("study_fingerprints", STUDY / "fingerprints.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_datasets_md_quotes_the_study_datas_record_as_generated():
     """docs/DATASETS.md's rows and paragraph on the study's files are what fingerprints.py makes from
     data_fingerprints.json (the committed record of the collection under the lock)."""
@@ -250,10 +257,23 @@ def test_report_names_the_one_commit_of_clean_runs_and_refuses_a_dirty_or_mixed_
 
 
 def test_part_times_read_a_runs_folder_given_as_a_relative_path(tmp_path, monkeypatch):
-    """analyse.sh passes the runs folder relative to the checkout, while the loaded runs' paths are absolute."""
+    """analyse.sh passes the runs folder relative to the checkout; the loaded runs' paths are absolute."""
     report = _report_module()
     shutil.copytree(STUDY / "runs-2nd" / "figure6" / "seed0", tmp_path / "runs" / "figure6" / "seed0")
     monkeypatch.chdir(tmp_path)
     times = report.part_times(Path("runs"), report.load_cells(Path("runs")))
     assert times.part.tolist() == ["figure6/seed0"] and times.runs.tolist() == [4]
     assert times.attempts.tolist() == [1] and 0.5 < times.hours.iloc[0] < 2
+
+
+def test_the_sac_paragraph_says_a_jump_past_the_medium_target_only_where_there_was_one():
+    fp = _fingerprints_module()
+    run = {"sac_evaluations": [[1000, 400.0], [2000, 900.0], [3000, 3000.0]], "sac_medium_step": 3000,
+           "agent_training_steps": 3000, "medium_target_return": 1078.0, "behaviour_eval_return_mean": 3000.0}
+    assert fp.jumped(run)
+    assert "none of its 2 evaluations before it reached the target: the best was 900" in fp.jump(run)
+    assert "it was also the last" in fp.jump(run)
+    assert not fp.jumped({**run, "behaviour_eval_return_mean": 1100.0})  # met near the target
+    assert not fp.jumped({**run, "sac_evaluations": [[1000, 1200.0], [3000, 3000.0]]})  # met before
+    fell = {**run, "sac_evaluations": [[1000, 900.0], [2000, 400.0]]}
+    assert "the last was 400 (step 2,000)" in fp.jump(fell)
