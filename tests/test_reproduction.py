@@ -277,3 +277,29 @@ def test_the_sac_paragraph_says_a_jump_past_the_medium_target_only_where_there_w
     assert not fp.jumped({**run, "sac_evaluations": [[1000, 1200.0], [3000, 3000.0]]})  # met before
     fell = {**run, "sac_evaluations": [[1000, 900.0], [2000, 400.0]]}
     assert "the last was 400 (step 2,000)" in fp.jump(fell)
+
+
+def test_convergence_reads_each_runs_last_quarter_against_its_third(tmp_path):
+    report = _report_module()
+    evals = pd.DataFrame({"step": [50, 55, 75, 80, 100], "normalized_score": [99.0, 10.0, 20.0, 30.0, 50.0]})
+    assert report.quarters(evals, 100) == (15.0, 40.0)  # (50, 75]: 55 and 75; (75, 100]: 80 and 100
+
+    def run(name: str, third: float, last: float) -> str:
+        folder = tmp_path / name
+        folder.mkdir()
+        pd.DataFrame({"step": [60, 70, 80, 90], "normalized_score": [third, third, last, last]}).to_csv(
+            folder / "eval.csv", index=False)
+        return str(folder)
+
+    rows = []
+    for cell, (mla, changes) in {"rise": (0.5, [4, 5, 6]), "fall": (1.0, [-4, -5, -6]),
+                                 "flat": (2.0, [3, -3, 0.5]), "one": (3.0, [2])}.items():
+        for seed, change in enumerate(changes):
+            rows.append({"dataset": "d", "mla": mla, "epsilon": 0.0, "seed": seed, "policy_steps": 100,
+                         "path": run(f"{cell}{seed}", 20.0 + seed, 20.0 + seed + change)})
+    conv = report.convergence(pd.DataFrame(rows)).set_index("cell")
+    assert conv.reading.to_dict() == {"mla 0.5": "rising", "mla 1": "falling", "mla 2": "no trend detected",
+                                      "mla 3": "one run"}
+    assert conv.loc["mla 0.5", "change"] == pytest.approx(5.0) and conv.loc["mla 0.5", "n"] == 3
+    assert conv.loc["mla 0.5", "ci_low"] == pytest.approx(5.0 - 4.302653 / 3 ** 0.5, abs=1e-5)
+    assert "no trend detected" in report.convergence_md(conv.reset_index())

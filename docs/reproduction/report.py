@@ -464,6 +464,50 @@ def part_times(runs_dir: Path, df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("part").reset_index(drop=True)
 
 
+def quarters(evals: pd.DataFrame, steps: int) -> tuple[float, float]:
+    """A run's mean normalised score over the evaluations in the third quarter of its policy steps
+    (steps/2, 3 steps/4] and in the last (3 steps/4, steps]: at 100,000 steps, 55k-75k and 80k-100k."""
+    st, score = evals.step.astype(float), evals.normalized_score.astype(float)
+    third = score[(st > steps / 2) & (st <= 3 * steps / 4)]
+    last = score[(st > 3 * steps / 4) & (st <= steps)]
+    return (float(third.mean()) if len(third) else math.nan, float(last.mean()) if len(last) else math.nan)
+
+
+def convergence(df: pd.DataFrame) -> pd.DataFrame:
+    """Per cell: whether its runs still moved over the last quarter of training, from each run's mean score in
+    the last quarter against its own third quarter (a paired t-test over the cell's runs, the pairs being
+    one run's two quarters). 'rising' / 'falling' where the 95% interval of the change excludes 0, 'no
+    trend detected' where it does not (which is not evidence of convergence: the interval's width says how
+    large a trend could have gone unseen), 'one run' without an interval."""
+    rows = []
+    for (ds, mla, eps), g in df.groupby(["dataset", "mla", "epsilon"]):
+        pairs = [quarters(pd.read_csv(Path(path) / "eval.csv"), int(steps))
+                 for path, steps in zip(g.path, g.policy_steps, strict=True)]
+        pairs = [(a, b) for a, b in pairs if a == a and b == b]
+        if not pairs:
+            continue
+        third, last = (list(x) for x in zip(*pairs, strict=True))
+        c = paired.compare(last, third)
+        reading = ("one run" if c.ci_low != c.ci_low else "rising" if c.ci_low > 0
+                   else "falling" if c.ci_high < 0 else "no trend detected")
+        rows.append({"dataset": ds, "cell": cell_name(mla, eps), "n": c.n, "third quarter": c.mean_b,
+                     "last quarter": c.mean_a, "change": c.mean_diff, "ci_low": c.ci_low,
+                     "ci_high": c.ci_high, "p_t": c.p_t, "reading": reading})
+    return pd.DataFrame(rows)
+
+
+def convergence_md(conv: pd.DataFrame) -> str:
+    if conv.empty:
+        return "(no run)\n"
+    show = pd.DataFrame({
+        "dataset": conv.dataset, "cell": conv.cell, "n": conv.n,
+        "third quarter": conv["third quarter"].map(_f), "last quarter": conv["last quarter"].map(_f),
+        "last - third [95% CI]": [f"{m:+.1f} [{lo:+.1f}, {hi:+.1f}]" if lo == lo else f"{m:+.1f}"
+                                  for m, lo, hi in zip(conv.change, conv.ci_low, conv.ci_high, strict=True)],
+        "p (t)": conv.p_t.map(_p), "reading": conv.reading})
+    return _md(show)
+
+
 def times_md(t: pd.DataFrame) -> str:
     shown = t.assign(hours=[f"{h:.2f}" for h in t.hours])
     shown.columns = ["part (folder of runs/)", "runs", "attempts", "wall time (h)"]
@@ -475,10 +519,12 @@ def rules_md() -> str:
     return "".join(f"- *{k}*: {v}\n" for k, v in RULES.items())
 
 
-def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame) -> dict[str, str]:
+def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame,
+            conv: pd.DataFrame | None = None) -> dict[str, str]:
     """Every number a README may quote inline, by key: cell.<dataset>.<cell>.<metric> ('10.3 ± 0.8'),
     seeds.<dataset>.<cell>.<metric> (the per-seed values), behaviour.<dataset> ('56.0 / 86.9'),
-    diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>."""
+    diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>,
+    convergence.<dataset>.<cell> (the last quarter's mean minus the third's, with its 95% interval)."""
     out = {}
     for r in cells.itertuples():
         out[f"cell.{r.dataset}.{r.cell}.{r.metric}"] = _f(r.mean) + (f" ± {r.sd:.1f}" if r.sd == r.sd else "")
@@ -493,6 +539,9 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     for r in cl.to_dict("records"):
         for metric in METRICS:
             out[f"verdict.{r['claim']}.{metric}"] = r[f"verdict {metric}"]
+    for r in (conv if conv is not None else pd.DataFrame()).itertuples():
+        out[f"convergence.{r.dataset}.{r.cell}"] = (f"{r.change:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}]"
+                                                    if r.ci_low == r.ci_low else f"{r.change:+.1f}")
     n = int(comps.n.max())
     out["seeds"] = str(n)
     out["commit"] = provenance(df)["commit"]
@@ -537,13 +586,15 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str],
                 "pairs" + (" (below 0.05 needs 6 pairs), so it is reported beside the t-test as a "
                            "distribution-free check, not used for the verdicts" if floor >= ALPHA else
                            "; it is reported beside the t-test, not used for the verdicts") + ".\n")
-    nums = json.dumps(numbers(df, cells, comps, cl), indent=1, sort_keys=True, ensure_ascii=False)
+    conv = convergence(df)
+    nums = json.dumps(numbers(df, cells, comps, cl, conv), indent=1, sort_keys=True, ensure_ascii=False)
     texts = {"rows.md": rows_md(df), "rows-last-k.md": rows_md(df, "last-k"),
              "figure6.md": sweep_md(df, "mla"), "figure7.md": sweep_md(df, "epsilon"),
              "cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
              "rules.md": rules_md(), "power.md": power_md, "times.md": times_md(part_times(runs_dir, df)),
+             "convergence.md": convergence_md(conv),
              "numbers.json": nums + "\n"}
-    return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl}
+    return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl, "convergence.csv": conv}
 
 
 MARK = re.compile(r"<!-- report:(?P<key>[^>]+?) -->(?P<body>.*?)<!-- /report:(?P=key) -->", re.S)
