@@ -43,11 +43,16 @@ import pytest  # noqa: E402
 REPORT = STUDY / "report.py"
 
 
-def _report_module():
-    spec = importlib.util.spec_from_file_location("reproduction_report", REPORT)
+def _study_module(path: Path, name: str):
+    """One of docs/reproduction's scripts, imported from its file (they are not a package)."""
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _report_module():
+    return _study_module(REPORT, "reproduction_report")
 
 
 def _report(*args, cwd=REPO):
@@ -201,13 +206,6 @@ def test_claims_are_quoted_verbatim_from_their_lines():
                                                               "a good performance here")
 
 
-def _fingerprints_module():
-    spec = importlib.util.spec_from_file_location("study_fingerprints", STUDY / "fingerprints.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_datasets_md_quotes_the_study_datas_record_as_generated():
     """docs/DATASETS.md's rows and paragraph on the study's files are what fingerprints.py makes from
     data_fingerprints.json (the committed record of the collection under the lock)."""
@@ -224,7 +222,7 @@ def test_datasets_md_quotes_the_study_datas_record_as_generated():
 
 
 def test_the_sac_paragraph_says_a_jump_past_the_medium_target_only_where_there_was_one():
-    fp = _fingerprints_module()
+    fp = _study_module(STUDY / "fingerprints.py", "study_fingerprints")
     run = {"sac_evaluations": [[1000, 400.0], [2000, 900.0], [3000, 3000.0]], "sac_medium_step": 3000,
            "agent_training_steps": 3000, "medium_target_return": 1078.0, "behaviour_eval_return_mean": 3000.0}
     assert fp.jumped(run)

@@ -107,11 +107,16 @@ def _steps(evals: list, first: int, last: int) -> str:
     return ", ".join(f"{r:.0f}" for s, r in evals if first <= s <= last)
 
 
+def before_medium(c: dict) -> list:
+    """A SAC run's evaluations (step, return) before its medium point."""
+    step = c.get("sac_medium_step") or c["agent_training_steps"]
+    return [(s, r) for s, r in c.get("sac_evaluations", []) if s < step]
+
+
 def jump(c: dict) -> str:
     """What a SAC run's evaluations did before its medium point: the best of them, and the last one before the
     point (a return that jumps past the target between two evaluations leaves no evaluated policy near it)."""
-    step = c.get("sac_medium_step") or c["agent_training_steps"]
-    before = [(s, r) for s, r in c.get("sac_evaluations", []) if s < step]
+    before = before_medium(c)
     if not before:
         return ""
     best = max(before, key=lambda e: e[1])
@@ -124,8 +129,7 @@ def jump(c: dict) -> str:
 
 def jumped(c: dict) -> bool:
     """Whether the run's return went from below the medium target to more than twice it in one evaluation."""
-    step = c.get("sac_medium_step") or c["agent_training_steps"]
-    before = [r for s, r in c.get("sac_evaluations", []) if s < step]
+    before = [r for _, r in before_medium(c)]
     target = c["medium_target_return"]
     return bool(before) and max(before) < target and c["behaviour_eval_return_mean"] > 2 * target
 
