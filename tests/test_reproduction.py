@@ -11,7 +11,7 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
     proc = subprocess.run(["bash", str(STUDY / "analyse.sh"), str(tmp_path), "tables"], capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    for part in ("tables", "tables-last3"):
+    for part in ("tables", "tables-last-k"):
         committed = sorted(p.name for p in (STUDY / "analysis" / part).iterdir())
         assert committed == sorted(p.name for p in (tmp_path / part).iterdir())
         for name in committed:
@@ -30,6 +30,7 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
 # ---------------------------------------------------------------------------------------------------------
 # docs/reproduction/report.py: the statistics, claims and verdicts the README quotes, generated from the runs
 
+import hashlib  # noqa: E402
 import importlib.util  # noqa: E402
 import json  # noqa: E402
 import re  # noqa: E402
@@ -39,6 +40,8 @@ import sys  # noqa: E402
 
 import pandas as pd  # noqa: E402
 import pytest  # noqa: E402
+
+from plas.files import read_json, write_json  # noqa: E402
 
 REPORT = STUDY / "report.py"
 
@@ -67,14 +70,22 @@ def test_report_and_readme_parts_are_rebuilt_exactly_from_the_committed_runs():
     for part in ("claims", "rules", "power", "comparisons", "cells", "rows", "rows-last-k", "figure6",
                  "figure7"):
         assert f"<!-- report:{part} -->" in readme and f"<!-- /report:{part} -->" in readme, part
-    # what the statistics say about the first edition (issue 25): Latent beats its decoder on medium-replay
-    # on every seed (paired t, 2 df, t about 21, p about 0.002) and falls below it on medium-expert (b)
+    # the paired comparisons, recomputed here by scipy from the runs' own summaries: Latent (mla 0.5)
+    # against Figure 6's other max latent actions, seed by seed (the rebuild compares report.py with itself)
+    from scipy import stats
+
+    def finals(member: str) -> list[float]:
+        return [json.loads((seed / member / "summary.json").read_text())["final_normalized_score"]
+                for seed in sorted((STUDY / "runs" / "figure6").glob("seed*"))]
+
     comps = pd.read_csv(STUDY / "analysis" / "report" / "comparisons.csv")
-    bc = comps[(comps.family == "bc") & (comps.metric == "final")].set_index("dataset")
-    assert bc.at["hopper-medium-replay-local", "t"] == pytest.approx(21.0, abs=0.1)
-    assert bc.at["hopper-medium-replay-local", "p_t"] == pytest.approx(0.0023, abs=0.0002)
-    assert bc.at["hopper-medium-expert-b-small-local", "p_t"] == pytest.approx(0.029, abs=0.001)
-    assert bc.at["hopper-medium-expert-b-small-local", "mean_diff"] < 0
+    fig6 = comps[(comps.family == "figure6") & (comps.metric == "final")].set_index("b")
+    assert len(fig6) == 3
+    for member, rival in (("1", "mla 1"), ("2", "mla 2"), ("3", "mla 3")):
+        t, p = stats.ttest_rel(finals("0"), finals(member))
+        assert fig6.at[rival, "t"] == pytest.approx(t, rel=1e-4)
+        assert fig6.at[rival, "p_t"] == pytest.approx(p, rel=1e-4)
+        assert fig6.at[rival, "n"] == len(finals("0"))
 
 
 def _main(capsys, *args) -> tuple[int, str]:
@@ -84,50 +95,52 @@ def _main(capsys, *args) -> tuple[int, str]:
 
 
 def _shift_final(run: Path, delta: float) -> None:
-    """Raise a run's final normalised score by delta in eval.csv and summary.json alike (and its last-k mean),
-    so that the run still counts: analysis checks the two files against each other."""
+    """Raise a run's final normalised score by delta in eval.csv and summary.json alike (and its last-k mean,
+    eval.csv's sha256 and the summary's checksum), so that the run still counts: analysis checks the two files
+    against each other."""
     evals = pd.read_csv(run / "eval.csv")
     evals.loc[evals.index[-1], "normalized_score"] += delta
     evals.to_csv(run / "eval.csv", index=False)
-    s = json.loads((run / "summary.json").read_text())
+    s = read_json(run / "summary.json")
     s["final_normalized_score"] = float(evals["normalized_score"].iloc[-1])
     s["last_k_normalized_score"] = float(evals["normalized_score"].tail(s["last_k"]).mean())
-    (run / "summary.json").write_text(json.dumps(s))
+    s["eval_csv_sha256"] = hashlib.sha256((run / "eval.csv").read_bytes()).hexdigest()  # (the run's record)
+    write_json(s, run / "summary.json")  # with its checksum
 
 
-@pytest.mark.slow  # 8-15 s: report.py three times over 12 runs
+@pytest.mark.slow  # 10-20 s: report.py several times over one Figure 6 row
 def test_report_check_fails_when_a_run_changes(tmp_path, capsys):
     runs = tmp_path / "runs"
-    shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")  # 12 runs: one Figure 6 row
+    shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")  # one Figure 6 row: 4 members x seeds
     out = tmp_path / "report"
     assert _main(capsys, "--runs", runs, "--out", out) == (0, "")
     assert _main(capsys, "--runs", runs, "--out", out, "--check") == (0, "")
     _shift_final(runs / "figure6" / "seed1" / "0", 1.0)
     code, err = _main(capsys, "--runs", runs, "--out", out, "--check")
     assert code == 1 and "cells.md differs" in err and "comparisons.csv differs" in err
-    # a README part that was typed over, not generated, is found too
+    assert _main(capsys, "--runs", runs, "--out", out) == (0, "")  # the report again, from the changed run
+    # a README part that was typed over, not generated, is found too, and is rewritten from the runs: the mean
+    # ± sample sd of the seeds' final scores, worked out here from their summaries
     readme = tmp_path / "README.md"
-    key = "cell.hopper-medium-replay-local.mla 3.final"
-    readme.write_text(f"mla 3 ends at <!-- report:{key} -->8.6 ± 1.2<!-- /report:{key} -->\n")
-    assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme, "--check")[0] == 1
-    assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme)[0] == 0
-    assert readme.read_text() == f"mla 3 ends at <!-- report:{key} -->8.6 ± 1.2<!-- /report:{key} -->\n"
-    # the README's number is the mean ± sd of the three runs' summaries, by hand
-    key = "cell.hopper-medium-replay-local.mla 0.5.final"
-    finals = [json.loads((runs / "figure6" / f"seed{i}" / "0" / "summary.json").read_text())
-              ["final_normalized_score"] for i in range(3)]
-    readme.write_text(f"<!-- report:{key} --><!-- /report:{key} -->\n")
-    assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme)[0] == 0
-    expected = f"{statistics.mean(finals):.1f} ± {statistics.stdev(finals):.1f}"
-    assert readme.read_text() == f"<!-- report:{key} -->{expected}<!-- /report:{key} -->\n"
+    seeds = sorted(runs.glob("figure6/seed*"))
+    for member, mla in (("3", "3"), ("0", "0.5")):
+        key = f"cell.hopper-medium-replay-local.mla {mla}.final"
+        readme.write_text(f"mla {mla} ends at <!-- report:{key} -->0.0 ± 0.0<!-- /report:{key} -->\n")
+        code, err = _main(capsys, "--runs", runs, "--out", out, "--readme", readme, "--check")
+        assert code == 1 and "README.md differs" in err, err
+        assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme)[0] == 0
+        finals = [read_json(seed / member / "summary.json")["final_normalized_score"] for seed in seeds]
+        expected = f"{statistics.mean(finals):.1f} ± {statistics.stdev(finals):.1f}"
+        assert readme.read_text() == f"mla {mla} ends at <!-- report:{key} -->{expected}<!-- /report:{key} -->\n", (
+            mla)
     readme.write_text("<!-- report:no-such-part --><!-- /report:no-such-part -->\n")
     code, err = _main(capsys, "--runs", runs, "--out", out, "--readme", readme, "--check")
     assert code == 2 and "no generated part named 'no-such-part'" in err
     # a run whose summary no longer agrees with its eval.csv is not counted: the report refuses, naming it
     summary = runs / "figure6" / "seed1" / "0" / "summary.json"
-    s = json.loads(summary.read_text())
+    s = read_json(summary)
     s["final_normalized_score"] += 30.0
-    summary.write_text(json.dumps(s))
+    write_json(s, summary)
     code, err = _main(capsys, "--runs", runs, "--out", out, "--readme", readme)
     assert code == 2 and "1 run directory" in err and "not counted" in err and "seed1" in err
 
@@ -138,9 +151,9 @@ def test_report_refuses_a_missing_runs_folder_and_two_configurations_in_one_cell
     runs = tmp_path / "runs"
     shutil.copytree(STUDY / "runs" / "figure6", runs / "figure6")
     summary = runs / "figure6" / "seed1" / "0" / "summary.json"
-    s = json.loads(summary.read_text())
+    s = read_json(summary)
     s["settings_digest"] = "0" * 16  # another configuration at the same (dataset, mla, epsilon)
-    summary.write_text(json.dumps(s))
+    write_json(s, summary)
     code, err = _main(capsys, "--runs", runs, "--out", tmp_path / "out")
     assert code == 2 and "has 2 configurations" in err
     assert not (tmp_path / "out").exists()
@@ -236,9 +249,9 @@ def test_report_names_the_one_commit_of_clean_runs_and_refuses_a_dirty_or_mixed_
     summaries = sorted(p for p in runs.rglob("summary.json"))
 
     def set_provenance(path, **values):
-        s = json.loads(path.read_text())
+        s = read_json(path)
         s["provenance"].update(values)
-        path.write_text(json.dumps(s))
+        write_json(s, path)
 
     for path in summaries:
         set_provenance(path, git_commit="a" * 40, git_dirty=False)
@@ -257,7 +270,7 @@ def test_report_names_the_one_commit_of_clean_runs_and_refuses_a_dirty_or_mixed_
 def test_part_times_read_a_runs_folder_given_as_a_relative_path(tmp_path, monkeypatch):
     """analyse.sh passes the runs folder relative to the checkout; the loaded runs' paths are absolute."""
     report = _report_module()
-    shutil.copytree(STUDY / "runs-2nd" / "figure6" / "seed0", tmp_path / "runs" / "figure6" / "seed0")
+    shutil.copytree(STUDY / "runs" / "figure6" / "seed0", tmp_path / "runs" / "figure6" / "seed0")
     monkeypatch.chdir(tmp_path)
     times = report.part_times(Path("runs"), report.load_cells(Path("runs")))
     assert times.part.tolist() == ["figure6/seed0"] and times.runs.tolist() == [4]

@@ -1,10 +1,11 @@
 - dataset=hopper-medium-replay
 - source=local
-- cvae.steps=15000
-- policy.steps=10000
-- eval.every=1000
+- network=by-size
+- cvae.steps=100000
+- policy.steps=100000
+- eval.every=5000
 - eval.episodes=10
-- eval.last_k=3
-- checkpoint.every=2000
+- eval.last_k=10
+- checkpoint.every=5000
 - seed=1
 - policy.max_latent_action=0.5
