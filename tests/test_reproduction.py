@@ -131,8 +131,8 @@ def test_report_check_fails_when_a_run_changes(tmp_path, capsys):
         assert _main(capsys, "--runs", runs, "--out", out, "--readme", readme)[0] == 0
         finals = [read_json(seed / member / "summary.json")["final_normalized_score"] for seed in seeds]
         expected = f"{statistics.mean(finals):.1f} ± {statistics.stdev(finals):.1f}"
-        assert readme.read_text() == f"mla {mla} ends at <!-- report:{key} -->{expected}<!-- /report:{key} -->\n", (
-            mla)
+        generated = f"<!-- report:{key} -->{expected}<!-- /report:{key} -->"
+        assert readme.read_text() == f"mla {mla} ends at {generated}\n"
     readme.write_text("<!-- report:no-such-part --><!-- /report:no-such-part -->\n")
     code, err = _main(capsys, "--runs", runs, "--out", out, "--readme", readme, "--check")
     assert code == 2 and "no generated part named 'no-such-part'" in err
