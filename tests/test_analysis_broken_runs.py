@@ -1,6 +1,6 @@
 """Issue 14, class 9: no run directory, however broken, stops an analysis command or `plas-sweep summary`.
-Real runs (docs/reproduction/runs) are copied into a tree and broken for real beside good ones: summary.json
-of the wrong type, with text, booleans or NaN for numbers, empty, truncated, binary, huge, a directory, a link
+Real runs (the study's first edition, tests/fixtures/study-1st) are copied into a tree and broken for real
+beside good ones: summary.json of the wrong type, with text, booleans or NaN for numbers, empty, truncated, binary, huge, a directory, a link
 to /dev/zero or to nothing, a named pipe; eval.csv binary, with NUL bytes, a directory, a pipe; .hydra files
 garbled; links looping, pointing up the tree or to nothing; nesting deeper than Python's recursion limit.
 Every command finishes, lists each broken directory on a `left out:` line naming the file and what is wrong,
@@ -29,7 +29,7 @@ from plas.files import write_json
 from plas.sweeps.summary import IDENTITY, grouped
 from plas.train.run_dir import walk_runs
 
-REPRO = Path(__file__).resolve().parents[1] / "docs" / "reproduction" / "runs"
+REPRO = Path(__file__).resolve().parent / "fixtures" / "study-1st"  # the study's first edition (its README)
 COMMANDS = ("tables", "sensitivity", "ablation", "curves", "aggregate")
 EXTRA = {"aggregate": ["--reps", "50"]}
 FAMILY = ["family", "family_id", "family_name"]  # Figures 6-7's lines: a run with a garbled config is its own

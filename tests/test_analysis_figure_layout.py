@@ -1,6 +1,6 @@
-"""The figures of the reproduction study's runs (issue 25): each dataset panel on its own y range, sd bands
-within the seeds' range, the data's behaviour on every panel (one line per source file), BC and behaviour
-told apart, a one-panel figure on a canvas of its size, the scale of the runs stated."""
+"""The figures of the reproduction study's first-edition runs (tests/fixtures/study-1st; issue 25): each
+dataset panel on its own y range, sd bands within the seeds' range, the data's behaviour on every panel (one
+line per source file), BC and behaviour told apart, a one-panel figure on a canvas of its size, the scale of the runs stated."""
 
 from pathlib import Path
 
@@ -12,7 +12,7 @@ from matplotlib.collections import PolyCollection
 from analysis import __main__ as cli
 from analysis import figures
 
-RUNS = Path(__file__).resolve().parent.parent / "docs" / "reproduction" / "runs"
+RUNS = Path(__file__).resolve().parent / "fixtures" / "study-1st"  # the study's first edition (its README)
 TABLES = RUNS / "tables"  # hopper-medium and hopper-medium-expert (b) (two source files), 3 seeds each
 
 
