@@ -1,10 +1,10 @@
 """Issue 14, class 9: no run directory, however broken, stops an analysis command or `plas-sweep summary`.
 Real runs (the study's first edition, tests/fixtures/study-1st) are copied into a tree and broken for real
-beside good ones: summary.json of the wrong type, with text, booleans or NaN for numbers, empty, truncated, binary, huge, a directory, a link
-to /dev/zero or to nothing, a named pipe; eval.csv binary, with NUL bytes, a directory, a pipe; .hydra files
-garbled; links looping, pointing up the tree or to nothing; nesting deeper than Python's recursion limit.
-Every command finishes, lists each broken directory on a `left out:` line naming the file and what is wrong,
-and gives exactly the numbers of the same tree without them."""
+beside good ones: summary.json of the wrong type, with text, booleans or NaN for numbers, empty, truncated,
+binary, huge, a directory, a link to /dev/zero or to nothing, a named pipe; eval.csv binary, with NUL bytes, a
+directory, a pipe; .hydra files garbled; links looping, pointing up the tree or to nothing; nesting deeper
+than Python's recursion limit. Every command finishes, lists each broken directory on a `left out:` line
+naming the file and what is wrong, and gives exactly the numbers of the same tree without them."""
 
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """The figures of the reproduction study's first-edition runs (tests/fixtures/study-1st; issue 25): each
 dataset panel on its own y range, sd bands within the seeds' range, the data's behaviour on every panel (one
-line per source file), BC and behaviour told apart, a one-panel figure on a canvas of its size, the scale of the runs stated."""
+line per source file), BC and behaviour told apart, a one-panel figure on a canvas of its size, the scale of
+the runs stated."""
 
 from pathlib import Path
 
