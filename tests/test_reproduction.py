@@ -314,3 +314,27 @@ def test_convergence_reads_each_runs_last_quarter_against_its_third(tmp_path):
     assert conv.loc["mla 0.5", "change"] == pytest.approx(5.0) and conv.loc["mla 0.5", "n"] == 3
     assert conv.loc["mla 0.5", "ci_low"] == pytest.approx(5.0 - 4.302653 / 3 ** 0.5, abs=1e-5)
     assert "no trend detected" in report.convergence_md(conv.reset_index())
+
+
+def test_parts_table_says_which_planned_parts_are_committed(tmp_path):
+    report = _report_module()
+    script = tmp_path / "run_study.sh"
+    script.write_text("x=1\nPARTS=(figure6-seed0 table-medium-expert-b-0.05\n       figure7-0.1)\npart() {\n")
+    assert report.planned_parts(script) == [("figure6-seed0", "figure6/seed0", 4),
+                                            ("table-medium-expert-b-0.05",
+                                             "tables/hopper-medium-expert-b/epsilon0.05", 5),
+                                            ("figure7-0.1", "figure7/epsilon0.1", 5)]
+    runs = tmp_path / "runs"
+    paths = [runs / "figure6" / "seed0" / str(i) for i in range(4)] + \
+        [runs / "tables" / "hopper-medium-expert-b" / "epsilon0.05" / str(i) for i in range(3)]
+    table, missing = report.parts_md(runs, pd.DataFrame({"path": [str(p) for p in paths]}), script)
+    assert missing == ["table-medium-expert-b-0.05", "figure7-0.1"]  # 3 of its 5 runs; none
+    assert "| 3 of 5 " in table and "| 4 of 4 " in table
+    script.write_text("PARTS=(figure6-seed0 table-hard-0)\n")
+    with pytest.raises(report.ReportError, match="part 'table-hard-0' is none of the kinds"):
+        report.planned_parts(script)
+    script.write_text("parts=()\n")
+    with pytest.raises(report.ReportError, match="no PARTS"):
+        report.planned_parts(script)
+    # the study's own script: Figure 6's 5 seeds, the 4 table parts, Figure 7's 5 epsilons
+    assert len(report.planned_parts(STUDY / "run_study.sh")) == 14

@@ -464,6 +464,44 @@ def part_times(runs_dir: Path, df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("part").reset_index(drop=True)
 
 
+# run_study.sh's kinds of part: (name prefix, folder of runs/ from the rest of the name, members)
+KINDS = (("figure6-seed", "figure6/seed{}", 4),
+         ("table-medium-expert-b-", "tables/hopper-medium-expert-b/epsilon{}", 5),
+         ("table-medium-", "tables/hopper-medium/epsilon{}", 5), ("figure7-", "figure7/epsilon{}", 5))
+
+
+def planned_parts(script: Path) -> list[tuple[str, str, int]]:
+    """The parts run_study.sh runs (its PARTS list), each with the folder of runs/ it writes and its number of
+    members: a Figure 6 part is one seed's 4 max latent actions, a table or Figure 7 part the 5 seeds."""
+    m = re.search(r"^PARTS=\((.*?)\)", script.read_text(), re.S | re.M)
+    if m is None:
+        raise ReportError(f"{script}: no PARTS=(...) list, so the parts it runs are unknown")
+    out = []
+    for name in m.group(1).split():
+        for prefix, folder, members in KINDS:
+            if name.startswith(prefix):
+                out.append((name, folder.format(name[len(prefix):]), members))
+                break
+        else:
+            raise ReportError(f"{script}: part '{name}' is none of the kinds report.py knows")
+    return out
+
+
+def parts_md(runs_dir: Path, df: pd.DataFrame, script: Path) -> tuple[str, list[str]]:
+    """Every part run_study.sh plans, with how many of its runs are committed: (the table, the parts not
+    in)."""
+    root = runs_dir.resolve()
+    held = pd.Series([str(Path(p).resolve().parent.relative_to(root)) for p in df.path]).value_counts()
+    rows, missing = [], []
+    for name, folder, members in planned_parts(script):
+        n = int(held.get(folder, 0))
+        rows.append({"part (run_study.sh)": name, "folder of runs/": folder, "runs": f"{n} of {members}",
+                     "committed": "yes" if n == members else "no"})
+        if n != members:
+            missing.append(name)
+    return _md(pd.DataFrame(rows)), missing
+
+
 def quarters(evals: pd.DataFrame, steps: int) -> tuple[float, float]:
     """A run's mean normalised score over the evaluations in the third quarter of its policy steps
     (steps/2, 3 steps/4] and in the last (3 steps/4, steps]: at 100,000 steps, 55k-75k and 80k-100k."""
@@ -524,13 +562,18 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     """Every number a README may quote inline, by key: cell.<dataset>.<cell>.<metric> ('10.3 ± 0.8'),
     seeds.<dataset>.<cell>.<metric> (the per-seed values), behaviour.<dataset> ('56.0 / 86.9'),
     diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>,
-    convergence.<dataset>.<cell> (the last quarter's mean minus the third's, with its 95% interval)."""
+    convergence.<dataset>.<cell> (the last quarter's mean minus the third's, with its 95% interval),
+    paper.<Table 3 row>.<column> (the appendix's Table 3, for the rows run here)."""
     out = {}
     for r in cells.itertuples():
         out[f"cell.{r.dataset}.{r.cell}.{r.metric}"] = _f(r.mean) + (f" ± {r.sd:.1f}" if r.sd == r.sd else "")
         out[f"seeds.{r.dataset}.{r.cell}.{r.metric}"] = r.values
+    ref = paper.load("table3")
     for ds, g in df.groupby("dataset"):
         out[f"behaviour.{ds}"] = " / ".join(f"{b:.1f}" for b in g.behaviour.iloc[0])
+        row = g.paper_row.iloc[0]
+        for col in ref.columns if row in ref.index else ():  # the appendix's Table 3 row of this dataset
+            out[f"paper.{row}.{col}"] = _f(ref.at[row, col])
     for r in comps.itertuples():
         key = f"diff.{r.dataset}.{r.a} - {r.b}.{r.metric}"
         out[key] = (f"{r.mean_diff:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}], t({r.df}) = {r.t:.2f}, "
@@ -568,8 +611,10 @@ def provenance(df: pd.DataFrame) -> dict:
     return {"commit": str(df.commit.iloc[0]), "packages": json.loads(df.packages.iloc[0])}
 
 
-def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
+def fragments(runs_dir: Path, appendix: Path = EXCERPT, script: Path | None = None
+              ) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
     """The generated files' text, by name, and the frames behind them."""
+    script = HERE / "run_study.sh" if script is None else script
     APPENDIX_TEXT[0] = read_appendix(appendix)
     check_quotes(APPENDIX_TEXT[0])
     df = load_cells(runs_dir)
@@ -587,12 +632,15 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT) -> tuple[dict[str, str],
                            "distribution-free check, not used for the verdicts" if floor >= ALPHA else
                            "; it is reported beside the t-test, not used for the verdicts") + ".\n")
     conv = convergence(df)
-    nums = json.dumps(numbers(df, cells, comps, cl, conv), indent=1, sort_keys=True, ensure_ascii=False)
+    parts, missing = parts_md(runs_dir, df, script)
+    nums = numbers(df, cells, comps, cl, conv)
+    nums["parts.missing"] = ", ".join(missing) if missing else "none"
+    nums = json.dumps(nums, indent=1, sort_keys=True, ensure_ascii=False)
     texts = {"rows.md": rows_md(df), "rows-last-k.md": rows_md(df, "last-k"),
              "figure6.md": sweep_md(df, "mla"), "figure7.md": sweep_md(df, "epsilon"),
              "cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
              "rules.md": rules_md(), "power.md": power_md, "times.md": times_md(part_times(runs_dir, df)),
-             "convergence.md": convergence_md(conv),
+             "convergence.md": convergence_md(conv), "parts.md": parts,
              "numbers.json": nums + "\n"}
     return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl, "convergence.csv": conv}
 
