@@ -311,6 +311,13 @@ def test_convergence_reads_each_runs_last_quarter_against_its_third(tmp_path):
     conv = report.convergence(pd.DataFrame(rows)).set_index("cell")
     assert conv.reading.to_dict() == {"mla 0.5": "rising", "mla 1": "falling", "mla 2": "no trend detected",
                                       "mla 3": "one run"}
+    # the eval-to-eval sd: the last quarter (80, 90) of a run is (last, last), so 0 here; 50 and 30 below
+    assert conv.within_sd.to_dict() == {"mla 0.5": 0.0, "mla 1": 0.0, "mla 2": 0.0, "mla 3": 0.0}
+    evals = pd.DataFrame({"step": [70, 80, 90, 100], "normalized_score": [0.0, 10.0, 60.0, 110.0]})
+    assert report.last_quarter_sd(evals, 100) == pytest.approx(50.0)
+    assert report.last_quarter_sd(evals.head(2), 100) != report.last_quarter_sd(evals.head(2), 100)  # NaN
+    assert report.convergence_summary(conv.reset_index()) == (
+        "of 4 cells: rising in 1 (d mla 0.5), falling in 1 (d mla 1), no trend detected in 1, one run in 1")
     assert conv.loc["mla 0.5", "change"] == pytest.approx(5.0) and conv.loc["mla 0.5", "n"] == 3
     assert conv.loc["mla 0.5", "ci_low"] == pytest.approx(5.0 - 4.302653 / 3 ** 0.5, abs=1e-5)
     assert "no trend detected" in report.convergence_md(conv.reset_index())

@@ -511,6 +511,14 @@ def quarters(evals: pd.DataFrame, steps: int) -> tuple[float, float]:
     return (float(third.mean()) if len(third) else math.nan, float(last.mean()) if len(last) else math.nan)
 
 
+def last_quarter_sd(evals: pd.DataFrame, steps: int) -> float:
+    """How much a run's score moves from one evaluation to the next late in training: the sample sd of its
+    evaluations in the last quarter (3 steps/4, steps] (NaN with fewer than two)."""
+    st, score = evals.step.astype(float), evals.normalized_score.astype(float)
+    last = score[(st > 3 * steps / 4) & (st <= steps)]
+    return float(last.std(ddof=1)) if len(last) > 1 else math.nan
+
+
 def convergence(df: pd.DataFrame) -> pd.DataFrame:
     """Per cell: whether its runs still moved over the last quarter of training, from each run's mean score in
     the last quarter against its own third quarter (a paired t-test over the cell's runs, the pairs being
@@ -519,8 +527,10 @@ def convergence(df: pd.DataFrame) -> pd.DataFrame:
     large a trend could have gone unseen), 'one run' without an interval."""
     rows = []
     for (ds, mla, eps), g in df.groupby(["dataset", "mla", "epsilon"]):
-        pairs = [quarters(pd.read_csv(Path(path) / "eval.csv"), int(steps))
+        evals = [(pd.read_csv(Path(path) / "eval.csv"), int(steps))
                  for path, steps in zip(g.path, g.policy_steps, strict=True)]
+        pairs = [quarters(e, steps) for e, steps in evals]
+        swing = [x for x in (last_quarter_sd(e, steps) for e, steps in evals) if x == x]
         pairs = [(a, b) for a, b in pairs if a == a and b == b]
         if not pairs:
             continue
@@ -530,8 +540,23 @@ def convergence(df: pd.DataFrame) -> pd.DataFrame:
                    else "falling" if c.ci_high < 0 else "no trend detected")
         rows.append({"dataset": ds, "cell": cell_name(mla, eps), "n": c.n, "third quarter": c.mean_b,
                      "last quarter": c.mean_a, "change": c.mean_diff, "ci_low": c.ci_low,
-                     "ci_high": c.ci_high, "p_t": c.p_t, "reading": reading})
+                     "ci_high": c.ci_high, "p_t": c.p_t, "reading": reading,
+                     "within_sd": sum(swing) / len(swing) if swing else math.nan})
     return pd.DataFrame(rows)
+
+
+def convergence_summary(conv: pd.DataFrame) -> str:
+    """One sentence: how many cells read rising, falling or no trend detected (naming the ones that moved)."""
+    if conv.empty:
+        return "no cell has runs with a third and a last quarter"
+    parts = []
+    for reading in ("rising", "falling", "no trend detected", "one run"):
+        cells = conv[conv.reading == reading]
+        if len(cells):
+            named = "" if reading in ("no trend detected", "one run") else " (" + "; ".join(
+                f"{r.dataset} {r.cell}" for r in cells.itertuples()) + ")"
+            parts.append(f"{reading} in {len(cells)}{named}")
+    return f"of {len(conv)} cells: " + ", ".join(parts)
 
 
 def convergence_md(conv: pd.DataFrame) -> str:
@@ -542,7 +567,8 @@ def convergence_md(conv: pd.DataFrame) -> str:
         "third quarter": conv["third quarter"].map(_f), "last quarter": conv["last quarter"].map(_f),
         "last - third [95% CI]": [f"{m:+.1f} [{lo:+.1f}, {hi:+.1f}]" if lo == lo else f"{m:+.1f}"
                                   for m, lo, hi in zip(conv.change, conv.ci_low, conv.ci_high, strict=True)],
-        "p (t)": conv.p_t.map(_p), "reading": conv.reading})
+        "p (t)": conv.p_t.map(_p), "reading": conv.reading,
+        "eval-to-eval sd (last quarter)": conv.within_sd.map(_f)})
     return _md(show)
 
 
@@ -563,6 +589,8 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     seeds.<dataset>.<cell>.<metric> (the per-seed values), behaviour.<dataset> ('56.0 / 86.9'),
     diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>,
     convergence.<dataset>.<cell> (the last quarter's mean minus the third's, with its 95% interval),
+    swing.<dataset>.<cell> (the mean over runs of the sd of a run's evaluations in its last quarter),
+    convergence.summary (the readings counted),
     paper.<Table 3 row>.<column> (the appendix's Table 3, for the rows run here)."""
     out = {}
     for r in cells.itertuples():
@@ -585,6 +613,9 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     for r in (conv if conv is not None else pd.DataFrame()).itertuples():
         out[f"convergence.{r.dataset}.{r.cell}"] = (f"{r.change:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}]"
                                                     if r.ci_low == r.ci_low else f"{r.change:+.1f}")
+        out[f"swing.{r.dataset}.{r.cell}"] = _f(r.within_sd)
+    if conv is not None:
+        out["convergence.summary"] = convergence_summary(conv)
     n = int(comps.n.max())
     out["seeds"] = str(n)
     out["commit"] = provenance(df)["commit"]
