@@ -590,12 +590,18 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>,
     convergence.<dataset>.<cell> (the last quarter's mean minus the third's, with its 95% interval),
     swing.<dataset>.<cell> (the mean over runs of the sd of a run's evaluations in its last quarter),
-    convergence.summary (the readings counted),
+    convergence.summary (the readings counted), order.<dataset>.<metric> (a Figure 6 row's max latent actions
+    by mean score, highest first),
     paper.<Table 3 row>.<column> (the appendix's Table 3, for the rows run here)."""
     out = {}
     for r in cells.itertuples():
         out[f"cell.{r.dataset}.{r.cell}.{r.metric}"] = _f(r.mean) + (f" ± {r.sd:.1f}" if r.sd == r.sd else "")
         out[f"seeds.{r.dataset}.{r.cell}.{r.metric}"] = r.values
+    at_zero = cells.cell.str.startswith("mla ") & ~cells.cell.str.contains("eps")
+    for (ds, metric), g in cells[at_zero].groupby(["dataset", "metric"]):
+        if len(g) > 1:  # a Figure 6 row: its max latent actions (epsilon 0) by mean score, highest first
+            out[f"order.{ds}.{metric}"] = " > ".join(
+                f"{r.cell[4:]} ({r.mean:.1f})" for r in g.sort_values("mean", ascending=False).itertuples())
     ref = paper.load("table3")
     for ds, g in df.groupby("dataset"):
         out[f"behaviour.{ds}"] = " / ".join(f"{b:.1f}" for b in g.behaviour.iloc[0])
