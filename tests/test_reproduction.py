@@ -345,3 +345,13 @@ def test_parts_table_says_which_planned_parts_are_committed(tmp_path):
         report.planned_parts(script)
     # the study's own script: Figure 6's 5 seeds, the 4 table parts, Figure 7's 5 epsilons
     assert len(report.planned_parts(STUDY / "run_study.sh")) == 14
+
+
+def test_the_readme_types_no_result_every_decimal_outside_a_marker_is_a_setting():
+    """Results are generated (report.py's markers); the only decimals typed in the README are the study's
+    settings: the max latent actions and epsilons run."""
+    mark = re.compile(r"<!-- report:(?P<key>[^>]+?) -->(?P<body>.*?)<!-- /report:(?P=key) -->", re.S)
+    text = mark.sub("", (STUDY / "README.md").read_text())
+    text = re.sub(r"`[^`]*`", "", re.sub(r"\]\([^)]*\)", "]", text))  # commands and link targets
+    typed = set(re.findall(r"(?<![\w.])\d+\.\d+(?![\w.])", text))
+    assert typed <= {"0.5", "0.05", "0.01", "0.1", "0.2"}, typed
