@@ -19,12 +19,10 @@ def test_committed_tables_are_rebuilt_exactly_from_the_committed_runs(tmp_path):
                 name
             )
     rows = (STUDY / "analysis" / "tables" / "table3.md").read_text()
-    for dataset in (
-        "hopper-medium-small-local",
-        "hopper-medium-replay-local",
-        "hopper-medium-expert-b-small-local",
-    ):
-        assert dataset in rows
+    # every dataset with committed runs has its row: medium-replay (Figure 6) and each table part's
+    tables = sorted(p.name for p in (STUDY / "runs" / "tables").iterdir())
+    for dataset in ["hopper-medium-replay-local"] + [f"{name}-small-local" for name in tables]:
+        assert dataset in rows, dataset
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -349,9 +347,10 @@ def test_parts_table_says_which_planned_parts_are_committed(tmp_path):
 
 def test_the_readme_types_no_result_every_decimal_outside_a_marker_is_a_setting():
     """Results are generated (report.py's markers); the only decimals typed in the README are the study's
-    settings: the max latent actions and epsilons run."""
+    settings."""
     mark = re.compile(r"<!-- report:(?P<key>[^>]+?) -->(?P<body>.*?)<!-- /report:(?P=key) -->", re.S)
     text = mark.sub("", (STUDY / "README.md").read_text())
     text = re.sub(r"`[^`]*`", "", re.sub(r"\]\([^)]*\)", "]", text))  # commands and link targets
     typed = set(re.findall(r"(?<![\w.])\d+\.\d+(?![\w.])", text))
-    assert typed <= {"0.5", "0.05", "0.01", "0.1", "0.2"}, typed
+    # the max latent actions and epsilons run, and report.py's alpha and power
+    assert typed <= {"0.5", "0.05", "0.01", "0.1", "0.2", "0.8"}, typed
