@@ -311,6 +311,9 @@ def test_convergence_reads_each_runs_last_quarter_against_its_third(tmp_path):
                                       "mla 3": "one run"}
     # the eval-to-eval sd: the last quarter (80, 90) of a run is (last, last), so 0 here; 50 and 30 below
     assert conv.within_sd.to_dict() == {"mla 0.5": 0.0, "mla 1": 0.0, "mla 2": 0.0, "mla 3": 0.0}
+    # the peak of the mean curve: "rise" runs end at 20+seed+change, highest at step 80 (mean 20 + 1 + 5)
+    assert conv.peak["mla 0.5"] == pytest.approx(26.0) and conv.peak_step["mla 0.5"] == 80
+    assert conv.peak["mla 1"] == pytest.approx(21.0) and conv.peak_step["mla 1"] == 60  # falling: the start
     evals = pd.DataFrame({"step": [70, 80, 90, 100], "normalized_score": [0.0, 10.0, 60.0, 110.0]})
     assert report.last_quarter_sd(evals, 100) == pytest.approx(50.0)
     assert report.last_quarter_sd(evals.head(2), 100) != report.last_quarter_sd(evals.head(2), 100)  # NaN
@@ -352,5 +355,30 @@ def test_the_readme_types_no_result_every_decimal_outside_a_marker_is_a_setting(
     text = mark.sub("", (STUDY / "README.md").read_text())
     text = re.sub(r"`[^`]*`", "", re.sub(r"\]\([^)]*\)", "]", text))  # commands and link targets
     typed = set(re.findall(r"(?<![\w.])\d+\.\d+(?![\w.])", text))
-    # the max latent actions and epsilons run, and report.py's alpha and power
-    assert typed <= {"0.5", "0.05", "0.01", "0.1", "0.2", "0.8"}, typed
+    # the max latent actions and epsilons run, report.py's alpha and power, the runs' discount
+    assert typed <= {"0.5", "0.05", "0.01", "0.1", "0.2", "0.8", "0.99"}, typed
+
+
+def test_final_episodes_give_lengths_the_critics_q_and_the_discounted_return(tmp_path):
+    report = _report_module()
+    # an episode of 100 steps at 2 per step, discount 0.5: 2 * (1 - 0.5**100) / 0.5, i.e. 4
+    assert report.discounted(200.0, 100, 0.5) == pytest.approx(4.0)
+    assert report.discounted(3.0, 1, 0.99) == pytest.approx(3.0)
+    rows = []
+    for seed, (lengths, q) in enumerate([([10, 1000], 50.0), ([20, 1000], 70.0)]):
+        run = tmp_path / f"r{seed}"
+        run.mkdir()
+        (run / "final_episodes.json").write_text(json.dumps({
+            "returns": [float(n) for n in lengths], "episode_lengths": lengths, "max_episode_steps": 1000,
+            "q1_mean": q, "discount": 0.9}))
+        rows.append({"dataset": "d", "mla": 2.0, "epsilon": 0.0, "seed": seed, "path": str(run)})
+    rows.append({"dataset": "d", "mla": 1.0, "epsilon": 0.0, "seed": 0, "path": str(tmp_path / "none")})
+    ep = report.episodes(pd.DataFrame(rows))
+    assert ep.cell.tolist() == ["mla 2"]  # mla 1's run has no file: the cell is left out
+    r = ep.iloc[0]
+    assert (r.runs, r.episodes, r.length, r.shortest, r.longest) == (2, 4, 507.5, 10, 1000)
+    assert (r.at_limit, r.q1) == (2, 60.0)
+    # reward 1 per step: (1 - 0.9**n) / 0.1 per episode
+    assert r.discounted == pytest.approx(sum((1 - 0.9 ** n) / 0.1 for n in (10, 1000, 20, 1000)) / 4)
+    assert r.discount_tail == pytest.approx(sum(0.9 ** n for n in (10, 1000, 20, 1000)) / 4)
+    assert "| 2 of 4 " in report.episodes_md(ep)

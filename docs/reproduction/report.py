@@ -531,6 +531,9 @@ def convergence(df: pd.DataFrame) -> pd.DataFrame:
                  for path, steps in zip(g.path, g.policy_steps, strict=True)]
         pairs = [quarters(e, steps) for e, steps in evals]
         swing = [x for x in (last_quarter_sd(e, steps) for e, steps in evals) if x == x]
+        curve = pd.concat([e[["step", "normalized_score"]] for e, _ in evals]).groupby("step")
+        curve = curve.normalized_score
+        curve = curve.mean()[curve.count() == len(evals)]  # the mean over the cell's runs, where all have one
         pairs = [(a, b) for a, b in pairs if a == a and b == b]
         if not pairs:
             continue
@@ -541,8 +544,50 @@ def convergence(df: pd.DataFrame) -> pd.DataFrame:
         rows.append({"dataset": ds, "cell": cell_name(mla, eps), "n": c.n, "third quarter": c.mean_b,
                      "last quarter": c.mean_a, "change": c.mean_diff, "ci_low": c.ci_low,
                      "ci_high": c.ci_high, "p_t": c.p_t, "reading": reading,
-                     "within_sd": sum(swing) / len(swing) if swing else math.nan})
+                     "within_sd": sum(swing) / len(swing) if swing else math.nan,
+                     "peak": float(curve.max()) if len(curve) else math.nan,
+                     "peak_step": int(curve.idxmax()) if len(curve) else -1})
     return pd.DataFrame(rows)
+
+
+def discounted(ret: float, length: int, discount: float) -> float:
+    """An episode's discounted return from its start state at its mean reward per step (ret / length): the
+    size of value its critic estimates (rewards are not recorded step by step)."""
+    return ret / length * (1 - discount ** length) / (1 - discount) if length else math.nan
+
+
+def episodes(df: pd.DataFrame) -> pd.DataFrame:
+    """Per cell whose runs all have final_episodes.json (final_episodes.py): the final policy's episode
+    lengths, how many reach the time limit, the critic's last Q estimate and the episodes' discounted
+    return."""
+    rows = []
+    for (ds, mla, eps), g in df.groupby(["dataset", "mla", "epsilon"]):
+        files = [Path(path) / "final_episodes.json" for path in g.path]
+        if not all(f.is_file() for f in files):
+            continue
+        recs = [json.loads(f.read_text()) for f in files]
+        lengths = [n for r in recs for n in r["episode_lengths"]]
+        disc = [discounted(x, n, r["discount"]) for r in recs
+                for x, n in zip(r["returns"], r["episode_lengths"], strict=True)]
+        rows.append({"dataset": ds, "cell": cell_name(mla, eps), "runs": len(recs), "episodes": len(lengths),
+                     "length": sum(lengths) / len(lengths), "shortest": min(lengths), "longest": max(lengths),
+                     "at_limit": sum(n >= r["max_episode_steps"] for r in recs for n in r["episode_lengths"]),
+                     "limit": recs[0]["max_episode_steps"], "q1": sum(r["q1_mean"] for r in recs) / len(recs),
+                     "discounted": sum(disc) / len(disc), "discount": recs[0]["discount"],
+                     "discount_tail": sum(recs[0]["discount"] ** n for n in lengths) / len(lengths)})
+    return pd.DataFrame(rows)
+
+
+def episodes_md(ep: pd.DataFrame) -> str:
+    if ep.empty:
+        return "(no final_episodes.json)\n"
+    return _md(pd.DataFrame({
+        "dataset": ep.dataset, "cell": ep.cell, "runs": ep.runs,
+        "episode length: mean [shortest, longest]": [f"{m:.0f} [{a}, {b}]" for m, a, b in
+                                                     zip(ep.length, ep.shortest, ep.longest, strict=True)],
+        "episodes at the time limit": [f"{a} of {n}" for a, n in zip(ep.at_limit, ep.episodes, strict=True)],
+        "critic's Q (last logged)": ep.q1.map(_f), "discounted return of the episodes": ep.discounted.map(_f),
+        "discount^length": [f"{t:.3f}" for t in ep.discount_tail]}))
 
 
 def convergence_summary(conv: pd.DataFrame) -> str:
@@ -590,6 +635,7 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>,
     convergence.<dataset>.<cell> (the last quarter's mean minus the third's, with its 95% interval),
     swing.<dataset>.<cell> (the mean over runs of the sd of a run's evaluations in its last quarter),
+    peak.<dataset>.<cell> (the highest point of the cell's mean curve, and its step),
     convergence.summary (the readings counted), order.<dataset>.<metric> (a Figure 6 row's max latent actions
     by mean score, highest first),
     paper.<Table 3 row>.<column> (the appendix's Table 3, for the rows run here)."""
@@ -620,6 +666,7 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
         out[f"convergence.{r.dataset}.{r.cell}"] = (f"{r.change:+.1f} [{r.ci_low:+.1f}, {r.ci_high:+.1f}]"
                                                     if r.ci_low == r.ci_low else f"{r.change:+.1f}")
         out[f"swing.{r.dataset}.{r.cell}"] = _f(r.within_sd)
+        out[f"peak.{r.dataset}.{r.cell}"] = f"{r.peak:.1f} at step {r.peak_step:,}"
     if conv is not None:
         out["convergence.summary"] = convergence_summary(conv)
     n = int(comps.n.max())
@@ -670,16 +717,25 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT, script: Path | None = No
                            "; it is reported beside the t-test, not used for the verdicts") + ".\n")
     conv = convergence(df)
     parts, missing = parts_md(runs_dir, df, script)
+    ep = episodes(df)
     nums = numbers(df, cells, comps, cl, conv)
+    for r in ep.itertuples():
+        key = f"episodes.{r.dataset}.{r.cell}"
+        nums[f"{key}.length"] = f"{r.length:.0f} steps"
+        nums[f"{key}.at-limit"] = f"{r.at_limit} of {r.episodes}"
+        nums[f"{key}.q"] = _f(r.q1)
+        nums[f"{key}.discounted"] = _f(r.discounted)
+        nums[f"{key}.tail"] = f"{r.discount_tail:.3f}"
     nums["parts.missing"] = ", ".join(missing) if missing else "none"
     nums = json.dumps(nums, indent=1, sort_keys=True, ensure_ascii=False)
     texts = {"rows.md": rows_md(df), "rows-last-k.md": rows_md(df, "last-k"),
              "figure6.md": sweep_md(df, "mla"), "figure7.md": sweep_md(df, "epsilon"),
              "cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
              "rules.md": rules_md(), "power.md": power_md, "times.md": times_md(part_times(runs_dir, df)),
-             "convergence.md": convergence_md(conv), "parts.md": parts,
+             "convergence.md": convergence_md(conv), "parts.md": parts, "episodes.md": episodes_md(ep),
              "numbers.json": nums + "\n"}
-    return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl, "convergence.csv": conv}
+    return texts, {"cells.csv": cells, "comparisons.csv": comps, "claims.csv": cl, "convergence.csv": conv,
+                   "episodes.csv": ep}
 
 
 MARK = re.compile(r"<!-- report:(?P<key>[^>]+?) -->(?P<body>.*?)<!-- /report:(?P=key) -->", re.S)
