@@ -723,6 +723,7 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT, script: Path | None = No
         key = f"episodes.{r.dataset}.{r.cell}"
         nums[f"{key}.length"] = f"{r.length:.0f} steps"
         nums[f"{key}.at-limit"] = f"{r.at_limit} of {r.episodes}"
+        nums[f"{key}.range"] = f"{r.shortest} to {r.longest} steps"
         nums[f"{key}.q"] = _f(r.q1)
         nums[f"{key}.discounted"] = _f(r.discounted)
         nums[f"{key}.tail"] = f"{r.discount_tail:.3f}"
