@@ -1,0 +1,11 @@
+- dataset=hopper-medium-expert-b
+- source=local-small
+- perturbation.epsilon=0
+- network=by-size
+- cvae.steps=100000
+- policy.steps=100000
+- eval.every=5000
+- eval.episodes=10
+- eval.last_k=10
+- checkpoint.every=5000
+- seed=3
