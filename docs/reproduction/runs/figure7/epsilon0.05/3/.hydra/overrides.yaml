@@ -1,0 +1,12 @@
+- dataset=hopper-medium-replay
+- source=local
+- policy.max_latent_action=0.5
+- perturbation.epsilon=0.05
+- network=by-size
+- cvae.steps=100000
+- policy.steps=100000
+- eval.every=5000
+- eval.episodes=10
+- eval.last_k=10
+- checkpoint.every=5000
+- seed=3
