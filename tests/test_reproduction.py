@@ -351,8 +351,7 @@ def test_parts_table_says_which_planned_parts_are_committed(tmp_path):
 def test_the_readme_types_no_result_every_decimal_outside_a_marker_is_a_setting():
     """Results are generated (report.py's markers); the only decimals typed in the README are the study's
     settings."""
-    mark = re.compile(r"<!-- report:(?P<key>[^>]+?) -->(?P<body>.*?)<!-- /report:(?P=key) -->", re.S)
-    text = mark.sub("", (STUDY / "README.md").read_text())
+    text = _report_module().MARK.sub("", (STUDY / "README.md").read_text())
     text = re.sub(r"`[^`]*`", "", re.sub(r"\]\([^)]*\)", "]", text))  # commands and link targets
     typed = set(re.findall(r"(?<![\w.])\d+\.\d+(?![\w.])", text))
     # the max latent actions and epsilons run, report.py's alpha and power, the runs' discount

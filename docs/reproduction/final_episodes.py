@@ -22,6 +22,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
+from plas.common import atomic_write_json
+
 HERE = Path(__file__).resolve().parent
 NAME = "final_episodes.json"
 
@@ -62,15 +66,11 @@ def main(src: Path, dst: Path = HERE / "runs") -> int:
             raise RuntimeError(f"{run}: plas-eval gave {ev['return_mean']}, the run's final evaluation "
                                f"{final['return_mean']}: not the same episodes")
         step, q = last_q(run / "train_log.jsonl")
-        cfg = (run / ".hydra" / "config.yaml").read_text()
-        discount = next(float(line.split(":", 1)[1]) for line in cfg.splitlines()
-                        if line.strip().startswith("discount:"))
+        discount = float(OmegaConf.load(run / ".hydra" / "config.yaml").policy.discount)
         record = {"returns": ev["returns"], "episode_lengths": ev["episode_lengths"],
                   "max_episode_steps": ev["max_episode_steps"], "env_id": ev["env_id"],
                   "final_step": final["step"], "q1_mean": q, "q1_step": step, "discount": discount}
-        tmp = target.with_suffix(".tmp")
-        tmp.write_text(json.dumps(record, indent=1) + "\n")
-        tmp.replace(target)
+        atomic_write_json(record, target)
         done += 1
         print(f"{target}: lengths {ev['episode_lengths']}, q1_mean {q:.1f}", flush=True)
     print(f"wrote {done} {NAME} files into {dst}")

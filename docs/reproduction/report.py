@@ -502,20 +502,23 @@ def parts_md(runs_dir: Path, df: pd.DataFrame, script: Path) -> tuple[str, list[
     return _md(pd.DataFrame(rows)), missing
 
 
-def quarters(evals: pd.DataFrame, steps: int) -> tuple[float, float]:
-    """A run's mean normalised score over the evaluations in the third quarter of its policy steps
-    (steps/2, 3 steps/4] and in the last (3 steps/4, steps]: at 100,000 steps, 55k-75k and 80k-100k."""
+def _quarter_scores(evals: pd.DataFrame, steps: int) -> tuple[pd.Series, pd.Series]:
+    """A run's normalised scores at the evaluations in the third quarter of its policy steps (steps/2,
+    3 steps/4] and in the last (3 steps/4, steps]: at 100,000 steps, 55k-75k and 80k-100k."""
     st, score = evals.step.astype(float), evals.normalized_score.astype(float)
-    third = score[(st > steps / 2) & (st <= 3 * steps / 4)]
-    last = score[(st > 3 * steps / 4) & (st <= steps)]
+    return score[(st > steps / 2) & (st <= 3 * steps / 4)], score[(st > 3 * steps / 4) & (st <= steps)]
+
+
+def quarters(evals: pd.DataFrame, steps: int) -> tuple[float, float]:
+    """A run's mean normalised score over its third and its last quarter (_quarter_scores)."""
+    third, last = _quarter_scores(evals, steps)
     return (float(third.mean()) if len(third) else math.nan, float(last.mean()) if len(last) else math.nan)
 
 
 def last_quarter_sd(evals: pd.DataFrame, steps: int) -> float:
     """How much a run's score moves from one evaluation to the next late in training: the sample sd of its
-    evaluations in the last quarter (3 steps/4, steps] (NaN with fewer than two)."""
-    st, score = evals.step.astype(float), evals.normalized_score.astype(float)
-    last = score[(st > 3 * steps / 4) & (st <= steps)]
+    evaluations in the last quarter (NaN with fewer than two)."""
+    last = _quarter_scores(evals, steps)[1]
     return float(last.std(ddof=1)) if len(last) > 1 else math.nan
 
 
@@ -574,7 +577,8 @@ def episodes(df: pd.DataFrame) -> pd.DataFrame:
                      "at_limit": sum(n >= r["max_episode_steps"] for r in recs for n in r["episode_lengths"]),
                      "limit": recs[0]["max_episode_steps"], "q1": sum(r["q1_mean"] for r in recs) / len(recs),
                      "discounted": sum(disc) / len(disc), "discount": recs[0]["discount"],
-                     "discount_tail": sum(recs[0]["discount"] ** n for n in lengths) / len(lengths)})
+                     "discount_tail": sum(r["discount"] ** n for r in recs for n in r["episode_lengths"])
+                     / len(lengths)})
     return pd.DataFrame(rows)
 
 
@@ -629,7 +633,8 @@ def rules_md() -> str:
 
 
 def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.DataFrame,
-            conv: pd.DataFrame | None = None) -> dict[str, str]:
+            conv: pd.DataFrame | None = None, ep: pd.DataFrame | None = None,
+            missing: list[str] | None = None) -> dict[str, str]:
     """Every number a README may quote inline, by key: cell.<dataset>.<cell>.<metric> ('10.3 ± 0.8'),
     seeds.<dataset>.<cell>.<metric> (the per-seed values), behaviour.<dataset> ('56.0 / 86.9'),
     diff.<family>.<dataset>.<a> - <b>.<metric> ('+2.3 [+2.0, +2.7], p 0.001'), verdict.<claim>.<metric>,
@@ -638,7 +643,8 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
     peak.<dataset>.<cell> (the highest point of the cell's mean curve, and its step),
     convergence.summary (the readings counted), order.<dataset>.<metric> (a Figure 6 row's max latent actions
     by mean score, highest first),
-    paper.<Table 3 row>.<column> (the appendix's Table 3, for the rows run here)."""
+    paper.<Table 3 row>.<column> (the appendix's Table 3, for the rows run here),
+    episodes.<dataset>.<cell>.<length|at-limit|range|q|discounted|tail> (episodes()), parts.missing."""
     out = {}
     for r in cells.itertuples():
         out[f"cell.{r.dataset}.{r.cell}.{r.metric}"] = _f(r.mean) + (f" ± {r.sd:.1f}" if r.sd == r.sd else "")
@@ -669,6 +675,16 @@ def numbers(df: pd.DataFrame, cells: pd.DataFrame, comps: pd.DataFrame, cl: pd.D
         out[f"peak.{r.dataset}.{r.cell}"] = f"{r.peak:.1f} at step {r.peak_step:,}"
     if conv is not None:
         out["convergence.summary"] = convergence_summary(conv)
+    for r in (ep if ep is not None else pd.DataFrame()).itertuples():
+        key = f"episodes.{r.dataset}.{r.cell}"
+        out[f"{key}.length"] = f"{r.length:.0f} steps"
+        out[f"{key}.at-limit"] = f"{r.at_limit} of {r.episodes}"
+        out[f"{key}.range"] = f"{r.shortest} to {r.longest} steps"
+        out[f"{key}.q"] = _f(r.q1)
+        out[f"{key}.discounted"] = _f(r.discounted)
+        out[f"{key}.tail"] = f"{r.discount_tail:.3f}"
+    if missing is not None:
+        out["parts.missing"] = ", ".join(missing) if missing else "none"
     n = int(comps.n.max())
     out["seeds"] = str(n)
     out["commit"] = provenance(df)["commit"]
@@ -695,10 +711,9 @@ def provenance(df: pd.DataFrame) -> dict:
     return {"commit": str(df.commit.iloc[0]), "packages": json.loads(df.packages.iloc[0])}
 
 
-def fragments(runs_dir: Path, appendix: Path = EXCERPT, script: Path | None = None
+def fragments(runs_dir: Path, appendix: Path = EXCERPT, script: Path = HERE / "run_study.sh"
               ) -> tuple[dict[str, str], dict[str, pd.DataFrame]]:
     """The generated files' text, by name, and the frames behind them."""
-    script = HERE / "run_study.sh" if script is None else script
     APPENDIX_TEXT[0] = read_appendix(appendix)
     check_quotes(APPENDIX_TEXT[0])
     df = load_cells(runs_dir)
@@ -718,17 +733,8 @@ def fragments(runs_dir: Path, appendix: Path = EXCERPT, script: Path | None = No
     conv = convergence(df)
     parts, missing = parts_md(runs_dir, df, script)
     ep = episodes(df)
-    nums = numbers(df, cells, comps, cl, conv)
-    for r in ep.itertuples():
-        key = f"episodes.{r.dataset}.{r.cell}"
-        nums[f"{key}.length"] = f"{r.length:.0f} steps"
-        nums[f"{key}.at-limit"] = f"{r.at_limit} of {r.episodes}"
-        nums[f"{key}.range"] = f"{r.shortest} to {r.longest} steps"
-        nums[f"{key}.q"] = _f(r.q1)
-        nums[f"{key}.discounted"] = _f(r.discounted)
-        nums[f"{key}.tail"] = f"{r.discount_tail:.3f}"
-    nums["parts.missing"] = ", ".join(missing) if missing else "none"
-    nums = json.dumps(nums, indent=1, sort_keys=True, ensure_ascii=False)
+    nums = json.dumps(numbers(df, cells, comps, cl, conv, ep, missing), indent=1, sort_keys=True,
+                      ensure_ascii=False)
     texts = {"rows.md": rows_md(df), "rows-last-k.md": rows_md(df, "last-k"),
              "figure6.md": sweep_md(df, "mla"), "figure7.md": sweep_md(df, "epsilon"),
              "cells.md": cells_md(cells), "comparisons.md": comparisons_md(comps), "claims.md": claims_md(cl),
